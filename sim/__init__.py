@@ -1,0 +1,1 @@
+"""A simulated engine ECU and plant with an XCP-on-CAN slave (never imports benchctl)."""
