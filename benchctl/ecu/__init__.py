@@ -1,0 +1,1 @@
+"""The ECU link: XCP session, symbols, verified calibration writes, DAQ streams."""
