@@ -1,0 +1,1 @@
+"""Reporting: results.json, the Bode plot, tables."""

@@ -1,0 +1,496 @@
+"""The sweep's results document, ``results.json``, kept valid on disk at every moment.
+
+:class:`ResultsFile` holds the document as a plain dict and rewrites the whole file
+atomically after every change (temp file in the same directory, flush + fsync,
+``os.replace``, fsync of the directory). A reader -- or the engineer after a power cut
+or ``kill -9`` -- therefore always finds either the previous or the new document, never
+a torn one. The document is strict JSON: NaN and infinities become ``null``, numpy
+scalars and arrays become plain numbers and lists.
+
+Shape of the document::
+
+    {"plan": str | None,
+     "status": "running" | "completed" | "stopped_early" | "failed",
+     "stop_reason": str | None,
+     "bench_time_s": float | None,
+     "calibration_initial": {...} | None,
+     "calibration_final": {...} | None,
+     "tunings": [{"name": str,
+                  "calibration": {...} | None,
+                  "points": [point, ...],        # fields of ``benchctl analyze`` points
+                  "margins": {...} | None,       # fields of ``benchctl analyze`` margins
+                  "truth": {"points": [...], "margins": {...}}}]}   # dry run only
+
+This module works on plain dicts only; turning estimation results into dicts is the job
+of :mod:`benchctl.report.serialize`.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import numbers
+import os
+import secrets
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from benchctl.errors import InputError
+
+STATUSES = ("running", "completed", "stopped_early", "failed")
+"""Every value ``status`` can take; all but ``"running"`` are final."""
+
+FINAL_STATUSES = ("completed", "stopped_early", "failed")
+
+TuningRef = int | str
+"""A tuning is named by its index in ``tunings`` (negative counts from the end) or by name."""
+
+
+# ----------------------------------------------------------------------------- JSON values
+
+
+def to_json_value(value: Any, key: str = "") -> Any:
+    """Return a strict-JSON copy of ``value``: NaN/inf -> ``None``, numpy -> plain Python.
+
+    Parameters
+    ----------
+    value : Any
+        ``None``, bool, int, float, str, a mapping with str keys, a list/tuple, a numpy
+        scalar or array, nested in any way.
+    key : str, optional
+        Key path of ``value`` in the enclosing document, used in error messages.
+
+    Returns
+    -------
+    Any
+        A new structure of dicts, lists, str, int, float (finite), bool and ``None``.
+        A value JSON cannot represent (a set, an object, a non-str key) is a TypeError.
+    """
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        number = float(value)
+        return number if math.isfinite(number) else None
+    if isinstance(value, Mapping):
+        result = {}
+        for sub_key, sub_value in value.items():
+            if not isinstance(sub_key, str):
+                raise TypeError(f"{key or '<document>'}: mapping key {sub_key!r} is not a str")
+            result[sub_key] = to_json_value(sub_value, _join(key, sub_key))
+        return result
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [to_json_value(item, f"{key}[{i}]") for i, item in enumerate(value)]
+    raise TypeError(f"{key or '<document>'}: {type(value).__name__} is not JSON serialisable")
+
+
+def dumps_strict(document: Any) -> str:
+    """Return ``document`` (anything :func:`to_json_value` takes) as indented strict JSON."""
+    text = json.dumps(to_json_value(document), allow_nan=False, indent=2, ensure_ascii=False)
+    return text + "\n"
+
+
+# ----------------------------------------------------------------------------- atomic write
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Replace the file at ``path`` by ``data`` so that it is never seen half written.
+
+    The bytes go to a uniquely named temp file in the same directory, which is flushed
+    and fsynced, then renamed over ``path`` with :func:`os.replace`; finally the
+    directory is fsynced so that the rename itself survives a power cut (POSIX).
+
+    Parameters
+    ----------
+    path : path-like
+        The file to (re)write; its directory must exist.
+    data : bytes
+        The complete new content.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``. An ``OSError`` while writing or renaming propagates; the old file is
+        then untouched and the temp file removed.
+    """
+    target = Path(path)
+    directory = target.parent
+    temp = directory / f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    fd = os.open(temp, flags, 0o666)  # 0o666 & ~umask, like an ordinary open()
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temp, target)
+    except BaseException:
+        try:
+            os.unlink(temp)
+        except OSError:
+            pass
+        raise
+    _fsync_directory(directory)
+    return target
+
+
+def _fsync_directory(directory: Path) -> None:
+    """Make a rename in ``directory`` durable; a no-op where directories cannot be opened."""
+    if os.name != "posix":  # pragma: no cover
+        return
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+# ----------------------------------------------------------------------------- the file
+
+
+class ResultsFile:
+    """The results document of one sweep, rewritten atomically after every change.
+
+    Nothing is written before :meth:`start`. Every method that changes the document
+    writes the whole file before it returns. If a write fails, the change stays in
+    memory, the ``OSError`` propagates, and the next successful write includes it.
+    Changing the document before :meth:`start` or after :meth:`finish` raises
+    ``RuntimeError``.
+
+    Used as a context manager, a sweep that leaves with an exception while the status
+    is still ``"running"`` is recorded as ``"failed"`` with the exception as reason.
+
+    Parameters
+    ----------
+    path : path-like
+        Where ``results.json`` lives; its directory must exist.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self._path = Path(path)
+        self._document: dict[str, Any] = _empty_document(None, None)
+        self._started = False
+
+    @property
+    def path(self) -> Path:
+        """pathlib.Path: where the document is written."""
+        return self._path
+
+    @property
+    def document(self) -> dict[str, Any]:
+        """dict: a deep copy of the current document (changing it changes nothing)."""
+        return copy.deepcopy(self._document)
+
+    @property
+    def status(self) -> str:
+        """str: the current status, one of :data:`STATUSES`."""
+        return self._document["status"]
+
+    def start(self, plan_name: str, calibration_initial: Mapping[str, Any] | None = None) -> None:
+        """Begin the document with status ``"running"`` and write it for the first time.
+
+        Parameters
+        ----------
+        plan_name : str
+            Name of the test plan.
+        calibration_initial : mapping, optional
+            Calibration values read from the ECU before the sweep, name -> value.
+        """
+        if self._started:
+            raise RuntimeError(f"{self._path}: results already started")
+        self._document = _empty_document(
+            str(plan_name), to_json_value(calibration_initial, "calibration_initial")
+        )
+        self._started = True
+        self._write()
+
+    def begin_tuning(self, name: str, calibration: Mapping[str, Any] | None = None) -> int:
+        """Append a tuning with no points and no margins yet.
+
+        Parameters
+        ----------
+        name : str
+            The tuning's name; another tuning of the same name is a ``ValueError``.
+        calibration : mapping, optional
+            The calibration values this tuning applies, name -> value.
+
+        Returns
+        -------
+        int
+            The tuning's index in ``tunings``.
+        """
+        self._check_open()
+        name = str(name)
+        if any(t["name"] == name for t in self._document["tunings"]):
+            raise ValueError(f"{self._path}: tuning {name!r} already exists")
+        index = len(self._document["tunings"])
+        self._document["tunings"].append({
+            "name": name,
+            "calibration": to_json_value(calibration, f"tunings[{index}].calibration"),
+            "points": [],
+            "margins": None,
+        })
+        self._write()
+        return index
+
+    def add_point(self, tuning: TuningRef, point: Mapping[str, Any]) -> int:
+        """Append one frequency point (a dict of ``benchctl analyze`` point fields).
+
+        Parameters
+        ----------
+        tuning : int or str
+            Index or name of the tuning.
+        point : mapping
+            The point's fields; NaN/inf are stored as ``null``.
+
+        Returns
+        -------
+        int
+            The point's index in the tuning's ``points``.
+        """
+        self._check_open()
+        index = self._tuning_index(tuning)
+        points = self._document["tunings"][index]["points"]
+        points.append(to_json_value(point, f"tunings[{index}].points[{len(points)}]"))
+        self._write()
+        return len(points) - 1
+
+    def set_margins(self, tuning: TuningRef, margins: Mapping[str, Any] | None) -> None:
+        """Set (or replace) a tuning's margins (``benchctl analyze`` margin fields, or None)."""
+        self._check_open()
+        index = self._tuning_index(tuning)
+        self._document["tunings"][index]["margins"] = to_json_value(
+            margins, f"tunings[{index}].margins"
+        )
+        self._write()
+
+    def set_truth(self, tuning: TuningRef, truth: Mapping[str, Any]) -> None:
+        """Set a tuning's true response (dry run only): ``{"points": [...], "margins": {...}}``."""
+        self._check_open()
+        index = self._tuning_index(tuning)
+        self._document["tunings"][index]["truth"] = to_json_value(truth, f"tunings[{index}].truth")
+        self._write()
+
+    def finish(
+        self,
+        status: str,
+        stop_reason: str | None = None,
+        bench_time_s: float | None = None,
+        calibration_final: Mapping[str, Any] | None = None,
+    ) -> None:
+        """Record how the sweep ended and write the final document.
+
+        Parameters
+        ----------
+        status : {"completed", "stopped_early", "failed"}
+            How the sweep ended; anything else is a ``ValueError``.
+        stop_reason : str, optional
+            Why it stopped early or failed.
+        bench_time_s : float, optional
+            Bench (or simulated) time the sweep took, in seconds.
+        calibration_final : mapping, optional
+            Calibration values read back after the safe state was restored.
+        """
+        if status not in FINAL_STATUSES:
+            raise ValueError(f"status must be one of {FINAL_STATUSES}, not {status!r}")
+        self._check_open()
+        self._document.update(
+            status=status,
+            stop_reason=None if stop_reason is None else str(stop_reason),
+            bench_time_s=to_json_value(bench_time_s, "bench_time_s"),
+            calibration_final=to_json_value(calibration_final, "calibration_final"),
+        )
+        self._write()
+
+    def __enter__(self) -> ResultsFile:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc is not None and self._started and self.status == "running":
+            self.finish("failed", stop_reason=f"{type(exc).__name__}: {exc}")
+
+    def _check_open(self) -> None:
+        if not self._started:
+            raise RuntimeError(f"{self._path}: results not started; call start() first")
+        if self.status != "running":
+            raise RuntimeError(f"{self._path}: results already finished ({self.status})")
+
+    def _tuning_index(self, tuning: TuningRef) -> int:
+        tunings = self._document["tunings"]
+        if isinstance(tuning, str):
+            for index, entry in enumerate(tunings):
+                if entry["name"] == tuning:
+                    return index
+            raise KeyError(f"no tuning named {tuning!r}")
+        if isinstance(tuning, bool) or not isinstance(tuning, (int, np.integer)):
+            raise TypeError(f"a tuning is an index or a name, not {type(tuning).__name__}")
+        if not -len(tunings) <= tuning < len(tunings):
+            raise IndexError(f"no tuning #{tuning} (there are {len(tunings)})")
+        return int(tuning) % len(tunings)
+
+    def _write(self) -> None:
+        atomic_write_bytes(self._path, dumps_strict(self._document).encode("utf-8"))
+
+
+def _empty_document(plan: str | None, calibration_initial: Any) -> dict[str, Any]:
+    return {
+        "plan": plan,
+        "status": "running",
+        "stop_reason": None,
+        "bench_time_s": None,
+        "calibration_initial": calibration_initial,
+        "calibration_final": None,
+        "tunings": [],
+    }
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def load_results(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read and check a ``results.json``; ``NaN``/``Infinity`` literals are read as null.
+
+    Parameters
+    ----------
+    path : path-like
+        The file to read.
+
+    Returns
+    -------
+    dict
+        The document, checked by :func:`validate_results`.
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read, is not JSON, or does not have the document's shape;
+        the message names the file and, where known, the line or the key.
+    """
+    name = str(path)
+    try:
+        text = Path(path).read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read results: {exc.strerror or exc}", file=name) from exc
+    except UnicodeDecodeError as exc:
+        raise InputError(f"results are not UTF-8 text ({exc.reason})", file=name) from exc
+    try:
+        document = json.loads(text, parse_constant=lambda _literal: None)
+    except json.JSONDecodeError as exc:
+        message = f"results are not valid JSON: {exc.msg} (column {exc.colno})"
+        raise InputError(message, file=name, line=exc.lineno) from exc
+    return validate_results(document, file=name)
+
+
+def validate_results(document: Any, *, file: str | None = None) -> dict[str, Any]:
+    """Check that ``document`` has the shape of a results document.
+
+    Unknown extra keys are allowed. Known keys must have the right JSON type; all may
+    be null except ``status``, ``tunings`` and each tuning's ``name`` and ``points``.
+
+    Parameters
+    ----------
+    document : Any
+        The parsed document.
+    file : str, optional
+        Where it came from, for error messages.
+
+    Returns
+    -------
+    dict
+        ``document`` itself.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the key path of the first problem found.
+    """
+    _check_object(document, "", _DOCUMENT_FIELDS, file)
+    if document.get("status") not in STATUSES:
+        message = f"must be one of {', '.join(STATUSES)}, not {document.get('status')!r}"
+        raise InputError(message, file=file, key="status")
+    for i, tuning in enumerate(_expect(document.get("tunings"), "list", "tunings", file)):
+        key = f"tunings[{i}]"
+        _check_object(tuning, key, _TUNING_FIELDS, file)
+        _expect(tuning.get("name"), "string", f"{key}.name", file)
+        truth = tuning.get("truth") or {}
+        for sub_key, points in ((f"{key}.points", tuning.get("points")),
+                                (f"{key}.truth.points", truth.get("points", []))):
+            for j, point in enumerate(_expect(points, "list", sub_key, file)):
+                _check_object(point, f"{sub_key}[{j}]", _POINT_FIELDS, file)
+        for sub_key, margins in ((f"{key}.margins", tuning.get("margins")),
+                                 (f"{key}.truth.margins", truth.get("margins"))):
+            if margins is not None:
+                _check_object(margins, sub_key, _MARGIN_FIELDS, file)
+    return document
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+_KINDS = {  # kind -> test; the kind's name is used in messages ("must be a number")
+    "boolean": lambda v: isinstance(v, (bool, np.bool_)),
+    "number": _is_number,
+    "string": lambda v: isinstance(v, str),
+    "object": lambda v: isinstance(v, dict),
+    "list": lambda v: isinstance(v, list),
+    "interval": lambda v: isinstance(v, list) and len(v) == 2
+    and all(x is None or _is_number(x) for x in v),
+}
+_DOCUMENT_FIELDS = {"plan": "string", "stop_reason": "string", "bench_time_s": "number",
+                    "calibration_initial": "object", "calibration_final": "object"}
+_TUNING_FIELDS = {"calibration": "object", "margins": "object", "truth": "object"}
+_POINT_FIELDS = {
+    **dict.fromkeys(("period_s", "omega_rad_s", "gain", "gain_db", "phase_deg", "periods_used",
+                     "samples_used", "t_start_s", "t_end_s"), "number"),
+    "gain_db_ci": "interval", "phase_deg_ci": "interval", "settled": "boolean",
+}
+_MARGIN_FIELDS = {
+    **dict.fromkeys(("gm", "gm_db", "omega_pc_rad_s", "pm_deg", "omega_gc_rad_s",
+                     "modulus_margin"), "number"),
+    "gm_db_ci": "interval", "pm_deg_ci": "interval",
+}
+
+
+def _expect(value: Any, kind: str, key: str, file: str | None) -> Any:
+    """Return ``value`` if it is of ``kind`` (not null), else raise an InputError at ``key``."""
+    if not _KINDS[kind](value):
+        raise InputError(f"must be {_a(kind)}, not {_kind_of(value)}", file=file, key=key or None)
+    return value
+
+
+def _check_object(entry: Any, key: str, fields: dict[str, str], file: str | None) -> None:
+    """Raise an InputError unless ``entry`` is an object, its ``fields`` null or of their kind."""
+    _expect(entry, "object", key, file)
+    for field, kind in fields.items():
+        value = entry.get(field)
+        if value is not None and not _KINDS[kind](value):
+            message = f"must be {_a(kind)} or null, not {_kind_of(value)}"
+            raise InputError(message, file=file, key=_join(key, field))
+
+
+def _kind_of(value: Any) -> str:
+    if value is None:
+        return "null"
+    kinds = ("boolean", "number", "string", "object", "list")
+    kind = next((k for k in kinds if _KINDS[k](value)), None)
+    return _a(kind) if kind else type(value).__name__
+
+
+def _a(kind: str) -> str:
+    return "[lo, hi]" if kind == "interval" else ("an " if kind[0] in "aeiou" else "a ") + kind
+
+
+def _join(key: str, sub_key: str) -> str:
+    return f"{key}.{sub_key}" if key else sub_key
