@@ -1,0 +1,88 @@
+# "Static waves 2" (thesis section 4.2.3) with the thesis's own fixed protocol: at
+# every frequency, 3 periods are discarded as settling and the next 20 are measured,
+# whatever the noise, and gain and phase come from the thesis's estimator. Compare
+# with configs/static-waves-2.yaml (adaptive settling, benchctl's estimator), which
+# stops measuring a point as soon as its confidence target is met.
+#
+#   benchctl validate configs/static-waves-2-fixed.yaml
+#   benchctl dry-run  configs/static-waves-2-fixed.yaml
+#
+# There is no ecu: section, so this is a dry-run-only plan: the dry run wires its own
+# virtual CAN bus and uses the simulator's own A2L. To run it on a bench, add an ecu:
+# section (see configs/example-plan.yaml).
+
+name: static-waves-2-fixed
+description: >
+  Thesis section 4.2.3 with the thesis's fixed protocol (3 settling + 20 measured
+  periods per frequency, the thesis's estimator): P-part of the air-charge PD
+  controller swept from 0.2 to 2.1, D-part off, time delays on the I-part and the
+  reference model (Table 4), periods 5 s to 0.2 s.
+
+signals:
+  hw: sVcAesHw_X_ThrTar         # Hw: the superimposed control signal (Table 1)
+  ch: sVcAesCh_X_ThrPosnTar     # Ch: the original control signal; L = -Ch/Hw
+  osc: sVcAesCo_Z_Oscr          # the oscillator output
+  period: rVcAesCo_t_OscrPerd   # the period the oscillator is running
+  extra: [Scm_EfThrAngl, nEng]  # throttle angle (watched below) and engine speed
+  event: 10ms                   # the air-charge controller's task
+
+oscillator:
+  period: cVcAesCo_t_OscrPerd
+  amplitude: cVcAesCo_X_OscrAmp
+  enable: cVcAesCo_B_OscrEna
+
+# Table 4: the engine setup, the same for every measurement. Written once before the
+# sweep, restored after it.
+setup:
+  cVcAesCt_B_ThrCtrlFbSel: 1        # activation variable
+  cVcAesCt_tc_ImcCorrnCyl: 0.05     # time delay of the I-part's contribution, s
+  cVcAesMo_t_CylPresPredAdj: 0.03   # time delay of the reference model, s
+  tVcAesCt_Z_ThrCtrlDEst: 0         # D-part of the PD controller: off
+  tVcAesMo_rt_MafCorrnDynLvl: 1     # activation variable
+
+# The nine P-parts of section 4.2.3, swept in this order (least aggressive first).
+tunings:
+  - {name: "P=0.2", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 0.2}}
+  - {name: "P=0.4", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 0.4}}
+  - {name: "P=0.6", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 0.6}}
+  - {name: "P=0.8", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 0.8}}
+  - {name: "P=1.0", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 1.0}}
+  - {name: "P=1.2", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 1.2}}
+  - {name: "P=1.4", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 1.4}}
+  - {name: "P=2.0", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 2.0}}
+  - {name: "P=2.1", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 2.1}}
+
+frequencies:
+  periods_s: [5, 4, 0.5, 0.4, 0.3, 0.25, 0.23, 0.2]
+  amplitude: 1.0                # % of throttle demand, the same at every frequency
+  estimator: thesis             # the thesis's sine estimation, for comparison with it
+  settle:
+    mode: fixed
+    settle_periods: 3           # discarded after each period switch (the thesis: 3)
+    measure_periods: 20         # measured (the thesis: 20)
+    period_timeout_s: 10
+
+stop:
+  # The thesis measured a gain margin of 1.85 dB at P=2.0 and 0.62 dB at P=2.1
+  # (Table 6), and P=2.3 went unstable at once. With 1.0 dB, this plan stops at
+  # P=2.1 at the latest, and already at P=2.0 if the lower 95 % confidence bound of
+  # its gain margin falls under 1.0 dB, i.e. if the margin's uncertainty there is
+  # wider than 0.85 dB. That is deliberate: a gain margin under 1 dB (a factor 1.12)
+  # leaves no room for the nonlinearities of the real throttle; the thesis's last
+  # point is not worth a bench at the edge of instability. Set it to 0.5 to let
+  # P=2.1 run if its confidence interval is narrow.
+  min_gain_margin_db: 1.0
+  min_phase_margin_deg: 30
+  watchdogs:
+    - {signal: Scm_EfThrAngl, min: 5.0, max: 60.0}   # throttle around its 19 % work point
+  growth_factor: 2.0
+  growth_periods: 5
+  daq_timeout_s: 1.0
+
+output:
+  dir: results/static-waves-2-fixed
+
+# The simulator (sim/config.py): the throttle model at 20x real time.
+sim:
+  model: throttle
+  speed: 20

@@ -1,0 +1,62 @@
+"""summarize: bench time from the settle criteria, calibrations written, as data."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchctl.plan import load_plan, summarize
+from benchctl.plan.model import SettleConfig
+from benchctl.plan.summary import SWITCH_TYPICAL_S, DurationRange, point_duration, switch_duration
+from plan_fixtures import BASE_PLAN, SIM_ONLY_PLAN, edit, write
+
+# (settle criteria, period s, expected min / typical / max s)
+DURATIONS = [
+    (SettleConfig(mode="fixed", settle_periods=3, measure_periods=20), 0.5, (11.5, 11.5, 11.5)),
+    (SettleConfig(mode="adaptive", settle_periods=3, min_periods=5, max_periods=60, max_time_s=120), 0.5,
+     (4.0, 17.75, 31.5)),
+    (SettleConfig(mode="adaptive", settle_periods=3, min_periods=5, max_periods=60, max_time_s=120), 5.0,
+     (40.0, 80.0, 120.0)),  # max capped by max_time_s
+    (SettleConfig(mode="adaptive", settle_periods=0, min_periods=10, max_periods=10, max_time_s=50), 1.0,
+     (10.0, 10.0, 10.0)),
+]
+
+
+@pytest.mark.parametrize(("settle", "period_s", "expected"), DURATIONS)
+def test_point_duration(settle, period_s, expected):
+    span = point_duration(period_s, settle)
+    assert (span.min_s, span.typical_s, span.max_s) == pytest.approx(expected)
+
+
+def test_switch_duration_is_bounded_by_the_period_timeout():
+    assert switch_duration(SettleConfig(period_timeout_s=10)) == DurationRange(0.0, SWITCH_TYPICAL_S, 10.0)
+    assert switch_duration(SettleConfig(period_timeout_s=0.2)) == DurationRange(0.0, 0.2, 0.2)
+
+
+def test_total_is_tunings_times_the_sum_over_frequencies(tmp_path):
+    plan = load_plan(write(tmp_path, edit(BASE_PLAN, "mode: adaptive", "mode: fixed\n    measure_periods: 10\n    settle_periods: 2\n    period_timeout_s: 1")))
+    summary = summarize(plan)
+    per_point = [(2 + 10) * 2.0, (2 + 10) * 0.5]
+    assert summary.per_tuning.min_s == pytest.approx(sum(per_point))
+    assert summary.per_tuning.max_s == pytest.approx(sum(per_point) + 2 * 1.0)
+    assert summary.total.typical_s == pytest.approx(2 * (sum(per_point) + 2 * SWITCH_TYPICAL_S))
+    assert summary.measurements == 4
+
+
+def test_calibrations_written_with_values_in_order(tmp_path):
+    summary = summarize(load_plan(write(tmp_path, BASE_PLAN)))
+    rows = [(row.name, row.role, row.values) for row in summary.calibrations]
+    assert rows == [
+        ("Sel", "setup", (1.0,)),
+        ("P", "tuning", (0.2, 1.0)),
+        ("D", "tuning", (0.0, 0.0)),
+        ("Per", "oscillator period", (2.0, 0.5)),
+        ("Amp", "oscillator amplitude", (1.0,)),
+        ("Ena", "oscillator enable", (1.0, 0.0)),
+    ]
+    assert all(row.restored for row in summary.calibrations)
+    assert "XCP on CAN: virtual channel test" in summary.target and not summary.dry_run_only
+
+
+def test_sim_only_target(tmp_path):
+    summary = summarize(load_plan(write(tmp_path, SIM_ONLY_PLAN)))
+    assert summary.dry_run_only and "simulator only" in summary.target
