@@ -1,0 +1,283 @@
+"""Run the simulated ECU and its XCP-on-CAN slave in a thread: a bench for dry runs and tests.
+
+One runner thread owns the ECU. Each base tick (1 ms simulated) it
+
+1. drains the command frames waiting on the bus and answers them (so a calibration
+   write lands between two ticks, i.e. at a task boundary),
+2. calls ``ecu.step()``,
+3. samples the DAQ lists bound to the event channels that fired and sends their frames.
+
+Simulated time is paced against the wall clock with ``speed`` (simulated seconds per
+wall second): the runner computes how many ticks are due since the start and runs them
+in a burst, so it catches up when late instead of drifting. Between bursts it waits on
+the bus (at least 1 ms, so at high speed the ticks of one wall millisecond run together),
+and a command that arrives meanwhile is answered at once. ``speed=float("inf")`` (or 0)
+runs as fast as the CPU allows.
+
+Example
+-------
+>>> with SimulatedBench(channel="demo", speed=20.0) as bench:   # doctest: +SKIP
+...     bench.write_a2l("demo.a2l")
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import can
+
+from sim.a2l import write_a2l
+from sim.config import SimConfig
+from sim.ecu import SimulatedEcu
+from sim.xcp.can_transport import CanIds, CanSlaveTransport
+from sim.xcp.options import SlaveOptions
+from sim.xcp.slave import XcpSlave
+
+if TYPE_CHECKING:
+    from sim.truth import Truth
+
+_LOG = logging.getLogger(__name__)
+
+MAX_WAIT_S = 0.005  # longest idle wait on the bus between ticks (keeps stop() responsive)
+MIN_WAIT_S = 0.001  # shortest idle wait: at high speed, ticks run in bursts of >= 1 ms wall (saves CPU)
+MAX_BURST_TICKS = 1000  # ticks run before the pacing is re-evaluated
+
+
+@dataclass(frozen=True)
+class BenchStatus:
+    """A snapshot of the runner.
+
+    Attributes
+    ----------
+    running : bool
+        The runner thread is alive.
+    sim_time_s : float
+        Simulated time since power-on.
+    ticks : int
+        Base ticks run since ``start()``.
+    lag_s : float
+        How far simulated time is behind its wall-clock target, in simulated seconds
+        (0 when on time or when running as fast as possible).
+    frames_received, frames_sent, send_errors : int
+        CAN frame counters of the slave.
+    daq_running : bool
+        A DAQ list is running.
+    error : str or None
+        Why the runner stopped, if it died.
+    """
+
+    running: bool
+    sim_time_s: float
+    ticks: int
+    lag_s: float
+    frames_received: int
+    frames_sent: int
+    send_errors: int
+    daq_running: bool
+    error: str | None
+
+
+class SimulatedBench:
+    """The simulated ECU with its XCP-on-CAN slave, run by one thread.
+
+    Parameters
+    ----------
+    config : SimConfig or None
+        Simulator configuration; None for :meth:`SimConfig.default`.
+    channel : str
+        python-can channel (for ``virtual``: any name; buses on the same name share traffic).
+    interface : str
+        python-can interface used when ``bus`` is None.
+    bus : can.BusABC or None
+        A bus to use instead of creating one (not shut down by :meth:`stop`).
+    speed : float
+        Simulated seconds per wall second; ``inf`` or 0 for as fast as possible.
+    can_id_master, can_id_slave : int
+        CAN ids of master -> slave and slave -> master frames.
+    extended_id : bool
+        29-bit CAN ids.
+    seed_key_required : bool or None
+        Lock CAL/PAG and DAQ until unlocked by seed & key; None takes ``config.seed_key``.
+    clock_offset_us : int
+        Test hook: offset added to the ECU clock in DAQ timestamps and GET_DAQ_CLOCK
+        (e.g. ``2**32 - 5_000_000`` to see the 4-byte timestamp wrap after 5 s).
+
+    Raises
+    ------
+    ValueError
+        If ``speed`` is negative or NaN, or a CAN id is out of range.
+    """
+
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        *,
+        channel: str,
+        interface: str = "virtual",
+        bus: can.BusABC | None = None,
+        speed: float = 20.0,
+        can_id_master: int = 0x7E0,
+        can_id_slave: int = 0x7E1,
+        extended_id: bool = False,
+        seed_key_required: bool | None = None,
+        clock_offset_us: int = 0,
+    ) -> None:
+        if math.isnan(speed) or speed < 0:
+            raise ValueError(f"speed must be > 0 (or 0/inf for as fast as possible), not {speed}")
+        self.config = config or SimConfig.default()
+        self.channel = channel
+        self.interface = interface
+        self.speed = math.inf if speed == 0 else float(speed)
+        self.ids = CanIds(master=can_id_master, slave=can_id_slave, extended=extended_id)
+        self.ecu = SimulatedEcu(self.config)
+        locked = self.config.seed_key if seed_key_required is None else seed_key_required
+        self.slave = XcpSlave(
+            self.ecu,
+            SlaveOptions(seed_key_required=bool(locked), rng_seed=self.config.seed, clock_offset_us=clock_offset_us),
+        )
+        self._given_bus = bus
+        self._bus: can.BusABC | None = None
+        self._transport: CanSlaveTransport | None = None
+        self._thread: threading.Thread | None = None
+        self._stop_event = threading.Event()
+        self._lock = threading.Lock()  # held by the runner while it touches the ECU
+        self._truth_lock = threading.Lock()
+        self._shadow_ecu: SimulatedEcu | None = None  # computes truth() off the runner thread
+        self._ticks = 0
+        self._lag_s = 0.0
+        self._error: str | None = None
+
+    # -- lifecycle --------------------------------------------------------------------
+    def start(self) -> None:
+        """Open the bus (unless given) and start the runner thread.
+
+        Raises
+        ------
+        RuntimeError
+            If already started.
+        can.CanError
+            If the bus cannot be opened.
+        """
+        if self._thread is not None:
+            raise RuntimeError("SimulatedBench already started")
+        bus = self._given_bus
+        if bus is None:
+            bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False)
+        self._bus = bus
+        self._transport = CanSlaveTransport(bus, self.ids)
+        self._stop_event.clear()
+        self._thread = threading.Thread(target=self._run, name=f"sim-bench-{self.channel}", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the runner, join it and shut down the bus it created. Idempotent."""
+        self._stop_event.set()
+        thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join()
+        if self._bus is not None and self._given_bus is None:
+            self._bus.shutdown()
+        self._bus = None
+
+    def __enter__(self) -> SimulatedBench:
+        self.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.stop()
+
+    # -- queries ----------------------------------------------------------------------
+    def write_a2l(self, path: str | Path) -> Path:
+        """Write the A2L describing this ECU (memory map, events, CAN ids).
+
+        Returns
+        -------
+        pathlib.Path
+            The file written.
+        """
+        return write_a2l(self.ecu, path, can_ids=self.ids)
+
+    def truth(self) -> Truth:
+        """Exact frequency response and margins for the current calibration (thread-safe).
+
+        The calibration is copied under the runner's lock (between two ticks); the
+        computation then runs on a private copy of the ECU in the caller's thread, so
+        it does not stall the simulated clock.
+        """
+        with self._lock:
+            calibration = self.ecu.calibration_values()
+        with self._truth_lock:
+            if self._shadow_ecu is None:
+                self._shadow_ecu = SimulatedEcu(self.config)
+            for name, value in calibration.items():
+                self._shadow_ecu.memory.set(name, value)
+            return self._shadow_ecu.truth()
+
+    def status(self) -> BenchStatus:
+        """A snapshot of the runner's state (thread-safe)."""
+        with self._lock:
+            counters = self._transport.counters if self._transport else None
+            return BenchStatus(
+                running=self._thread is not None and self._thread.is_alive(),
+                sim_time_s=self.ecu.time_s,
+                ticks=self._ticks,
+                lag_s=self._lag_s,
+                frames_received=counters.received if counters else 0,
+                frames_sent=counters.sent if counters else 0,
+                send_errors=counters.send_errors if counters else 0,
+                daq_running=self.slave.daq_running,
+                error=self._error,
+            )
+
+    # -- the runner -------------------------------------------------------------------
+    def _serve(self, transport: CanSlaveTransport, timeout_s: float = 0.0) -> None:
+        """Answer every command waiting (waiting up to ``timeout_s`` for the first)."""
+        request = transport.receive(timeout_s)
+        while request is not None:
+            with self._lock:
+                replies = self.slave.handle(request)
+            transport.send_all(replies)
+            request = transport.receive(0.0)
+
+    def _tick(self, transport: CanSlaveTransport) -> None:
+        self._serve(transport)
+        with self._lock:
+            fired = self.ecu.step()
+            frames = self.slave.sample(fired) if fired and self.slave.daq_running else ()
+            self._ticks += 1
+        if frames:
+            transport.send_all(frames)
+
+    def _run(self) -> None:
+        transport = self._transport
+        assert transport is not None
+        tick_s = self.ecu.base_tick_s
+        fast = math.isinf(self.speed)
+        wall_start_s = time.perf_counter()
+        start_ticks = self._ticks
+        try:
+            while not self._stop_event.is_set():
+                if fast:
+                    due = MAX_BURST_TICKS
+                else:
+                    target_ticks = int((time.perf_counter() - wall_start_s) * self.speed / tick_s)
+                    due = target_ticks - (self._ticks - start_ticks)
+                    self._lag_s = max(0, due - 1) * tick_s
+                    if due <= 0:
+                        next_tick_wall_s = wall_start_s + (self._ticks - start_ticks + 1) * tick_s / self.speed
+                        wait_s = min(MAX_WAIT_S, max(MIN_WAIT_S, next_tick_wall_s - time.perf_counter()))
+                        self._serve(transport, wait_s)
+                        continue
+                for _ in range(min(due, MAX_BURST_TICKS)):
+                    self._tick(transport)
+                    if self._stop_event.is_set():
+                        break
+        except Exception as exc:  # the thread's edge: record, log, stop serving
+            self._error = f"{type(exc).__name__}: {exc}"
+            _LOG.exception("simulated bench on %r stopped", self.channel)
