@@ -1,0 +1,460 @@
+"""The XCP link: pyxcp's Master, wrapped, with every pyxcp/python-can error translated.
+
+:class:`XcpLink` connects (with retries), reads the ECU's properties, unlocks by seed
+& key, moves bytes (SHORT_UPLOAD/UPLOAD, SET_MTA + DOWNLOAD), reads the ECU clock
+(GET_DAQ_CLOCK, unwrapped) and provides the pyxcp DAQ policy that feeds a
+:class:`~benchctl.ecu.daq.SampleBuffer`. It knows nothing of names or physical values;
+:class:`benchctl.ecu.session.EcuSession` builds on it. With :mod:`benchctl.ecu.pyxcp_config`
+it is the only code that imports pyxcp.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import types
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from typing import Any
+
+import can
+
+from benchctl.ecu import pyxcp_config
+from benchctl.ecu.config import CanTransport, EcuConfig
+from benchctl.ecu.conversion import ByteOrder
+from benchctl.ecu.daq import SampleBuffer, unwrap_forward
+from benchctl.ecu.seedkey import SeedKeyError, SeedKeyFunction
+from benchctl.errors import CalibrationError, DaqError, EcuError, EcuResponseError, EcuTimeoutError
+
+_LOG = logging.getLogger(__name__)
+
+#: XCP error names -> what they mean for a bench user.
+XCP_ERROR_TEXTS = {
+    "ERR_CMD_BUSY": "the ECU is busy",
+    "ERR_DAQ_ACTIVE": "rejected because DAQ is running",
+    "ERR_CMD_UNKNOWN": "the ECU does not implement this command",
+    "ERR_CMD_SYNTAX": "malformed command",
+    "ERR_OUT_OF_RANGE": "address or parameter out of range",
+    "ERR_WRITE_PROTECTED": "the memory is write-protected",
+    "ERR_ACCESS_DENIED": "access denied (read-only or unmapped memory)",
+    "ERR_ACCESS_LOCKED": "resource locked: seed & key required",
+    "ERR_PAGE_NOT_VALID": "calibration page not valid",
+    "ERR_SEQUENCE": "command out of sequence",
+    "ERR_MEMORY_OVERFLOW": "the ECU ran out of memory (too many DAQ entries?)",
+    "ERR_GENERIC": "generic ECU error",
+}
+
+#: Resources benchctl needs unlocked.
+NEEDED_RESOURCES = ("calpag", "daq")
+_ALL_RESOURCES = ("calpag", "daq", "stim", "pgm", "dbg")
+_RESOURCE_NAMES = {"calpag": "CAL/PAG", "daq": "DAQ", "stim": "STIM", "pgm": "PGM", "dbg": "DBG"}
+
+#: GET_DAQ_CLOCK (legacy format) carries a 32-bit tick counter.
+CLOCK_BITS = 32
+
+
+class _NoTimeoutRestart(threading.Event):
+    """Stands in for pyxcp's ``timer_restart_event``: setting it has no effect.
+
+    pyxcp restarts a pending command's timeout on every DAQ frame (and on
+    EV_CMD_PENDING), so with DAQ running a lost response would block the command
+    thread forever, and with it the way back to the safe state. benchctl wants every
+    command answered within ``timeout_s``.
+    """
+
+    def set(self) -> None:  # noqa: A003 - the Event interface
+        return None
+
+
+class XcpErrorResponse(EcuResponseError):
+    """The ECU answered a command with an XCP error packet.
+
+    Attributes
+    ----------
+    command : str
+        The XCP command (``DOWNLOAD``).
+    error_name : str
+        The XCP error (``ERR_ACCESS_LOCKED``).
+    """
+
+    def __init__(self, message: str, *, command: str, error_name: str) -> None:
+        super().__init__(message)
+        self.command = command
+        self.error_name = error_name
+
+
+class CalibrationRejectedError(CalibrationError, XcpErrorResponse):
+    """The ECU rejected a calibration write (SET_MTA/DOWNLOAD) with an XCP error."""
+
+
+class EcuLockedError(EcuError):
+    """The ECU's resources are protected and cannot be unlocked with the plan's seed & key."""
+
+
+@dataclass(frozen=True)
+class EcuInfo:
+    """What CONNECT and the info commands said about the ECU.
+
+    Attributes
+    ----------
+    byte_order : {"little", "big"}
+    max_cto, max_dto : int
+        Largest command / data packet in bytes.
+    supports_daq, supports_calpag : bool
+    protected : tuple of str
+        Resources still protected by seed & key (``calpag``, ``daq``, ...).
+    clock_tick_ns : float or None
+        One DAQ timestamp / clock tick in ns; None without DAQ.
+    """
+
+    byte_order: ByteOrder
+    max_cto: int
+    max_dto: int
+    supports_daq: bool
+    supports_calpag: bool
+    protected: tuple[str, ...]
+    clock_tick_ns: float | None
+
+
+def xcp_types() -> Any:
+    """``pyxcp.types`` (imported lazily, hooks preserved)."""
+    return pyxcp_config.import_preserving_hooks("pyxcp.types")
+
+
+@contextmanager
+def translate_errors(
+    command: str, timeout_s: float, rejected: type[XcpErrorResponse] = XcpErrorResponse
+) -> Iterator[None]:
+    """Turn pyxcp's and python-can's exceptions of ``command`` into benchctl errors.
+
+    Parameters
+    ----------
+    command : str
+        Named in the message.
+    timeout_s : float
+        Named in a timeout's message.
+    rejected : type
+        Raised for an XCP error packet (with its name, e.g. ``ERR_ACCESS_LOCKED``).
+    """
+    types = xcp_types()
+    try:
+        yield
+    except types.XcpResponseError as exc:
+        name = str(exc.get_error_code())
+        text = XCP_ERROR_TEXTS.get(name, "")
+        message = f"{command}: ECU answered {name}" + (f" ({text})" if text else "")
+        raise rejected(message, command=command, error_name=name) from exc
+    except types.XcpTimeoutError as exc:
+        raise EcuTimeoutError(f"{command}: no answer from the ECU within {timeout_s:g} s") from exc
+    except can.CanError as exc:
+        raise EcuError(f"{command}: CAN error: {exc}") from exc
+
+
+class XcpLink:
+    """One pyxcp Master and what it needs (application, bus).
+
+    Parameters
+    ----------
+    config : EcuConfig
+    bus : can.BusABC, optional
+        Used as is and not shut down; otherwise a bus is opened from ``config.transport``.
+    seed_key : callable, optional
+        ``key = f(resource, seed)``.
+    """
+
+    def __init__(self, config: EcuConfig, *, bus: can.BusABC | None = None,
+                 seed_key: SeedKeyFunction | None = None) -> None:
+        self.config = config
+        self.timeout_s = float(config.timeout_s)
+        self._given_bus = bus
+        self._own_bus: can.BusABC | None = None
+        self._seed_key = seed_key
+        self._app: Any = None
+        self.master: Any = None
+        self.info: EcuInfo | None = None
+        self._clock_lock = threading.Lock()
+        self._last_ecu_ns: int | None = None
+        self._clock_supported = True
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def open(self) -> None:
+        """Connect (with retries), read the ECU's properties and unlock what is protected."""
+        if self.master is not None:
+            return
+        try:
+            self._connect()
+            self._read_info()
+            self._unlock()
+        except BaseException:
+            self.close()
+            raise
+
+    def close(self) -> None:
+        """Disconnect and release everything. Idempotent; never raises for the ECU's sake."""
+        master, self.master = self.master, None
+        if master is not None:
+            try:
+                with translate_errors("DISCONNECT", self.timeout_s):
+                    master.disconnect()
+            except EcuError as exc:
+                _LOG.warning("%s", exc)
+            master.close()
+        if self._app is not None:
+            pyxcp_config.release_pyxcp_application(self._app)
+            self._app = None
+        bus, self._own_bus = self._own_bus, None
+        if bus is not None:
+            bus.shutdown()
+
+    def require_master(self) -> Any:
+        """The pyxcp Master; :class:`EcuError` when not connected."""
+        if self.master is None:
+            raise EcuError("the ECU session is not open")
+        return self.master
+
+    def _open_bus(self) -> can.BusABC | None:
+        transport = self.config.transport
+        if self._given_bus is not None or not isinstance(transport, CanTransport):
+            return self._given_bus
+        options: dict[str, Any] = {"bitrate": transport.bitrate, "fd": transport.fd}
+        if transport.fd and transport.data_bitrate:
+            options["data_bitrate"] = transport.data_bitrate
+        try:
+            self._own_bus = can.Bus(interface=transport.interface, channel=transport.channel, **options)
+        except (can.CanError, OSError, ValueError, ImportError) as exc:
+            raise EcuError(f"cannot open CAN interface {transport.interface!r} channel "
+                           f"{transport.channel!r}: {exc}") from exc
+        return self._own_bus
+
+    def _connect(self) -> None:
+        settings = pyxcp_config.build_pyxcp_settings(self.config, self._seed_key)
+        bus = self._open_bus()
+        self._app = pyxcp_config.create_pyxcp_application(settings)
+        master_module = pyxcp_config.import_preserving_hooks("pyxcp.master")
+        self.master = master_module.Master(settings.transport_name, config=self._app,
+                                           transport_layer_interface=bus)
+        self.master.transport.timer_restart_event = _NoTimeoutRestart()  # strict command timeout
+        with translate_errors("transport connect", self.timeout_s):
+            self.master.transport.connect()
+        attempts = self.config.connect_retries + 1
+        for attempt in range(1, attempts + 1):
+            try:
+                with translate_errors("CONNECT", self.timeout_s):
+                    self.master.connect()
+                return
+            except EcuTimeoutError as exc:
+                _LOG.info("CONNECT attempt %d/%d: %s", attempt, attempts, exc)
+                if attempt == attempts:
+                    raise EcuTimeoutError(
+                        f"CONNECT: no answer from the ECU after {attempts} attempt(s) of "
+                        f"{self.timeout_s:g} s ({self.describe()})") from exc
+
+    def describe(self) -> str:
+        """The link in words, for messages."""
+        t = self.config.transport
+        if isinstance(t, CanTransport):
+            return (f"CAN {t.interface} {t.channel!r}, master id 0x{t.can_id_master:X}, "
+                    f"slave id 0x{t.can_id_slave:X}")
+        return f"XCP on {t.protocol.upper()} {t.host}:{t.port}"
+
+    def _protection(self) -> tuple[str, ...]:
+        with translate_errors("GET_STATUS", self.timeout_s):
+            status = self.master.getStatus().resourceProtectionStatus
+        self.master._setProtectionStatus(status)  # what cond_unlock consults
+        return tuple(r for r in _ALL_RESOURCES if getattr(status, r))
+
+    def _read_info(self) -> None:
+        master = self.master
+        props = master.slaveProperties
+        if props.bytesPerElement != 1:
+            raise EcuError(f"address granularity {props.addressGranularity} is not supported (BYTE only)")
+        if props.optionalCommMode:
+            with translate_errors("GET_COMM_MODE_INFO", self.timeout_s):
+                master.getCommModeInfo()
+        protected = self._protection()
+        tick_ns = None
+        if props.supportsDaq:
+            with translate_errors("GET_DAQ_RESOLUTION_INFO", self.timeout_s):
+                resolution = master.getDaqResolutionInfo()
+            unit_ns = xcp_types().DAQ_TIMESTAMP_UNIT_TO_NS[str(resolution.timestampMode.unit)]
+            tick_ns = float(unit_ns) * int(resolution.timestampTicks) or None
+        order: ByteOrder = "little" if str(props.byteOrder) == "INTEL" else "big"
+        self.info = EcuInfo(order, int(props.maxCto), int(props.maxDto), bool(props.supportsDaq),
+                            bool(props.supportsCalpag), protected, tick_ns)
+
+    def _unlock(self) -> None:
+        assert self.info is not None
+        locked = [r for r in NEEDED_RESOURCES if r in self.info.protected]
+        if not locked:
+            return
+        names = ", ".join(_RESOURCE_NAMES[r] for r in locked)
+        if self._seed_key is None:
+            raise EcuLockedError(f"the ECU protects {names} by seed & key and the plan has no ecu.seed_key")
+        try:
+            with translate_errors("GET_SEED/UNLOCK", self.timeout_s):
+                self.master.cond_unlock(" ".join(locked))
+        except (XcpErrorResponse, SeedKeyError) as exc:
+            raise EcuLockedError(f"unlocking {names} failed: {exc}") from exc
+        protected = self._protection()
+        still = [_RESOURCE_NAMES[r] for r in locked if r in protected]
+        if still:
+            raise EcuLockedError(f"{', '.join(still)} still locked after UNLOCK")
+        self.info = replace(self.info, protected=protected)
+
+    # -- memory ------------------------------------------------------------------------
+    def upload(self, address: int, extension: int, length: int) -> bytes:
+        """Read ``length`` bytes (SHORT_UPLOAD when it fits one response, else SET_MTA + UPLOAD)."""
+        master = self.require_master()
+        chunk = self.info.max_cto - 1
+        if length <= chunk:
+            with translate_errors("SHORT_UPLOAD", self.timeout_s):
+                data = bytes(master.shortUpload(length, address, extension))
+        else:
+            with translate_errors("SET_MTA", self.timeout_s):
+                master.setMta(address, extension)
+            parts = []
+            for start in range(0, length, chunk):
+                size = min(chunk, length - start)
+                with translate_errors("UPLOAD", self.timeout_s):
+                    parts.append(bytes(master.upload(size))[:size])
+            data = b"".join(parts)
+        if len(data) != length:
+            raise EcuResponseError(f"upload of {length} bytes at 0x{address:X} returned {len(data)}")
+        return data
+
+    def download(self, address: int, extension: int, data: bytes) -> None:
+        """Write ``data`` with SET_MTA + DOWNLOAD (``max_cto - 2`` bytes per DOWNLOAD).
+
+        Raises
+        ------
+        CalibrationRejectedError
+            The ECU answered an XCP error.
+        """
+        master = self.require_master()
+        chunk = self.info.max_cto - 2
+        with translate_errors("SET_MTA", self.timeout_s, CalibrationRejectedError):
+            master.setMta(address, extension)
+        for start in range(0, len(data), chunk):
+            with translate_errors("DOWNLOAD", self.timeout_s, CalibrationRejectedError):
+                master.download(data[start:start + chunk])
+
+    # -- clock -------------------------------------------------------------------------
+    def observe_ecu_ns(self, unwrapped_ns: int) -> None:
+        """Note an ECU time seen elsewhere (DAQ), the reference for unwrapping the clock."""
+        with self._clock_lock:
+            if self._last_ecu_ns is None or unwrapped_ns > self._last_ecu_ns:
+                self._last_ecu_ns = int(unwrapped_ns)
+
+    def clock_wrap_ns(self) -> int | None:
+        """Period of the 32-bit ECU clock in ns."""
+        tick_ns = self.info.clock_tick_ns if self.info else None
+        return round(2**CLOCK_BITS * tick_ns) if tick_ns else None
+
+    def ecu_time_ns(self) -> int | None:
+        """GET_DAQ_CLOCK, unwrapped against the latest ECU time seen; None without a clock."""
+        tick_ns = self.info.clock_tick_ns if self.info else None
+        if tick_ns is None or not self._clock_supported:
+            return None
+        master = self.require_master()
+        try:
+            with translate_errors("GET_DAQ_CLOCK", self.timeout_s):
+                ticks = master.getDaqClock().timestamp
+        except XcpErrorResponse as exc:
+            _LOG.info("no ECU clock: %s", exc)
+            self._clock_supported = False
+            return None
+        raw_ns = round(ticks * tick_ns)
+        with self._clock_lock:
+            reference = self._last_ecu_ns
+        unwrapped = raw_ns if reference is None else unwrap_forward(raw_ns, reference, self.clock_wrap_ns())
+        self.observe_ecu_ns(unwrapped)
+        return unwrapped
+
+    def event_cycle_s(self, channel: int) -> float | None:
+        """Cycle time of an event channel from GET_DAQ_EVENT_INFO; None if unknown."""
+        master = self.require_master()
+        try:
+            with translate_errors("GET_DAQ_EVENT_INFO", self.timeout_s):
+                info = master.getDaqEventInfo(channel)
+        except (XcpErrorResponse, EcuTimeoutError) as exc:
+            _LOG.info("event %d: %s", channel, exc)
+            return None
+        exponent = xcp_types().EVENT_CHANNEL_TIME_UNIT_TO_EXP.get(str(info.eventChannelTimeUnit))
+        cycle = int(info.eventChannelTimeCycle)
+        return cycle * 10.0**exponent if (exponent is not None and cycle > 0) else None
+
+    # -- DAQ ---------------------------------------------------------------------------
+    def swap_policy(self, policy: Any) -> Any:
+        """Install a DAQ policy on the running transport; returns the previous one.
+
+        pyxcp binds its policy when the Master is created; benchctl connects first and
+        starts DAQ later, so the policy is exchanged under pyxcp's policy lock.
+        """
+        transport = self.require_master().transport
+        with transport.policy_lock:
+            previous, transport.policy = transport.policy, policy
+        policy.xcp_master = self.master
+        return previous
+
+    def program_daq(self, policy: Any, command: Callable[[], None], what: str) -> None:
+        """Run a pyxcp DAQ policy step (setup/start/stop), errors translated to DaqError."""
+        try:
+            with translate_errors(what, self.timeout_s):
+                command()
+        except (RuntimeError, TypeError, ValueError) as exc:  # pyxcp's own DAQ setup errors
+            raise DaqError(f"{what}: {exc}") from exc
+        except EcuError as exc:
+            raise DaqError(f"{what}: {exc}") from exc
+
+
+def daq_policy_class(base: type) -> type:
+    """A subclass of pyxcp's ``DaqOnlinePolicy`` (passed in as ``base``) filling a buffer.
+
+    The class is built at call time, so that importing benchctl does not import pyxcp.
+    ``first_frame``, when set, sees each raw DAQ frame until :meth:`stop_watching_frames`;
+    after that pyxcp's C++ decoder gets the frames without a Python hop.
+    """
+    daq_category = pyxcp_config.import_preserving_hooks("pyxcp.transport.base").FrameCategory.DAQ
+
+    class BufferingPolicy(base):  # type: ignore[misc, valid-type]
+        """pyxcp DAQ policy: timestamps and values into a :class:`SampleBuffer`."""
+
+        def __init__(self, daq_lists: list[Any], buffer: SampleBuffer) -> None:
+            super().__init__(daq_lists)  # not logger=: pyxcp then skips reading its config (pid_off)
+            self._append = buffer.append
+            self.first_frame: Callable[[bytes], None] | None = None
+
+        def feed(self, frame_cat: Any, counter: int, timestamp: int, payload: bytes) -> None:
+            if self.first_frame is not None and frame_cat == daq_category:
+                self.first_frame(payload)
+            base.feed(self, frame_cat, counter, timestamp, payload)
+
+        def stop_watching_frames(self) -> None:
+            """Feed frames straight to pyxcp's decoder from now on (no Python hop per frame)."""
+            self.first_frame = None
+            self.feed = types.MethodType(base.feed, self)
+
+        def on_daq_list(self, daq_list: int, ts0: int, ts1: int, values: list[Any]) -> None:
+            self._append(ts1, values)
+
+    return BufferingPolicy
+
+
+def first_frame_reader(policy: Any, stream: Any, byte_order: str) -> Callable[[bytes], None]:
+    """A callback that takes the first sample's raw ECU timestamp from its first frame."""
+    daq_id_field_size = pyxcp_config.import_preserving_hooks("pyxcp.daq_stim").DAQ_ID_FIELD_SIZE
+    id_field = policy.daq_info["processor"]["keyByte"]["identificationField"]
+    header_bytes = daq_id_field_size[id_field]
+    absolute = id_field == "IDF_ABS_ODT_NUMBER"
+    first_pid = policy.first_pids()[0]
+    ts_bytes, scale = int(policy.ts_size), float(policy.ts_scale_factor)
+
+    def read(payload: bytes) -> None:
+        if len(payload) < header_bytes + ts_bytes or payload[0] != (first_pid if absolute else 0):
+            return
+        raw = int.from_bytes(payload[header_bytes:header_bytes + ts_bytes], byte_order)  # type: ignore[arg-type]
+        stream.anchor(round(raw * scale))
+        policy.stop_watching_frames()
+
+    return read
