@@ -185,6 +185,14 @@ class ThrottleParams:
     model_leak_pct: float = field(default=2.5, metadata=_NONNEG)
     reference_time_constant_s: float = field(default=0.056, metadata=_POS)
 
+    def __post_init__(self) -> None:
+        op = self.throttle_op_pct
+        if not op < 100.0:
+            raise SimConfigError("must be < 100", key="throttle_op_pct")
+        for name in ("air_leak_pct", "model_leak_pct"):
+            if not getattr(self, name) < op:
+                raise SimConfigError(f"must be below throttle_op_pct ({op:g})", key=name)
+
 
 @dataclass(frozen=True)
 class LoopParams:
@@ -268,7 +276,12 @@ class SimConfig:
         return dataclasses.replace(self, **changes)
 
 
+MAX_LOOP_DELAY_S = 10.0
+
+
 def _check_loop(loop: LoopParams) -> None:
+    if loop.delay_s > MAX_LOOP_DELAY_S:
+        raise SimConfigError(f"must be <= {MAX_LOOP_DELAY_S:g} s", key="loop.delay_s")
     num = list(loop.num)
     den = list(loop.den)
     while den and den[0] == 0.0:

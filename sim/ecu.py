@@ -31,10 +31,11 @@ its own controller (the throttle model's air-charge measurement).
 
 from __future__ import annotations
 
+import difflib
 import math
 import random
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -137,10 +138,25 @@ class _CalibrationReader:
 class SimulatedEcu:
     """A simulated engine ECU with its plant (see the module docstring).
 
+    Not thread-safe: one thread steps it and accesses its memory (the runner's).
+
     Parameters
     ----------
     config : SimConfig, optional
         The configuration; default ``SimConfig.default()`` (the throttle model).
+
+    Attributes
+    ----------
+    memory : EcuMemory
+        Calibration and measurement RAM.
+    events : tuple of EcuEvent
+        Event channel 0 = the loop task, 1 = the 1 ms task.
+    model : PlantModel
+        The plant model (``config.model``).
+    oscillator : Oscillator
+        The oscillator run by the loop task.
+    hw, ch : float
+        Noise-free Hw and Ch of the last loop task (memory holds them with noise).
 
     Raises
     ------
@@ -172,7 +188,7 @@ class SimulatedEcu:
         self._rng = random.Random(self.config.seed)
         try:
             self.model: PlantModel = cls(self.config, rng=random.Random(self.config.seed + 1))
-        except ValueError as exc:
+        except ValueError as exc:  # parameters the model cannot run with
             raise SimConfigError(str(exc), key=self.config.model) from None
         self._model_cal_names = cls.calibration_names(self.config)
         self._cal = _CalibrationReader(
@@ -192,7 +208,9 @@ class SimulatedEcu:
         self._set_fast_counter = mem.raw_setter(COUNTER_FAST)
         self._fast_setters = tuple(mem.setter(n) for n in cls.fast_measurements)
         self._loop_setters = tuple(mem.setter(n) for n in cls.loop_measurements)
-        self._publish_loop(0.0)
+        self._publish_loop(0.0)  # memory is consistent from power-on
+        for setter, value in zip(self._loop_setters, self.model.loop_outputs()):
+            setter(value)
         for setter, value in zip(self._fast_setters, self.model.fast_outputs()):
             setter(value)
 
@@ -201,8 +219,6 @@ class SimulatedEcu:
         for name, value in self.config.calibration.items():
             key = f"calibration.{name}"
             if name not in self.memory:
-                import difflib
-
                 close = difflib.get_close_matches(name, self.memory.names("calibration"), n=1)
                 hint = f" (did you mean {close[0]!r}?)" if close else ""
                 raise SimConfigError(f"no such calibration{hint}", key=key)
@@ -320,6 +336,4 @@ class SimulatedEcu:
 
 
 def _with_event(spec: SymbolSpec, event: str) -> SymbolSpec:
-    from dataclasses import replace
-
     return replace(spec, event=event)

@@ -24,6 +24,7 @@ the only noise is the ECU's noise on the reported Hw and Ch.
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -33,8 +34,6 @@ from scipy import linalg, signal
 from sim.config import SimConfig
 from sim.memory import SymbolSpec
 from sim.models.base import DelayLine, PlantModel
-
-MAX_DELAY_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -111,11 +110,11 @@ class LoopModel(PlantModel):
     signal_unit = "-"
     signal_limits = (-1.0e4, 1.0e4)
 
-    def __init__(self, config: SimConfig, *, linear: bool = False, rng=None) -> None:
+    def __init__(
+        self, config: SimConfig, *, linear: bool = False, rng: random.Random | None = None
+    ) -> None:
         super().__init__(config, linear=linear, rng=rng)
         params = config.loop
-        if params.delay_s > MAX_DELAY_S:
-            raise ValueError(f"loop.delay_s must be <= {MAX_DELAY_S}")
         self.system = discretise_zoh_delay(params.num, params.den, params.delay_s, config.task_period_s)
         self._gain_name = config.gain_calibration
         self.gain = 1.0

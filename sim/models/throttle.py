@@ -12,10 +12,11 @@ Signal flow (``L = -Ch/Hw`` is the whole loop)::
      -> measured air charge rVcAesMo_m_CylMeas (mg/stk, + measurement noise)
      -> 10 ms task: error against the reference model's dynamic target
         rVcAesCt_m_CylTarDyn, weighted by tVcAesMo_rt_MafCorrnDynLvl
-     -> PD flow controller (sVcAesCt_m_ThrTar = CylTarDyn + P e_p + D (e_p - e_p'))
-        on the error delayed by cVcAesMo_t_CylPresPredAdj, enabled by
-        cVcAesCt_B_ThrCtrlFbSel; in parallel the I-part (reference correction,
-        rVcAesCt_m_ImcCorrnCylSm) delayed by cVcAesCt_tc_ImcCorrnCyl
+     -> PD flow controller (sVcAesCt_m_ThrTar = CylTarDyn + k (P e_p + D (e_p - e_p')),
+        k = pd_base_gain) on the error delayed by cVcAesMo_t_CylPresPredAdj,
+        enabled by cVcAesCt_B_ThrCtrlFbSel; in parallel the I-part (reference
+        correction: integral of the error, delayed by cVcAesCt_tc_ImcCorrnCyl,
+        smoothed: rVcAesCt_m_ImcCorrnCylSm)
      -> control signal sVcAesCt_m_ThrCtrl (mg/stk)
      -> inverse throttle model Ch = ThrCtrl / Kmodel + leak_model (%)
 
@@ -38,13 +39,24 @@ band around ``theta0`` (``limp_home``), opening faster than closing (damping
 voltage saturation and the clamps of Ch and the I-part.
 
 Delays of the 10 ms controller are rounded to whole loop task periods; the
-induction delay to whole 1 ms ticks. Default parameters put the loop, with the
-thesis's Table 4 setup, in the shape of its Table 6 (see tests).
+induction delay to whole 1 ms ticks.
+
+Default parameters put the loop, with the thesis's Table 4 setup, in the shape
+of its Table 6 (tests/test_sim_models.py): the gain margin falls with P from
+about 19 dB (P = 0.2) over 9 dB (P = 1.0) to 3 dB (P = 2.0), the loop goes
+unstable between P = 2.5 and 3.0, the 0 dB crossover stays near 1.4 rad/s
+(the I-part) and the -180 deg crossover near 20 rad/s (period ~0.3 s) with a
+phase margin of 55 to 90 deg. A gain margin that falls almost in proportion to
+P while the phase margin stays put needs a loop gain that peaks near the phase
+crossover: here the servo position loop is tuned soft, with a closed-loop
+resonance near 20 rad/s (+6 dB), and the I-part's output is smoothed.
+The boot calibration (PD feedback off) has about 23 dB / 73 deg.
 """
 
 from __future__ import annotations
 
 import math
+import random
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -95,7 +107,9 @@ class ThrottleModel(PlantModel):
     fast_measurements = (THROTTLE_ANGLE, THROTTLE_RAW, MOTOR_VOLTAGE)
     loop_measurements = (AIR_CHARGE, CYL_TARGET, PD_PART, I_PART, CONTROL, ERROR_RAW)
 
-    def __init__(self, config: SimConfig, *, linear: bool = False, rng=None) -> None:
+    def __init__(
+        self, config: SimConfig, *, linear: bool = False, rng: random.Random | None = None
+    ) -> None:
         super().__init__(config, linear=linear, rng=rng)
         p = config.throttle
         nl = config.nonlinear
@@ -148,13 +162,13 @@ class ThrottleModel(PlantModel):
         # calibration (boot values until apply_calibration)
         self._p_gain, self._d_gain, self._fb, self._level = 1.0, 0.0, 0.0, 1.0
         self._m_request = self._k_air * (p.throttle_op_pct - self._leak)
-        self._ch = p.throttle_op_pct
         self._reset_to_equilibrium()
 
     # -- symbols -----------------------------------------------------------------------
     @classmethod
     def symbol_specs(cls, config: SimConfig) -> list[SymbolSpec]:
-        m_op = config.throttle.air_charge_gain_mg_per_pct * (config.throttle.throttle_op_pct - config.throttle.air_leak_pct)
+        params = config.throttle
+        m_op = params.air_charge_gain_mg_per_pct * (params.throttle_op_pct - params.air_leak_pct)
         cal, mea = "calibration", "measurement"
         return [
             SymbolSpec(P_GAIN, "F32", cal, 1.0, "-", 0.0, 5.0, description="The P-part of the air charge PD-controller"),
@@ -322,7 +336,7 @@ class ThrottleModel(PlantModel):
         ch = thr_ctrl / self._k_model + self._leak_model
         if self._nonlinear:
             ch = 0.0 if ch < 0.0 else 100.0 if ch > 100.0 else ch
-        self._thr_tar, self._imc, self._thr_ctrl, self._ch = thr_tar, imc, thr_ctrl, ch
+        self._thr_tar, self._imc, self._thr_ctrl = thr_tar, imc, thr_ctrl
         return ch
 
     def loop_outputs(self) -> Sequence[float]:
