@@ -1,0 +1,54 @@
+"""What ``benchctl run`` and ``benchctl dry-run`` share: arguments, display, outcome."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from rich.console import Console
+
+from benchctl.plan import load_plan
+from benchctl.sweep.engine import SweepOutcome
+from benchctl.sweep.wiring import with_output
+
+from ._display import PlainDisplay, RichDisplay
+
+
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """``PLAN`` and ``--out DIR``."""
+    parser.add_argument("plan", metavar="PLAN", help="YAML test plan")
+    parser.add_argument("--out", metavar="DIR",
+                        help="results directory (default: the plan's output.dir)")
+    parser.add_argument("--plain", action="store_true",
+                        help="log lines instead of the live display")
+
+
+def prepare(args: argparse.Namespace):
+    """Load the plan, pick the output directory and the display."""
+    plan = load_plan(args.plan)
+    out_dir = with_output(plan, args.out)
+    if args.plain or not sys.stdout.isatty():
+        display = PlainDisplay(sys.stdout)
+    else:
+        display = RichDisplay(Console())
+    return plan, out_dir, display
+
+
+def report(outcome: SweepOutcome) -> int:
+    """Print where the results are and how the sweep ended; return the exit status."""
+    err = sys.stderr
+    print(f"results: {outcome.results_path}", file=sys.stdout)
+    if outcome.bode_path:
+        print(f"Bode plot: {outcome.bode_path}", file=sys.stdout)
+    if outcome.recording_path:
+        print(f"recording: {outcome.recording_path}", file=sys.stdout)
+    if outcome.status == "completed":
+        print("sweep completed; ECU restored and verified", file=sys.stdout)
+    else:
+        print(f"benchctl: sweep {outcome.status.replace('_', ' ')}: {outcome.stop_reason}",
+              file=err)
+        if outcome.safe_state_ok:
+            print("benchctl: oscillator off, every calibration restored and verified", file=err)
+        else:
+            print("benchctl: SAFE STATE NOT VERIFIED: check the ECU by hand", file=err)
+    return outcome.exit_status

@@ -1,0 +1,124 @@
+"""Wire a plan to an ECU: the real bench (``run``) or the simulated one (``dry-run``).
+
+Both paths open an :class:`~benchctl.ecu.session.EcuSession` over pyxcp and run the
+same :class:`~benchctl.sweep.engine.Sweep`; the dry run only differs in where the
+session's CAN bus leads (a python-can ``virtual`` channel with the simulated ECU on
+the other end, in this process) and in adding the simulator's truth to the results.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from benchctl.ecu.config import CanTransport, EcuConfig
+from benchctl.errors import PlanError, SimConfigError
+from benchctl.plan.model import Plan
+from benchctl.sweep.engine import Sweep, SweepOutcome
+from benchctl.sweep.observer import SweepObserver
+
+DRY_RUN_SWITCH_INTERVAL_S = 0.001
+"""GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with it (facts file)."""
+
+
+class _WriteForward:
+    """The session's ``on_write`` hook, pointed at the sweep once it exists."""
+
+    def __init__(self) -> None:
+        self.target: Callable[[Any], None] | None = None
+
+    def __call__(self, record: Any) -> None:
+        if self.target is not None:
+            self.target(record)
+
+
+def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
+               observer: SweepObserver | None, truth=None) -> SweepOutcome:
+    from benchctl.ecu.session import EcuSession
+
+    forward = _WriteForward()
+    session = EcuSession(ecu_config, on_write=forward)
+    session.open()
+    try:
+        sweep = Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth)
+        forward.target = sweep.log_write
+        return sweep.run()
+    finally:
+        session.close()
+
+
+def run_on_bench(plan: Plan, out_dir: Path, observer: SweepObserver | None = None) -> SweepOutcome:
+    """Run the plan against the ECU its ``ecu:`` section names."""
+    if plan.dry_run_only:
+        raise PlanError(
+            "this plan can only be dry-run (no ecu: section, or ecu.a2l: sim); "
+            "use `benchctl dry-run`",
+            file=str(plan.source),
+        )
+    return _run_sweep(plan, plan.ecu, out_dir, observer)
+
+
+def sim_config_of(plan: Plan):
+    """The simulator configuration of a plan's ``sim:`` section (default: throttle)."""
+    from sim.config import SimConfig
+    from sim.config import SimConfigError as SimError
+
+    try:
+        return SimConfig.from_mapping(dict(plan.sim)) if plan.sim else SimConfig.default()
+    except SimError as exc:
+        key = f"sim.{exc.key}" if exc.key else "sim"
+        raise SimConfigError(exc.message, file=str(plan.source), key=key) from exc
+
+
+def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
+            observer: SweepObserver | None = None) -> SweepOutcome:
+    """Run the plan against the simulated bench, in this process, through pyxcp.
+
+    Parameters
+    ----------
+    plan : Plan
+    out_dir : Path
+    speed : float, optional
+        Simulated seconds per wall second; default the plan's ``sim.speed``.
+    observer : SweepObserver, optional
+    """
+    from sim.bench import SimulatedBench
+
+    sim_config = sim_config_of(plan)
+    speed = float(speed if speed is not None else sim_config.speed)
+    channel = f"benchctl-dry-run-{os.getpid()}-{secrets.token_hex(4)}"
+    transport = CanTransport(interface="virtual", channel=channel)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    previous_interval = sys.getswitchinterval()
+    sys.setswitchinterval(DRY_RUN_SWITCH_INTERVAL_S)
+    try:
+        with SimulatedBench(sim_config, channel=channel, speed=speed,
+                            can_id_master=transport.can_id_master,
+                            can_id_slave=transport.can_id_slave) as bench:
+            a2l_path = bench.write_a2l(out_dir / "sim.a2l")
+            base = plan.ecu
+            ecu_config = EcuConfig(
+                transport=transport,
+                timeout_s=base.timeout_s if base else 2.0,
+                connect_retries=base.connect_retries if base else 2,
+                seed_key="sim.seedkey:compute_key" if sim_config.seed_key else None,
+                a2l=a2l_path,
+                symbols=(),
+                limits=dict(base.limits) if base else {},
+            )
+            return _run_sweep(plan, ecu_config, out_dir, observer,
+                              truth=lambda: bench.truth().to_dict())
+    finally:
+        sys.setswitchinterval(previous_interval)
+
+
+def with_output(plan: Plan, out: str | None) -> Path:
+    """The output directory: ``--out`` if given, else the plan's ``output.dir``."""
+    return Path(out) if out else Path(plan.output.directory)
+
+
+__all__ = ["dry_run", "run_on_bench", "sim_config_of", "with_output"]
