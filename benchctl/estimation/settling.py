@@ -1,0 +1,337 @@
+"""When a frequency point has settled and has been measured enough.
+
+:class:`PointTracker` wraps one estimator for one oscillator frequency and moves
+through ``"settling"`` (the transient after a period switch) -> ``"integrating"`` ->
+``"done"``. Decisions are taken when a period completes, at block granularity: a large
+block is used whole (offline analysis feeds a whole segment as one block).
+
+Adaptive mode
+    The transient is over at the first period ``k`` (at least 1, at most
+    ``settle_periods``) whose per-period response agrees with the mean of the next
+    ``stationarity_periods`` periods: with ``v_j = ln L_j`` (complex: log-gain and
+    phase), ``|v_k - mean(v_{k+1..k+w})|^2 / (s^2 (1 + 1/w))`` must stay below the
+    chi-square (2 dof) quantile at ``1 - stationarity_level``. The noise scale ``s``
+    comes from the successive differences of the periods after ``k``,
+    ``s^2 = mean |v_{j+1} - v_j|^2 / 4``, floored at a tenth of the CI targets (a
+    deviation that small does not matter). When no period passes, integration starts at
+    ``settle_periods``. Then the
+    estimate runs from that period until the 95 % CI half-widths are below
+    ``ci_gain_db`` AND ``ci_phase_deg`` with at least ``min_periods`` periods
+    (``settled=True``), or ``max_periods`` measured periods or ``max_time_s`` at this
+    frequency are reached (``settled=False``, ``reason`` names the limit).
+Fixed mode (the thesis protocol)
+    Discard ``settle_periods``, measure ``measure_periods`` (``settled=True``), unless
+    ``max_time_s`` comes first.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy import special
+
+from benchctl.errors import EstimationError
+from benchctl.estimation.base import SineEstimator, make_estimator
+from benchctl.estimation.types import PointEstimate
+
+MODES = ("adaptive", "fixed")
+STATES = ("settling", "integrating", "done")
+_DB_PER_NEPER = 20.0 / math.log(10.0)
+
+
+class CriteriaError(EstimationError, ValueError):
+    """A :class:`SettleCriteria` value is out of range."""
+
+
+@dataclass(frozen=True)
+class SettleCriteria:
+    """How long to measure one frequency point.
+
+    Attributes
+    ----------
+    mode : {"adaptive", "fixed"}
+        See the module docstring.
+    min_periods : int
+        Adaptive: fewest measured periods (after the transient).
+    max_periods : int or None
+        Adaptive: most measured periods; ``None`` for no limit.
+    max_time_s : float or None
+        Longest time at this frequency, settling included, in s (ECU time from the
+        first sample fed); ``None`` for no limit.
+    ci_gain_db, ci_phase_deg : float
+        Adaptive: target 95 % CI half-width of the gain (dB) and the phase (deg).
+    settle_periods : int
+        Fixed: periods discarded. Adaptive: the most periods discarded as transient.
+    measure_periods : int
+        Fixed: periods measured.
+    stationarity_periods : int
+        Adaptive: periods a candidate first period is compared against.
+    stationarity_level : float
+        Adaptive: level of the stationarity test (probability of rejecting a period
+        that is already stationary).
+    """
+
+    mode: str = "adaptive"
+    min_periods: int = 5
+    max_periods: int | None = 60
+    max_time_s: float | None = 120.0
+    ci_gain_db: float = 0.5
+    ci_phase_deg: float = 3.0
+    settle_periods: int = 3
+    measure_periods: int = 20
+    stationarity_periods: int = 3
+    stationarity_level: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise CriteriaError(f"mode must be one of {MODES}, not {self.mode!r}")
+        for name in ("min_periods", "settle_periods", "measure_periods",
+                     "stationarity_periods", "max_periods"):
+            value = getattr(self, name)
+            if value is None and name == "max_periods":
+                continue
+            low = 0 if name == "settle_periods" else 1
+            if (not isinstance(value, (int, np.integer)) or isinstance(value, bool)
+                    or value < low):
+                raise CriteriaError(f"{name} must be an integer >= {low}, not {value!r}")
+        for name in ("ci_gain_db", "ci_phase_deg", "max_time_s"):
+            value = getattr(self, name)
+            if value is None and name == "max_time_s":
+                continue
+            if (not isinstance(value, numbers.Real) or isinstance(value, bool)
+                    or not value > 0 or math.isnan(value)):
+                raise CriteriaError(f"{name} must be a positive number, not {value!r}")
+        if not 0.0 < self.stationarity_level < 1.0:
+            raise CriteriaError(f"stationarity_level must lie in (0, 1), "
+                                f"not {self.stationarity_level!r}")
+        if self.max_periods is not None and self.max_periods < self.min_periods:
+            raise CriteriaError(f"max_periods ({self.max_periods}) is below min_periods "
+                                f"({self.min_periods})")
+
+
+class PointTracker:
+    """Feeds one frequency point's samples to an estimator and judges settling.
+
+    Parameters
+    ----------
+    criteria : SettleCriteria, optional
+        Default ``SettleCriteria()``.
+    estimator : str or SineEstimator
+        A name for :func:`~benchctl.estimation.base.make_estimator` (``"default"``,
+        ``"thesis"``) or an estimator instance (fresh).
+    **estimator_options
+        Options of the named estimator.
+    """
+
+    def __init__(self, criteria: SettleCriteria | None = None,
+                 estimator: str | SineEstimator = "default", **estimator_options) -> None:
+        self.criteria = criteria if criteria is not None else SettleCriteria()
+        if isinstance(estimator, SineEstimator):
+            if estimator_options:
+                raise TypeError("estimator options given with an estimator instance")
+            self.estimator = estimator
+        else:
+            self.estimator = make_estimator(estimator, **estimator_options)
+        self._state = "settling"
+        self._first_period: int | None = None
+        self._seen_complete = 0
+        self._final: PointEstimate | None = None
+        self._current: PointEstimate | None = None
+        self._live: PointEstimate | None = None
+        self._live_key = -1
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def state(self) -> str:
+        """``"settling"``, ``"integrating"`` or ``"done"``."""
+        return self._state
+
+    @property
+    def done(self) -> bool:
+        """Whether the point is finished; :meth:`point` then holds the result."""
+        return self._state == "done"
+
+    @property
+    def first_period(self) -> int | None:
+        """First period after the transient (``None`` while settling)."""
+        return self._first_period
+
+    @property
+    def periods_collected(self) -> int:
+        """Whole periods collected for the estimate after the transient (0 while settling)."""
+        if self._first_period is None:
+            return 0
+        return max(self.estimator.periods_complete - self._first_period, 0)
+
+    # ------------------------------------------------------------------ feeding
+
+    def feed(self, t_s, hw, ch, period_s, osc=None) -> None:
+        """Add a block of samples (see :meth:`SineEstimator.feed`); ignored once done."""
+        if self.done:
+            return
+        self.estimator.feed(t_s, hw, ch, period_s, osc)
+        complete = self.estimator.periods_complete
+        if complete == self._seen_complete:
+            return
+        self._seen_complete = complete
+        if self._state == "settling":
+            self._first_period = self._find_first_period(complete)
+            if self._first_period is not None:
+                self._state = "integrating"
+        if self._state == "integrating":
+            self._current = self.estimator.estimate(self._first_period)
+            self._judge()
+        if self._state == "settling" and self._time_up():
+            first = self._fallback_first_period(complete)
+            est = self.estimator.estimate(first)
+            if est is not None:
+                self._first_period, self._current = first, est
+                self._finish(False, f"max_time_s ({self.criteria.max_time_s:g} s) reached "
+                                    "while settling")
+
+    def live(self) -> PointEstimate | None:
+        """The estimate so far (``None`` before a whole period)."""
+        if self._final is not None:
+            return self._final
+        if self._first_period is not None:
+            return self._current
+        key = self.estimator.samples_seen
+        if self._live_key != key:
+            self._live_key = key
+            self._live = self.estimator.estimate(self._fallback_first_period(self._seen_complete))
+        return self._live
+
+    def point(self) -> PointEstimate:
+        """The point's result: final once :attr:`done`, else the estimate so far.
+
+        Returns
+        -------
+        PointEstimate
+            With ``settled`` and ``reason`` set.
+
+        Raises
+        ------
+        EstimationError
+            Not a single whole period was fed.
+        """
+        if self._final is not None:
+            return self._final
+        first = self._first_period
+        if first is None:
+            first = self._fallback_first_period(self.estimator.periods_complete)
+        est = self.estimator.estimate(first)
+        if est is None:
+            raise EstimationError("no whole oscillator period in the data")
+        if self._first_period is None:
+            why = "data ended while settling (transient not confirmed over)"
+        elif self.criteria.mode == "fixed":
+            why = (f"data ended after {est.periods_used} of {self.criteria.measure_periods} "
+                   "measured periods")
+        else:
+            why = f"data ended before the CI targets were met ({_ci_text(est)})"
+        return _with_outcome(est, False, why)
+
+    # ------------------------------------------------------------------ decisions
+
+    def _judge(self) -> None:
+        c, est = self.criteria, self._current
+        if est is None:
+            return
+        used = est.periods_used
+        if c.mode == "fixed":
+            if used >= c.measure_periods:
+                self._finish(True, f"fixed protocol: {c.settle_periods} periods discarded, "
+                                   f"{used} measured ({_ci_text(est)})")
+            elif self._time_up():
+                self._finish(False, f"max_time_s ({c.max_time_s:g} s) reached after {used} of "
+                                    f"{c.measure_periods} periods")
+            return
+        if (used >= c.min_periods and est.gain_ci_half_width_db <= c.ci_gain_db
+                and est.phase_ci_half_width_deg <= c.ci_phase_deg):
+            self._finish(True, f"CI targets met after {used} periods ({_ci_text(est)})")
+        elif c.max_periods is not None and used >= c.max_periods:
+            self._finish(False, f"max_periods ({c.max_periods}) reached before the CI targets "
+                                f"({_ci_text(est)}; targets +/-{c.ci_gain_db:g} dB, "
+                                f"+/-{c.ci_phase_deg:g} deg)")
+        elif self._time_up():
+            self._finish(False, f"max_time_s ({c.max_time_s:g} s) reached before the CI "
+                                f"targets ({_ci_text(est)}; targets +/-{c.ci_gain_db:g} dB, "
+                                f"+/-{c.ci_phase_deg:g} deg)")
+
+    def _finish(self, settled: bool, why: str) -> None:
+        self._final = _with_outcome(self._current, settled, why)
+        self._state = "done"
+
+    def _time_up(self) -> bool:
+        limit = self.criteria.max_time_s
+        if limit is None or self.estimator.start_time_s is None:
+            return False
+        return self.estimator.last_time_s - self.estimator.start_time_s >= limit
+
+    def _fallback_first_period(self, complete: int) -> int:
+        """First period to use when the transient was not decided: skip what we can."""
+        cap = self.criteria.settle_periods
+        return max(min(cap, complete - 1), 0)
+
+    def _find_first_period(self, complete: int) -> int | None:
+        c = self.criteria
+        cap = c.settle_periods
+        if c.mode == "fixed":
+            return cap if complete >= cap else None
+        low = min(1, cap)
+        w = c.stationarity_periods
+        if complete < low + 1 + w and complete < cap:
+            return None
+        v = _log_responses(self.estimator.period_responses()[:complete])
+        threshold = float(special.chdtri(2, c.stationarity_level))  # chi2(2) quantile
+        for k in range(low, cap):
+            window = v[k + 1:k + 1 + w]
+            if window.size < w:
+                return None  # not enough data to judge this candidate yet
+            window = window[np.isfinite(window)]
+            if not np.isfinite(v[k]) or window.size == 0:
+                continue
+            dev2 = abs(v[k] - window.mean()) ** 2
+            if dev2 <= threshold * self._noise_scale2(v[k + 1:]) * (1.0 + 1.0 / window.size):
+                return k
+        return cap if complete >= cap else None
+
+    def _noise_scale2(self, later: np.ndarray) -> float:
+        """Per-period noise variance of each of log-gain and phase, from the periods after
+        the candidate (successive differences: robust to a slow residual trend)."""
+        c = self.criteria
+        floor = 0.1 * min(c.ci_gain_db / _DB_PER_NEPER, math.radians(c.ci_phase_deg))
+        steps = np.diff(later[np.isfinite(later)])
+        if steps.size == 0:
+            return floor ** 2
+        return max(float(np.mean(np.abs(steps) ** 2)) / 4.0, floor ** 2)
+
+
+def _log_responses(responses: np.ndarray) -> np.ndarray:
+    """``ln L`` per period with the phase unwrapped around the median phase."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_gain = np.log(np.abs(responses))
+        phase = np.angle(responses)
+    finite = np.isfinite(log_gain) & np.isfinite(phase)
+    if np.any(finite):
+        ref = float(np.median(phase[finite]))
+        phase = ref + np.remainder(phase - ref + math.pi, 2.0 * math.pi) - math.pi
+    out = log_gain + 1j * phase
+    out[~finite] = np.nan
+    return out
+
+
+def _ci_text(est: PointEstimate) -> str:
+    def fmt(value: float) -> str:
+        return "n/a" if math.isinf(value) else f"{value:.3g}"
+    return (f"CI +/-{fmt(est.gain_ci_half_width_db)} dB, "
+            f"+/-{fmt(est.phase_ci_half_width_deg)} deg")
+
+
+def _with_outcome(est: PointEstimate, settled: bool, why: str) -> PointEstimate:
+    reason = why if not est.reason else f"{why}; {est.reason}"
+    return replace(est, settled=settled, reason=reason)

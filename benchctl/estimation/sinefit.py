@@ -1,0 +1,308 @@
+"""The default estimator: least-squares sine fit at the realised oscillator frequency.
+
+Each channel ``x`` (Hw and Ch) is fitted as ``x(t) = c + a cos(w t) + b sin(w t)``
+(``+ d t`` with ``drift=True``), ``w = 2 pi / period_s`` from the data, ``t`` counted
+from the first sample. The phasor is ``X = a - j b``; the loop is ``L = -C / H``.
+
+Incremental: per oscillator period the estimator keeps the normal-equation sums
+(``sum phi phi^T``, ``sum phi x`` for both channels, ``sum x^2``, ``sum x_h x_c``), so
+feeding costs O(1) per sample and an estimate over any range of whole periods (after
+the transient) is a sum of rows and one small solve.
+
+Uncertainty (95 % CI of gain in dB and phase in degrees), by the delta method on
+``ln L = ln C - ln H`` with the 4x4 covariance of ``(a_h, b_h, a_c, b_c)``, which keeps
+the correlation of the two channels' noise (in a closed loop the noise in Hw and Ch is
+largely the same signal: ``Hw = Ch + osc``):
+
+- ``"white"``: covariance from the residual (co)variances and ``(Phi^T Phi)^{-1}``,
+  correct for white noise; t quantile with ``n - p`` degrees of freedom.
+- ``"periods"``: covariance from the scatter of the per-period phasors (a local noise
+  estimate at the oscillator frequency, right for coloured noise, e.g. noise filtered
+  by the loop); t quantile with ``K - 1`` degrees of freedom for ``K`` periods.
+- ``"auto"`` (default): ``"periods"`` from 10 periods on (in a closed loop the
+  residuals are coloured, and the white-noise interval can be far too narrow: 53 %
+  coverage instead of 95 % in ``tests/test_estimation_sinefit.py``'s loop); below 10,
+  ``"white"``, unless (from 5 periods) the per-period scatter differs from the white
+  prediction beyond chance (two-sided chi-square test at level 1 %). Chosen separately
+  for gain and phase. Under white noise both are valid; ``"periods"`` costs a slightly
+  wider interval (t quantile with ``K - 1`` dof: +15 % at 10 periods, +4 % at 30).
+
+The ratio of two least-squares phasors is unbiased in the log domain for circular noise
+(white, or coloured but smooth around ``w``) at any usable SNR, also when the noise of
+the two channels is correlated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import special
+
+from benchctl.estimation.base import Block, SineEstimator
+from benchctl.estimation.types import Interval, PointEstimate
+
+CI_METHODS = ("auto", "white", "periods")
+
+MIN_PERIODS_TEST = 5
+"""``"auto"``: fewest periods for the white-versus-scatter test."""
+
+MIN_PERIODS_SCATTER = 10
+"""``"auto"``: from this many periods on the per-period scatter is always used."""
+
+_AUTO_TEST_LEVEL = 0.01
+_CHUNK_SAMPLES = 1 << 16
+_DB_PER_NEPER = 20.0 / math.log(10.0)
+
+
+class SineFitEstimator(SineEstimator):
+    """Least-squares fit of offset + sine + cosine (+ drift) on whole periods.
+
+    Parameters
+    ----------
+    drift : bool
+        Also fit a linear drift per channel (for signals that wander slowly).
+    ci_method : {"auto", "white", "periods"}
+        How the confidence intervals are obtained (see the module docstring).
+    ci_level : float
+        Confidence level of the intervals, default 0.95.
+    """
+
+    name = "default"
+
+    def __init__(self, *, drift: bool = False, ci_method: str = "auto",
+                 ci_level: float = 0.95) -> None:
+        if ci_method not in CI_METHODS:
+            raise ValueError(f"ci_method must be one of {CI_METHODS}, not {ci_method!r}")
+        if not 0.0 < ci_level < 1.0:
+            raise ValueError(f"ci_level must lie in (0, 1), not {ci_level!r}")
+        self.drift = bool(drift)
+        self.ci_method = ci_method
+        self.ci_level = float(ci_level)
+        self._p = 4 if self.drift else 3
+        self._iu, self._ju = np.triu_indices(self._p)
+        self._n_unique = self._iu.size
+        super().__init__()
+
+    # ------------------------------------------------------------------ accumulation
+
+    def _reset_state(self) -> None:
+        p, u = self._p, self._n_unique
+        self._col_rh = u
+        self._col_rc = u + p
+        self._col_q = u + 2 * p          # sum yh^2, sum yc^2, sum yh yc
+        self._col_n = u + 2 * p + 3
+        self._n_cols = u + 2 * p + 4
+        self._rows = np.zeros((16, self._n_cols))
+        self._t_first = np.full(16, np.nan)
+        self._t_last = np.full(16, np.nan)
+        self._ref_hw = 0.0
+        self._ref_ch = 0.0
+
+    def _feed_block(self, block: Block) -> None:
+        if self.samples_seen == block.t_s.size:  # first block: reference levels
+            self._ref_hw = float(block.hw[0])
+            self._ref_ch = float(block.ch[0])
+        for start in range(0, block.t_s.size, _CHUNK_SAMPLES):
+            sl = slice(start, start + _CHUNK_SAMPLES)
+            self._accumulate(block.t_s[sl], block.hw[sl], block.ch[sl], block.period_index[sl])
+
+    def _accumulate(self, t: np.ndarray, hw: np.ndarray, ch: np.ndarray, k: np.ndarray) -> None:
+        period_s = self.period_s
+        elapsed = t - self.start_time_s
+        angle = (2.0 * math.pi / period_s) * elapsed
+        columns = [np.ones_like(t), np.cos(angle), np.sin(angle)]
+        if self.drift:
+            columns.append(elapsed / period_s - (k + 0.5))
+        phi = np.stack(columns, axis=1)
+        yh = hw - self._ref_hw
+        yc = ch - self._ref_ch
+        products = np.empty((t.size, self._n_cols))
+        products[:, :self._n_unique] = phi[:, self._iu] * phi[:, self._ju]
+        products[:, self._col_rh:self._col_rc] = phi * yh[:, None]
+        products[:, self._col_rc:self._col_q] = phi * yc[:, None]
+        products[:, self._col_q] = yh * yh
+        products[:, self._col_q + 1] = yc * yc
+        products[:, self._col_q + 2] = yh * yc
+        products[:, self._col_n] = 1.0
+        starts = np.concatenate(([0], np.flatnonzero(np.diff(k)) + 1))
+        sums = np.add.reduceat(products, starts, axis=0)
+        ks = k[starts]
+        self._ensure_capacity(int(ks[-1]) + 1)
+        new = self._rows[ks, self._col_n] == 0.0
+        self._t_first[ks[new]] = t[starts[new]]
+        self._rows[ks] += sums
+        ends = np.concatenate((starts[1:], [t.size])) - 1
+        self._t_last[ks] = t[ends]
+
+    def _ensure_capacity(self, size: int) -> None:
+        if size <= self._rows.shape[0]:
+            return
+        capacity = max(size, 2 * self._rows.shape[0])
+        rows = np.zeros((capacity, self._n_cols))
+        rows[: self._rows.shape[0]] = self._rows
+        self._rows = rows
+        for name in ("_t_first", "_t_last"):
+            old = getattr(self, name)
+            grown = np.full(capacity, np.nan)
+            grown[: old.size] = old
+            setattr(self, name, grown)
+
+    # ------------------------------------------------------------------ fits
+
+    def _normal_matrices(self, rows: np.ndarray) -> np.ndarray:
+        """Full ``(K, p, p)`` matrices ``sum phi phi^T`` from the unique entries."""
+        p = self._p
+        s = np.zeros((rows.shape[0], p, p))
+        s[:, self._iu, self._ju] = rows[:, :self._n_unique]
+        s[:, self._ju, self._iu] = rows[:, :self._n_unique]
+        return s
+
+    def _period_fits(self, first: int, stop: int):
+        """Per-period phasors ``(K, 4)`` = (a_h, b_h, a_c, b_c), NaN for thin periods."""
+        rows = self._rows[first:stop]
+        phasors = np.full((rows.shape[0], 4), np.nan)
+        ok = rows[:, self._col_n] >= self._p + 2
+        if np.any(ok):
+            s = self._normal_matrices(rows[ok])
+            rhs = np.stack((rows[ok, self._col_rh:self._col_rc],
+                            rows[ok, self._col_rc:self._col_q]), axis=2)
+            try:
+                beta = np.linalg.solve(s, rhs)
+            except np.linalg.LinAlgError:
+                beta = np.linalg.pinv(s, hermitian=True) @ rhs
+            phasors[ok] = np.stack((beta[:, 1, 0], beta[:, 2, 0],
+                                    beta[:, 1, 1], beta[:, 2, 1]), axis=1)
+        return phasors
+
+    def period_responses(self) -> np.ndarray:
+        """``L`` from each complete period alone (complex; NaN for thin periods)."""
+        phasors = self._period_fits(0, self.periods_complete)
+        hw = phasors[:, 0] - 1j * phasors[:, 1]
+        ch = phasors[:, 2] - 1j * phasors[:, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return -ch / hw
+
+    def _global_sums(self, first: int, stop: int):
+        """Normal matrix, right-hand sides and sums over periods ``[first, stop)``."""
+        rows = self._rows[first:stop]
+        if not self.drift:
+            total = rows.sum(axis=0)
+            return (self._normal_matrices(total[None])[0], total[self._col_rh:self._col_rc],
+                    total[self._col_rc:self._col_q], total[self._col_q:])
+        # drift regressor stored per period as (t/T - (k + 0.5)); shift to a common origin
+        shift = np.arange(first, stop) + 0.5 - 0.5 * (first + stop)
+        a = np.broadcast_to(np.eye(self._p), (rows.shape[0], self._p, self._p)).copy()
+        a[:, 3, 0] = shift
+        s = np.einsum("kij,kjl,kml->im", a, self._normal_matrices(rows), a)
+        rh = np.einsum("kij,kj->i", a, rows[:, self._col_rh:self._col_rc])
+        rc = np.einsum("kij,kj->i", a, rows[:, self._col_rc:self._col_q])
+        return s, rh, rc, rows[:, self._col_q:].sum(axis=0)
+
+    def estimate(self, first_period: int = 0, stop_period: int | None = None
+                 ) -> PointEstimate | None:
+        first = max(int(first_period), 0)
+        stop = self._stop(stop_period)
+        if stop <= first:
+            return None
+        counts = self._rows[first:stop, self._col_n]
+        n = float(counts.sum())
+        if n < self._p + 1:
+            return None
+        s, rh, rc, (yy_h, yy_c, yy_hc, _) = self._global_sums(first, stop)
+        try:
+            s_inv = np.linalg.inv(s)
+        except np.linalg.LinAlgError:
+            s_inv = np.linalg.pinv(s, hermitian=True)
+        beta_h, beta_c = s_inv @ rh, s_inv @ rc
+        hw = complex(beta_h[1], -beta_h[2])
+        ch = complex(beta_c[1], -beta_c[2])
+        used = np.flatnonzero(counts > 0) + first
+        omega = 2.0 * math.pi / self.period_s
+        gaps = self.gaps_in(first, stop)
+        base = dict(period_s=self.period_s, omega_rad_s=omega, periods_used=int(used.size),
+                    samples_used=int(n), settled=False,
+                    t_start_s=float(self._t_first[used[0]]), t_end_s=float(self._t_last[used[-1]]),
+                    gaps=gaps, estimator=self.name, first_period=first)
+        notes = [f"{gaps} gap(s) in the data"] if gaps else []
+        if abs(hw) == 0.0 or not math.isfinite(abs(hw)):
+            return PointEstimate(gain=math.nan, gain_db=math.nan, phase_deg=math.nan,
+                                 gain_db_ci=None, phase_deg_ci=None,
+                                 reason="; ".join(["Hw has no component at the oscillator "
+                                                   "frequency"] + notes), **base)
+        loop = -ch / hw
+        gain = abs(loop)
+        gain_db = _DB_PER_NEPER * math.log(gain) if gain > 0 else -math.inf
+        phase_deg = math.degrees(math.atan2(loop.imag, loop.real))
+        dof = n - self._p
+        noise = np.array([[yy_h - beta_h @ rh, yy_hc - beta_c @ rh],
+                          [yy_hc - beta_c @ rh, yy_c - beta_c @ rc]]) / max(dof, 1.0)
+        noise[0, 0], noise[1, 1] = max(noise[0, 0], 0.0), max(noise[1, 1], 0.0)
+        jac = _log_ratio_jacobian(hw, ch)
+        cov_white = np.kron(noise, s_inv[1:3, 1:3])
+        var_white = np.einsum("ij,jk,ik->i", jac, cov_white, jac)
+        phasors = self._period_fits(first, stop)
+        phasors = phasors[np.all(np.isfinite(phasors), axis=1)]
+        k_local = phasors.shape[0]
+        var_local = None
+        if k_local >= 2:
+            cov_local = np.cov(phasors, rowvar=False, ddof=1) / k_local
+            var_local = np.einsum("ij,jk,ik->i", jac, cov_local, jac)
+        half, methods = self._half_widths(var_white, dof, var_local, k_local)
+        gain_ci = None if half[0] is None else Interval(gain_db - _DB_PER_NEPER * half[0],
+                                                        gain_db + _DB_PER_NEPER * half[0])
+        phase_ci = None if half[1] is None else Interval(phase_deg - math.degrees(half[1]),
+                                                         phase_deg + math.degrees(half[1]))
+        method = methods[0] if methods[0] == methods[1] else "/".join(methods)
+        return PointEstimate(gain=gain, gain_db=gain_db, phase_deg=phase_deg,
+                             gain_db_ci=gain_ci, phase_deg_ci=phase_ci, reason="; ".join(notes),
+                             snr_hw_db=_snr_db(hw, noise[0, 0]), snr_ch_db=_snr_db(ch, noise[1, 1]),
+                             ci_method=method, **base)
+
+    def _half_widths(self, var_white: np.ndarray, dof: float, var_local: np.ndarray | None,
+                     k_local: int) -> tuple[list[float | None], list[str]]:
+        """CI half-widths of (ln|L|, arg L) in nepers / radians and the method of each."""
+        p = 0.5 + 0.5 * self.ci_level
+        q_white = float(special.stdtrit(dof, p)) if dof >= 1 else math.nan
+        q_local = float(special.stdtrit(k_local - 1, p)) if k_local >= 2 else math.nan
+        bounds = None
+        always_local = self.ci_method == "periods" or (
+            self.ci_method == "auto" and k_local >= MIN_PERIODS_SCATTER)
+        if self.ci_method == "auto" and MIN_PERIODS_TEST <= k_local < MIN_PERIODS_SCATTER:
+            # chi-square quantiles at level/2 and 1 - level/2 (chdtri inverts the survival)
+            bounds = special.chdtri(k_local - 1, [1.0 - 0.5 * _AUTO_TEST_LEVEL,
+                                                  0.5 * _AUTO_TEST_LEVEL]) / (k_local - 1)
+        half: list[float | None] = []
+        methods: list[str] = []
+        for i in range(2):
+            use_local = always_local
+            if bounds is not None and var_local is not None:
+                if var_white[i] > 0.0:
+                    ratio = var_local[i] / var_white[i]
+                    use_local = not bounds[0] <= ratio <= bounds[1]
+                else:
+                    use_local = var_local[i] > 0.0
+            if use_local:
+                value = (q_local * math.sqrt(max(var_local[i], 0.0))
+                         if var_local is not None else math.nan)
+            else:
+                value = q_white * math.sqrt(max(var_white[i], 0.0))
+            half.append(value if math.isfinite(value) else None)
+            methods.append("periods" if use_local else "white")
+        return half, methods
+
+
+def _log_ratio_jacobian(hw: complex, ch: complex) -> np.ndarray:
+    """Rows d(ln|L|), d(arg L) with respect to (a_h, b_h, a_c, b_c); phasor = a - j b."""
+    inv_h, inv_c = 1.0 / hw, 1.0 / ch
+    ph, qh, pc, qc = inv_h.real, inv_h.imag, inv_c.real, inv_c.imag
+    return np.array([[-ph, -qh, pc, qc],
+                     [-qh, ph, qc, -pc]])
+
+
+def _snr_db(phasor: complex, noise_var: float) -> float | None:
+    """Sine power ``|X|^2 / 2`` over noise variance, in dB."""
+    power = 0.5 * abs(phasor) ** 2
+    if noise_var <= 0.0 or power <= 0.0:
+        return None
+    return 10.0 * math.log10(power / noise_var)

@@ -1,0 +1,216 @@
+"""Tests of benchctl.estimation.settling: SettleCriteria and PointTracker."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchctl.errors import EstimationError
+from benchctl.estimation import (
+    CriteriaError,
+    PointTracker,
+    SettleCriteria,
+    make_estimator,
+)
+from benchctl.estimation.synthetic import DiscreteLoop, simulate_closed_loop
+
+TS = 0.01
+PERIOD = 0.2
+SPP = 20   # samples per period
+
+
+def drifting_loop(n_periods: int, *, deviation_deg: float = 30.0, decay_periods: float = 0.5,
+                  noise: float = 0.01, seed: int = 0, trend_deg_per_period: float = 0.0):
+    """Hw, Ch with L's phase = -120 deg + a decaying (or trending) deviation, plus noise."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_periods * SPP) * TS
+    w = 2 * math.pi / PERIOD
+    dev = np.radians(deviation_deg * np.exp(-t / (decay_periods * PERIOD))
+                     + trend_deg_per_period * t / PERIOD)
+    loop = 0.5 * np.exp(1j * (math.radians(-120.0) + dev))
+    hw = np.cos(w * t)
+    ch = np.real(-loop * np.exp(1j * w * t))
+    return t, hw + noise * rng.standard_normal(t.size), ch + noise * rng.standard_normal(t.size)
+
+
+def feed_in_blocks(tracker: PointTracker, t, hw, ch, block: int = SPP, osc=None):
+    states = []
+    for i in range(0, t.size, block):
+        sl = slice(i, i + block)
+        tracker.feed(t[sl], hw[sl], ch[sl], PERIOD, None if osc is None else osc[sl])
+        states.append(tracker.state)
+    return states
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(mode="sloppy"), "mode"),
+    (dict(min_periods=0), "min_periods"),
+    (dict(settle_periods=-1), "settle_periods"),
+    (dict(measure_periods=2.5), "measure_periods"),
+    (dict(ci_gain_db=0.0), "ci_gain_db"),
+    (dict(ci_phase_deg=float("nan")), "ci_phase_deg"),
+    (dict(max_time_s=-1.0), "max_time_s"),
+    (dict(max_periods=3, min_periods=5), "below min_periods"),
+    (dict(stationarity_level=1.0), "stationarity_level"),
+    (dict(min_periods=True), "min_periods"),
+])
+def test_criteria_are_validated(kwargs, message):
+    with pytest.raises(CriteriaError, match=message):
+        SettleCriteria(**kwargs)
+
+
+def test_unlimited_criteria_are_allowed():
+    criteria = SettleCriteria(max_periods=None, max_time_s=None)
+    assert criteria.max_periods is None and criteria.max_time_s is None
+
+
+def test_adaptive_goes_through_the_states_and_meets_the_targets():
+    t, hw, ch = drifting_loop(80, noise=0.05)
+    tracker = PointTracker(SettleCriteria(ci_gain_db=0.3, ci_phase_deg=1.0, max_periods=None))
+    assert tracker.live() is None
+    states = feed_in_blocks(tracker, t, hw, ch, block=7)
+    assert states[0] == "settling" and states[-1] == "done"
+    assert "integrating" in states
+    assert states.index("integrating") < states.index("done")
+    point = tracker.point()
+    assert point.settled and point.reason.startswith("CI targets met")
+    assert point.gain_ci_half_width_db <= 0.3 and point.phase_ci_half_width_deg <= 1.0
+    assert point.periods_used >= 5
+    assert point.phase_deg == pytest.approx(-120.0, abs=2.0)
+    assert tracker.periods_collected == point.periods_used
+
+
+@pytest.mark.parametrize("deviation_deg, trend, expected", [
+    (0.0, 0.0, 1),      # stationary at once: the minimum of one period is discarded
+    (30.0, 0.0, 2),     # 4 deg off in period 1, 0.5 deg in period 2 (noise 0.6 deg)
+    (0.0, 3.0, 3),      # never stationary: the cap (settle_periods)
+])
+def test_transient_detection(deviation_deg, trend, expected):
+    t, hw, ch = drifting_loop(40, deviation_deg=deviation_deg, trend_deg_per_period=trend,
+                              noise=0.01, seed=1)
+    tracker = PointTracker(SettleCriteria(settle_periods=3, max_periods=None))
+    feed_in_blocks(tracker, t, hw, ch)
+    assert tracker.first_period == expected
+    assert tracker.point().first_period == expected
+
+
+def test_transient_of_a_real_closed_loop_is_skipped():
+    loop = DiscreteLoop.from_continuous([1.0], [0.02, 0.3, 1.0], TS, delay_samples=2)
+    period = 0.25
+    data = simulate_closed_loop(loop, period, 2000, measurement_noise_std=0.01,
+                                rng=np.random.default_rng(4))
+    tracker = PointTracker(SettleCriteria(settle_periods=4, max_periods=None))
+    for i in range(0, 2000, 25):
+        sl = slice(i, i + 25)
+        tracker.feed(data.t_s[sl], data.hw[sl], data.ch[sl], period, data.osc[sl])
+    truth = loop.response(2 * math.pi / period)[0]
+    point = tracker.point()
+    assert 1 <= tracker.first_period <= 4
+    assert point.gain_db_ci.contains(20 * math.log10(abs(truth)))
+    assert point.phase_deg_ci.contains(math.degrees(np.angle(truth)))
+
+
+def test_max_periods_ends_an_unsettled_point():
+    t, hw, ch = drifting_loop(60, deviation_deg=0.0, noise=0.5)
+    tracker = PointTracker(SettleCriteria(ci_gain_db=0.01, ci_phase_deg=0.1, min_periods=5,
+                                          max_periods=8, max_time_s=None))
+    feed_in_blocks(tracker, t, hw, ch)
+    point = tracker.point()
+    assert tracker.done and not point.settled
+    assert point.reason.startswith("max_periods (8) reached")
+    assert point.periods_used == 8
+
+
+def test_max_time_ends_an_unsettled_point():
+    t, hw, ch = drifting_loop(60, deviation_deg=0.0, noise=0.5)
+    tracker = PointTracker(SettleCriteria(ci_gain_db=0.01, ci_phase_deg=0.1, max_periods=None,
+                                          max_time_s=2.0))
+    feed_in_blocks(tracker, t, hw, ch)
+    point = tracker.point()
+    assert not point.settled and point.reason.startswith("max_time_s (2 s) reached")
+    assert point.t_end_s - t[0] == pytest.approx(2.0, abs=PERIOD)
+
+
+def test_fixed_mode_is_the_thesis_protocol():
+    t, hw, ch = drifting_loop(40, deviation_deg=30.0, noise=0.5)
+    tracker = PointTracker(SettleCriteria(mode="fixed", settle_periods=3, measure_periods=20))
+    feed_in_blocks(tracker, t, hw, ch)
+    point = tracker.point()
+    assert tracker.first_period == 3
+    assert point.settled and point.reason.startswith("fixed protocol")
+    assert point.periods_used == 20
+    assert point.t_start_s == pytest.approx(t[3 * SPP])
+    assert point.samples_used == 20 * SPP
+
+
+def test_fixed_mode_obeys_max_time():
+    t, hw, ch = drifting_loop(40)
+    tracker = PointTracker(SettleCriteria(mode="fixed", measure_periods=30, max_time_s=3.0))
+    feed_in_blocks(tracker, t, hw, ch)
+    assert tracker.done and not tracker.point().settled
+    assert "max_time_s" in tracker.point().reason
+
+
+def test_point_before_done_and_feeding_after_done():
+    t, hw, ch = drifting_loop(40, noise=0.05)
+    tracker = PointTracker(SettleCriteria(max_periods=None))
+    with pytest.raises(EstimationError, match="no whole"):
+        tracker.point()
+    tracker.feed(t[:2 * SPP + 5], hw[:2 * SPP + 5], ch[:2 * SPP + 5], PERIOD)
+    early = tracker.point()
+    assert not early.settled and early.reason.startswith("data ended while settling")
+    assert tracker.live() is not None
+    feed_in_blocks(tracker, t[2 * SPP + 5:], hw[2 * SPP + 5:], ch[2 * SPP + 5:])
+    final = tracker.point()
+    assert tracker.done and final.settled
+    more = drifting_loop(80, noise=0.05)
+    tracker.feed(more[0][-40:] + 100.0, more[1][-40:], more[2][-40:], PERIOD)
+    assert tracker.point() is final
+
+
+def test_one_large_block_uses_the_whole_segment():
+    t, hw, ch = drifting_loop(50, noise=0.05)
+    tracker = PointTracker(SettleCriteria(max_periods=None, max_time_s=None))
+    tracker.feed(t, hw, ch, PERIOD)
+    point = tracker.point()
+    assert tracker.done and point.settled
+    assert point.periods_used == 50 - tracker.first_period
+
+
+def test_settle_periods_zero_discards_nothing():
+    t, hw, ch = drifting_loop(20, deviation_deg=0.0)
+    tracker = PointTracker(SettleCriteria(settle_periods=0, max_periods=None))
+    feed_in_blocks(tracker, t, hw, ch)
+    assert tracker.first_period == 0
+
+
+@pytest.mark.parametrize("estimator", ["default", "thesis"])
+def test_trackers_work_with_both_estimators(estimator):
+    t, hw, ch = drifting_loop(60, noise=0.02)
+    osc = np.sin(2 * math.pi * t / PERIOD)
+    tracker = PointTracker(SettleCriteria(ci_phase_deg=0.3, max_periods=None),
+                           estimator=estimator)
+    feed_in_blocks(tracker, t, hw, ch, osc=osc)
+    point = tracker.point()
+    assert point.estimator == estimator and point.settled
+    assert point.phase_deg == pytest.approx(-120.0, abs=0.6)   # 4 x the +/-0.3 deg CI
+
+
+def test_estimator_instance_or_name_with_options():
+    est = make_estimator("default", drift=True)
+    assert PointTracker(estimator=est).estimator is est
+    assert PointTracker(estimator="default", drift=True).estimator.drift
+    with pytest.raises(TypeError):
+        PointTracker(estimator=est, drift=True)
+
+
+def test_max_time_while_settling():
+    t, hw, ch = drifting_loop(20, deviation_deg=0.0, trend_deg_per_period=5.0, noise=0.001)
+    tracker = PointTracker(SettleCriteria(settle_periods=10, max_periods=None, max_time_s=0.5))
+    states = feed_in_blocks(tracker, t, hw, ch)
+    assert "integrating" not in states and tracker.done
+    point = tracker.point()
+    assert not point.settled and point.reason.startswith("max_time_s (0.5 s) reached while")
+    assert point.periods_used >= 1
