@@ -122,6 +122,9 @@ class RichDisplay(SweepObserver):
             self.p.tuning_rows[tuning_index][0], str(point_index + 1), gm, pm]
         self._refresh(force=True)
 
+    def note(self, text: str) -> None:
+        self.console.print(f"[yellow]note:[/yellow] {text}")
+
     def sweep_finished(self, status, reason) -> None:
         if self._live is not None:
             self._live.update(self._render())
@@ -198,6 +201,9 @@ class PlainDisplay(SweepObserver):
             f"phase {_fmt_ci(point.phase_deg, point.phase_deg_ci, 'deg', 1)}, "
             f"{point.periods_used} periods, {flag}; margins so far: GM {gm}, PM {pm}"
         )
+
+    def note(self, text: str) -> None:
+        self._say(f"note: {text}")
 
     def sweep_finished(self, status, reason) -> None:
         self._say(f"sweep {status}" + (f": {reason}" if reason else ""))

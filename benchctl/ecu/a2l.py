@@ -13,6 +13,8 @@ in :attr:`A2lDescription.unsupported` with the reason, which name resolution rep
 
 from __future__ import annotations
 
+import logging
+
 import math
 import re
 from collections.abc import Mapping
@@ -128,12 +130,25 @@ def parse_daq_event(if_data_text: str) -> int | None:
 # --- pya2l model -> EcuSymbol ---
 
 
+def _warnings_only(record: logging.LogRecord) -> bool:
+    return record.levelno >= logging.WARNING
+
+
+def _quiet_pya2l() -> None:
+    """pya2l logs every import at INFO and resets its level per parser: filter instead."""
+    for name in ("pya2l", "pya2l.A2LDB"):
+        logger = logging.getLogger(name)
+        if _warnings_only not in logger.filters:
+            logger.addFilter(_warnings_only)
+
+
 def _import_pya2l() -> tuple[Any, Any]:
     from benchctl.ecu.pyxcp_config import import_preserving_hooks
 
     try:
         pya2l = import_preserving_hooks("pya2l")
         model = import_preserving_hooks("pya2l.model")
+        _quiet_pya2l()
     except ImportError as exc:
         raise A2lError(
             "reading an A2L file needs pya2ldb: pip install 'benchctl[a2l]' "

@@ -25,7 +25,14 @@ from benchctl.ecu.config import CanTransport, EcuConfig
 from benchctl.ecu.conversion import ByteOrder
 from benchctl.ecu.daq import SampleBuffer, unwrap_forward
 from benchctl.ecu.seedkey import SeedKeyError, SeedKeyFunction
-from benchctl.errors import CalibrationError, DaqError, EcuError, EcuResponseError, EcuTimeoutError
+from benchctl.errors import (
+    BenchError,
+    CalibrationError,
+    DaqError,
+    EcuError,
+    EcuResponseError,
+    EcuTimeoutError,
+)
 
 _LOG = logging.getLogger(__name__)
 
@@ -149,6 +156,12 @@ def translate_errors(
         raise EcuTimeoutError(f"{command}: no answer from the ECU within {timeout_s:g} s") from exc
     except can.CanError as exc:
         raise EcuError(f"{command}: CAN error: {exc}") from exc
+    except BenchError:
+        raise
+    except Exception as exc:  # pyxcp's parsers fail with assorted types on a bad answer
+        raise EcuResponseError(
+            f"{command}: malformed answer from the ECU ({type(exc).__name__}: {exc})"
+        ) from exc
 
 
 class XcpLink:
@@ -208,9 +221,18 @@ class XcpLink:
             bus.shutdown()
 
     def require_master(self) -> Any:
-        """The pyxcp Master; :class:`EcuError` when not connected."""
+        """The pyxcp Master, with stale responses dropped; :class:`EcuError` when not connected.
+
+        Commands are strictly sequential, so any response still queued before a new
+        operation answers an earlier command that timed out; taken for the next one's
+        answer it would desynchronise the session (seen under load). It is dropped.
+        """
         if self.master is None:
             raise EcuError("the ECU session is not open")
+        queue = getattr(self.master.transport, "resQueue", None)
+        if queue:
+            _LOG.warning("dropping %d late XCP response(s)", len(queue))
+            queue.clear()
         return self.master
 
     def _open_bus(self) -> can.BusABC | None:

@@ -265,6 +265,23 @@ class ResultsFile:
         self._write()
         return len(points) - 1
 
+    def set_points(self, tuning: TuningRef, points: list[Mapping[str, Any]]) -> None:
+        """Replace a tuning's points (e.g. re-sorted by frequency with the phase unwrapped).
+
+        Parameters
+        ----------
+        tuning : int or str
+            Index or name of the tuning.
+        points : list of mapping
+            Every point of the tuning, in the order to store.
+        """
+        self._check_open()
+        index = self._tuning_index(tuning)
+        self._document["tunings"][index]["points"] = [
+            to_json_value(point, f"tunings[{index}].points[{i}]") for i, point in enumerate(points)
+        ]
+        self._write()
+
     def set_margins(self, tuning: TuningRef, margins: Mapping[str, Any] | None) -> None:
         """Set (or replace) a tuning's margins (``benchctl analyze`` margin fields, or None)."""
         self._check_open()

@@ -37,7 +37,7 @@ from benchctl.errors import (
     BenchError,
     SafeStateError,
 )
-from benchctl.estimation import PointTracker, compute_margins
+from benchctl.estimation import PointTracker, compute_margins, unwrap_points
 from benchctl.plan.model import FrequencyPoint, Plan
 from benchctl.recording.mdf_writer import MdfRecorder
 from benchctl.report.results import ResultsFile
@@ -57,6 +57,18 @@ PERIOD_MATCH_REL = 1e-5
 
 WALL_STALL_MIN_S = 2.0
 """Shortest wall-clock wait for a DAQ block before the stall watchdog trips (host hiccups)."""
+
+
+def bode_order(points: list) -> list:
+    """Points sorted by frequency with the phase unwrapped, as the margins see them.
+
+    Points without a finite response (kept by the sweep for the record) follow, as
+    measured.
+    """
+    shown = unwrap_points(points)
+    kept = {id(p) for p in points if any(
+        p.omega_rad_s == q.omega_rad_s and p.t_start_s == q.t_start_s for q in shown)}
+    return shown + [p for p in points if id(p) not in kept]
 
 
 class _StopEarly(Exception):
@@ -224,7 +236,8 @@ class Sweep:
             for pi, fp in enumerate(points):
                 point = self._measure_point(ti, pi, fp, first=(pi == 0))
                 measured.append(point)
-                self._results.add_point(ti, point_to_dict(point))
+                self._recorder.flush()  # the samples behind a point are on disk before it is
+                self._results.set_points(ti, [point_to_dict(p) for p in bode_order(measured)])
                 margins = compute_margins(measured)
                 self._results.set_margins(ti, margins_to_dict(margins))
                 self.observer.point_done(ti, pi, point, margins)
@@ -360,42 +373,39 @@ class Sweep:
     # ------------------------------------------------------------------ safe state
 
     def _safe_state(self) -> tuple[bool, list[str], dict[str, float] | None]:
-        """Oscillator off, restore and verify, stop DAQ, close the recording."""
+        """Oscillator off, restore and verify, stop DAQ, close the recording.
+
+        Every step is attempted whatever the previous one did; any exception (an ECU
+        error or a bug) becomes a problem in the list, never a reason to skip a step.
+        """
         problems: list[str] = []
         osc = self.plan.oscillator
         final: dict[str, float] | None = None
+
+        def attempt(what: str, action: Callable[[], Any]) -> Any:
+            try:
+                return action()
+            except Exception as exc:  # noqa: BLE001 - the safe state tries everything
+                problems.append(f"{what}: {exc}" if isinstance(exc, BenchError)
+                                else f"{what}: {type(exc).__name__}: {exc}")
+                return None
+
         if self._wrote_any:
             for name, value in ((osc.amplitude, 0.0), (osc.enable, 0)):
-                if name is None:
-                    continue
-                try:
-                    self.ecu.write(name, value)
-                except BenchError as exc:
-                    problems.append(f"oscillator off: {exc}")
-            try:
-                self.ecu.restore()
-            except SafeStateError as exc:
-                problems.append(str(exc))
-            except BenchError as exc:
-                problems.append(f"restore failed: {exc}")
+                if name is not None:
+                    attempt(f"oscillator off ({name})", lambda n=name, v=value: self.ecu.write(n, v))
+            attempt("restore", self.ecu.restore)
             final = {}
             for name in self.plan.calibrations_written():
-                try:
-                    final[name] = self.ecu.read(name)
-                except BenchError as exc:
-                    problems.append(f"read-back of {name} failed: {exc}")
+                value = attempt(f"read-back of {name}", lambda n=name: self.ecu.read(n))
+                if value is not None:
+                    final[name] = value
             problems += self._force_oscillator_off(final)
         if self._stream is not None:
-            try:
-                self._stream.stop()
-            except BenchError as exc:
-                problems.append(f"DAQ stop: {exc}")
-            self._drain_blocks()
+            attempt("DAQ stop", self._stream.stop)
+            attempt("DAQ drain", self._drain_blocks)
         if self._recorder is not None:
-            try:
-                self._recorder.close()
-            except BenchError as exc:
-                problems.append(f"recording: {exc}")
+            attempt("recording", self._recorder.close)
         for p in problems:
             log.error("safe state: %s", p)
         return not problems, problems, final
@@ -411,7 +421,7 @@ class Sweep:
                 if name:
                     self.ecu.write(name, 0)
                     final[name] = self.ecu.read(name)
-        except BenchError as exc:
+        except Exception as exc:  # noqa: BLE001
             return [f"oscillator was on originally and could not be switched off: {exc}"]
         log.warning("the oscillator was on before the sweep; it was left off")
         return []

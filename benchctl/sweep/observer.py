@@ -52,5 +52,8 @@ class SweepObserver:
     def sweep_finished(self, status: str, reason: str | None) -> None:
         """The sweep ended (after the safe state)."""
 
+    def note(self, text: str) -> None:
+        """Something the operator should know (one line)."""
+
 
 NullObserver = SweepObserver

@@ -90,8 +90,10 @@ class GrowthDetector:
     """Detects a growing oscillation of Ch at a constant oscillator period.
 
     Per whole oscillator period the standard deviation of Ch is computed; the detector
-    trips when the last ``periods + 1`` per-period amplitudes rise monotonically and the
-    last is at least ``factor`` times the first. A change of period (or amplitude)
+    trips when the last ``periods + 1`` per-period amplitudes rise monotonically, the
+    last is at least ``factor`` times the first, and the rise is not slowing down (the
+    last step is at least the first: a lightly damped loop's transient after a period
+    switch rises too, but converges). A change of period (or amplitude)
     restarts it, since the loop's answer legitimately changes then.
 
     Parameters
@@ -150,8 +152,12 @@ class GrowthDetector:
         amps = list(self._amps)
         if len(amps) < self.periods + 1 or amps[0] <= 0.0:
             return None
-        rising = all(b > a for a, b in zip(amps, amps[1:]))
-        if rising and amps[-1] >= self.factor * amps[0]:
+        steps = [b - a for a, b in zip(amps, amps[1:])]
+        rising = all(d > 0.0 for d in steps)
+        # A resonant transient after a period switch also rises, but decelerates
+        # towards its steady state; an unstable loop's rise does not slow down.
+        accelerating = steps[-1] >= steps[0]
+        if rising and accelerating and amps[-1] >= self.factor * amps[0]:
             return Trip(
                 "growth",
                 None,

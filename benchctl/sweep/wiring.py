@@ -21,6 +21,16 @@ from benchctl.plan.model import Plan
 from benchctl.sweep.engine import Sweep, SweepOutcome
 from benchctl.sweep.observer import SweepObserver
 
+DRY_RUN_MAX_FRAMES_PER_S = 9000.0
+"""DAQ frames per wall second a dry run may ask of pyxcp in this process.
+
+pyxcp ingests about 15k CAN frames/s in one process on this machine class (measured,
+benchmarks/daq_ingest.py) while the simulator and the sweep share the two cores.
+Beyond that the master's receive queue grows, command responses queue behind DAQ
+frames and time out. On a real bench the CAN bus itself is the limit (a 500 kbit/s
+bus carries about 4k frames/s), so this only bounds the simulator's speed factor.
+"""
+
 DRY_RUN_SWITCH_INTERVAL_S = 0.001
 """GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with it (facts file)."""
 
@@ -90,6 +100,15 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
 
     sim_config = sim_config_of(plan)
     speed = float(speed if speed is not None else sim_config.speed)
+    top_speed = max_dry_run_speed(plan, sim_config.task_period_s)
+    if speed > top_speed:
+        if observer is not None:
+            observer.note(
+                f"simulator speed {speed:g}x lowered to {top_speed:.1f}x: pyxcp in this process "
+                f"ingests about {DRY_RUN_MAX_FRAMES_PER_S:.0f} DAQ frames/s and this plan "
+                f"streams {len(plan.signals.recorded())} signals"
+            )
+        speed = top_speed
     channel = f"benchctl-dry-run-{os.getpid()}-{secrets.token_hex(4)}"
     transport = CanTransport(interface="virtual", channel=channel)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -116,9 +135,34 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
         sys.setswitchinterval(previous_interval)
 
 
+RUN_FILES = ("results.json", "recording.mf4")
+"""Files whose presence marks a directory as holding a run already."""
+
+
+def max_dry_run_speed(plan: Plan, task_period_s: float) -> float:
+    """The highest simulator speed whose DAQ stream pyxcp can ingest here.
+
+    On classic CAN pyxcp puts the 4-byte timestamp alone in a sample's first frame and
+    each 4-byte signal in a frame of its own, so a sample takes ``1 + n`` frames.
+    """
+    frames_per_sample = 1 + len(plan.signals.recorded())
+    frames_per_sim_s = frames_per_sample / task_period_s
+    return DRY_RUN_MAX_FRAMES_PER_S / frames_per_sim_s
+
+
 def with_output(plan: Plan, out: str | None) -> Path:
-    """The output directory: ``--out`` if given, else the plan's ``output.dir``."""
-    return Path(out) if out else Path(plan.output.directory)
+    """The output directory of a new run; never one that holds an earlier run.
+
+    ``--out`` if given, else the plan's ``output.dir``. When that directory already
+    holds a run (a ``results.json`` or ``recording.mf4``), the first free sibling
+    ``DIR-2``, ``DIR-3``, ... is used instead: a run never overwrites measured data.
+    """
+    base = Path(out) if out else Path(plan.output.directory)
+    candidate, n = base, 1
+    while any((candidate / name).exists() for name in RUN_FILES):
+        n += 1
+        candidate = base.with_name(f"{base.name}-{n}")
+    return candidate
 
 
 __all__ = ["dry_run", "run_on_bench", "sim_config_of", "with_output"]

@@ -1,0 +1,138 @@
+"""End-to-end dry runs: the sweep through pyxcp against the simulated bench.
+
+Each test runs a real sweep (simulated ECU + XCP slave on a virtual CAN channel,
+pyxcp master, DAQ, MDF4 recording, results.json, Bode plot) on the loop model, whose
+truth is exact, with seeded noise.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+from asammdf import MDF
+
+from benchctl.cli import main
+from benchctl.plan import load_plan
+from benchctl.report.results import load_results
+from benchctl.sweep.wiring import dry_run
+
+PLANS = Path(__file__).parent / "data" / "plans"
+
+
+def write_plan(tmp_path: Path, **changes) -> Path:
+    """The loop-short plan with top-level sections replaced."""
+    plan = yaml.safe_load((PLANS / "loop-short.yaml").read_text())
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(plan.get(key), dict):
+            plan[key] = {**plan[key], **value}
+        else:
+            plan[key] = value
+    path = tmp_path / "plan.yaml"
+    path.write_text(yaml.safe_dump(plan, sort_keys=False))
+    return path
+
+
+def test_short_plan_end_to_end(tmp_path, capsys):
+    out = tmp_path / "out"
+    status = main(["dry-run", str(PLANS / "loop-short.yaml"), "--out", str(out), "--plain"])
+    assert status == 0
+    doc = load_results(out / "results.json")
+    assert doc["status"] == "completed" and doc["stop_reason"] is None
+    assert doc["calibration_final"] == doc["calibration_initial"]
+    assert doc["calibration_final"]["cVcAesCo_X_OscrAmp"] == 0.0
+    assert doc["calibration_final"]["cVcAesCo_B_OscrEna"] == 0.0
+    assert doc["bench_time_s"] > 0
+    assert [t["name"] for t in doc["tunings"]] == ["K=1", "K=2"]
+    for tuning in doc["tunings"]:
+        est, truth = tuning["margins"], tuning["truth"]["margins"]
+        assert len(tuning["points"]) == 5
+        assert all(p["settled"] for p in tuning["points"])
+        assert abs(est["gm_db"] - truth["gm_db"]) < 0.5
+        lo, hi = est["gm_db_ci"]
+        assert lo <= est["gm_db"] <= hi
+    assert (out / "bode.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    mdf = MDF(out / "recording.mf4")
+    hw = mdf.get("sVcAesHw_X_ThrTar")
+    assert len(hw.samples) > 1000
+    steps = hw.timestamps[1:] - hw.timestamps[:-1]
+    assert abs(steps.min() - 0.01) < 1e-6 and abs(steps.max() - 0.01) < 1e-6  # nothing lost
+    names = {bytes(n).rstrip(b"\0").decode() for n in mdf.get("calibration_name").samples}
+    assert {"loop_gain", "cVcAesCo_t_OscrPerd", "cVcAesCo_X_OscrAmp"} <= names
+    assert "sweep completed" in capsys.readouterr().out
+
+
+def test_unstable_tuning_is_never_reached(tmp_path):
+    # GM is 10.0 dB at K=1, 4.0 dB at K=2, 2.0 dB at K=2.5; K=4 is unstable.
+    plan_path = write_plan(
+        tmp_path,
+        tunings=[{"name": f"K={k}", "calibration": {"loop_gain": k}} for k in (1.0, 2.0, 2.5, 4.0)],
+        stop={"min_gain_margin_db": 3.0, "min_phase_margin_deg": 20},
+    )
+    outcome = dry_run(load_plan(plan_path), tmp_path / "out")
+    assert outcome.status == "stopped_early" and outcome.exit_status == 3
+    assert outcome.safe_state_ok
+    doc = json.loads(outcome.results_path.read_text())
+    assert [t["name"] for t in doc["tunings"]] == ["K=1.0", "K=2.0", "K=2.5"]
+    assert "gain margin" in doc["stop_reason"] and "K=2.5" in doc["stop_reason"]
+    assert doc["calibration_final"] == doc["calibration_initial"]
+    assert doc["calibration_final"]["loop_gain"] == 1.0
+
+
+def test_first_tuning_below_threshold_stops_at_once(tmp_path):
+    plan_path = write_plan(tmp_path, stop={"min_gain_margin_db": 12.0, "min_phase_margin_deg": 20})
+    outcome = dry_run(load_plan(plan_path), tmp_path / "out")
+    assert outcome.exit_status == 3
+    doc = json.loads(outcome.results_path.read_text())
+    assert len(doc["tunings"]) == 1
+    assert "12 dB" in doc["stop_reason"]
+    assert doc["calibration_final"] == doc["calibration_initial"]
+
+
+def test_watchdog_trips_on_signal_limit(tmp_path):
+    # Hw swings +/- 1 around 0: a limit of 0.5 trips as soon as the oscillator runs.
+    plan_path = write_plan(
+        tmp_path,
+        stop={"min_gain_margin_db": 1.0, "min_phase_margin_deg": 20,
+              "watchdogs": [{"signal": "sVcAesHw_X_ThrTar", "min": -0.5, "max": 0.5}]},
+    )
+    outcome = dry_run(load_plan(plan_path), tmp_path / "out")
+    assert outcome.exit_status == 3 and outcome.safe_state_ok
+    doc = json.loads(outcome.results_path.read_text())
+    assert doc["stop_reason"].startswith("watchdog: sVcAesHw_X_ThrTar")
+    assert doc["calibration_final"]["cVcAesCo_X_OscrAmp"] == 0.0
+    assert doc["calibration_final"] == doc["calibration_initial"]
+
+
+def test_bad_sim_section_is_bad_input(tmp_path, capsys):
+    plan_path = write_plan(tmp_path, sim={"model": "loop", "noize": {"hw": 0.1}})
+    assert main(["dry-run", str(plan_path), "--out", str(tmp_path / "out"), "--plain"]) == 2
+    err = capsys.readouterr().err
+    assert "plan.yaml" in err and "noize" in err and "Traceback" not in err
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+def test_run_refuses_a_dry_run_only_plan(tmp_path, capsys):
+    assert main(["run", str(PLANS / "loop-short.yaml"), "--out", str(tmp_path)]) == 2
+    assert "dry-run" in capsys.readouterr().err
+
+
+def test_margin_errors_are_small_against_truth(tmp_path):
+    """Phase margin where the 0 dB crossing is bracketed by close points."""
+    plan_path = write_plan(
+        tmp_path,
+        tunings=[{"name": "K=2", "calibration": {"loop_gain": 2.0}}],
+        frequencies={"periods_s": [0.5, 0.4, 0.35, 0.3, 0.25, 0.22, 0.2], "amplitude": 1.0,
+                     "settle": {"min_periods": 5, "max_periods": 40,
+                                "ci_gain_db": 0.3, "ci_phase_deg": 2.0}},
+    )
+    outcome = dry_run(load_plan(plan_path), tmp_path / "out")
+    assert outcome.status == "completed"
+    tuning = json.loads(outcome.results_path.read_text())["tunings"][0]
+    est, truth = tuning["margins"], tuning["truth"]["margins"]
+    assert math.isclose(est["gm_db"], truth["gm_db"], abs_tol=0.5)
+    assert math.isclose(est["pm_deg"], truth["pm_deg"], abs_tol=2.0)
+    assert math.isclose(est["omega_pc_rad_s"], truth["omega_pc_rad_s"], rel_tol=0.03)
