@@ -257,11 +257,10 @@ class Sweep:
         plan = self.plan
         osc = plan.oscillator
         self._checkpoint(f"point T={fp.period_s:g} s")
-        self._write(osc.period, fp.period_s)
+        t_written = self._write(osc.period, fp.period_s)
         self._write(osc.amplitude, fp.amplitude)
         if first and osc.enable:
             self._write(osc.enable, 1)
-        t_written = self._t_now_s
         status = PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written)
         self.observer.point_update(status)
         tracker = PointTracker(settle_criteria(plan.settle), estimator=plan.frequencies.estimator)
@@ -345,11 +344,17 @@ class Sweep:
             raise _StopEarly(str(trip))
         return block
 
-    def _write(self, name: str, value: float) -> None:
-        if not self._wrote_any:
-            self._wrote_any = True
-            self._t_first_write_s = self._t_now_s
-        self.ecu.write(name, value)
+    def _write(self, name: str, value: float) -> float | None:
+        """Write a calibration; return the ECU time of the write (None if unknown)."""
+        first = not self._wrote_any
+        self._wrote_any = True
+        record = self.ecu.write(name, value)
+        t_s = getattr(record, "ecu_time_s", None)
+        if t_s is None:
+            t_s = self._t_now_s
+        if first:
+            self._t_first_write_s = t_s
+        return t_s
 
     def log_write(self, record) -> None:
         """Record one calibration write (the session's ``on_write`` hook)."""
