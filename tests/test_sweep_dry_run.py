@@ -136,3 +136,41 @@ def test_margin_errors_are_small_against_truth(tmp_path):
     assert math.isclose(est["gm_db"], truth["gm_db"], abs_tol=0.5)
     assert math.isclose(est["pm_deg"], truth["pm_deg"], abs_tol=2.0)
     assert math.isclose(est["omega_pc_rad_s"], truth["omega_pc_rad_s"], rel_tol=0.03)
+
+
+class _StopBenchAfterFirstPoint:
+    """Observer that kills the simulated ECU (it stops answering) after one point."""
+
+    def __init__(self, benches):
+        self.benches = benches
+
+    def __getattr__(self, name):  # every other hook: nothing
+        return lambda *args, **kwargs: None
+
+    def point_done(self, tuning_index, point_index, point, margins):
+        self.benches[0].stop()
+
+
+def test_ecu_that_stops_answering_fails_loudly(tmp_path, monkeypatch):
+    import sim.bench
+
+    benches = []
+
+    class RecordingBench(sim.bench.SimulatedBench):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            benches.append(self)
+
+    monkeypatch.setattr(sim.bench, "SimulatedBench", RecordingBench)
+    plan_path = write_plan(tmp_path, ecu={
+        "transport": {"type": "can", "interface": "virtual", "channel": "unused"},
+        "a2l": "sim", "timeout_s": 0.3, "connect_retries": 0})
+    outcome = dry_run(load_plan(plan_path), tmp_path / "out",
+                      observer=_StopBenchAfterFirstPoint(benches))
+    assert outcome.status == "failed" and outcome.exit_status == 1
+    assert not outcome.safe_state_ok  # nobody can verify a dead ECU: the operator is told
+    doc = json.loads(outcome.results_path.read_text())
+    assert doc["status"] == "failed"
+    assert "no answer from the ECU" in doc["stop_reason"] or "no DAQ" in doc["stop_reason"]
+    assert len(doc["tunings"][0]["points"]) == 1  # what was measured is kept
+    MDF(outcome.recording_path)  # and the recording is closed and valid

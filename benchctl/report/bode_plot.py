@@ -185,6 +185,10 @@ def margins_text(margins: Mapping[str, Any] | None) -> str:
     return f"GM {gm} / PM {pm}"
 
 
+MAX_REASON_CHARS = 140
+"""Longest stop reason shown on the plot (a safe-state failure lists every object)."""
+
+
 def status_text(results: Mapping[str, Any]) -> str:
     """Return the status line of the plot: status, stop reason and bench time.
 
@@ -201,7 +205,10 @@ def status_text(results: Mapping[str, Any]) -> str:
     status = str(results.get("status"))
     text = {"running": "running (incomplete)", "stopped_early": "stopped early"}.get(status, status)
     if results.get("stop_reason") and status != "completed":
-        text += f": {results['stop_reason']}"
+        reason = str(results["stop_reason"])
+        if len(reason) > MAX_REASON_CHARS:  # the whole reason is in results.json
+            reason = reason[: MAX_REASON_CHARS - 3].rstrip() + "..."
+        text += f": {reason}"
     bench_time_s = _number(results.get("bench_time_s"))
     if math.isfinite(bench_time_s):
         text += f" | bench time {bench_time_s:.0f} s"
