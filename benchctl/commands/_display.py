@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, TextIO
 
@@ -22,6 +23,24 @@ def _fmt_ci(value: float | None, ci: Any, unit: str, digits: int = 2) -> str:
     if ci is not None and ci[0] is not None and ci[1] is not None:
         text += f" ±{(ci[1] - ci[0]) / 2:.{digits}f}"
     return f"{text} {unit}"
+
+
+def _branch(phase_deg: float, reference_deg: float | None) -> float:
+    """The phase shifted by whole turns to lie nearest the reference (the tuning's last
+    point), or, for a tuning's first point, in (-270, 90] as in the Bode plot."""
+    if reference_deg is None:
+        return phase_deg - 360.0 * math.ceil((phase_deg - 90.0) / 360.0)
+    return phase_deg - 360.0 * round((phase_deg - reference_deg) / 360.0)
+
+
+def _phase_text(estimate: Any, reference_deg: float | None) -> str:
+    if estimate is None or estimate.phase_deg is None:
+        return "-"
+    shifted = _branch(estimate.phase_deg, reference_deg)
+    shift = shifted - estimate.phase_deg
+    ci = estimate.phase_deg_ci
+    ci = None if ci is None else (ci[0] + shift, ci[1] + shift)
+    return _fmt_ci(shifted, ci, "deg", 1)
 
 
 def _margin_texts(margins: Any) -> tuple[str, str]:
@@ -56,6 +75,17 @@ class _Progress:
         self.t_now_s: float | None = None
         self._typical_s: list[float] = []
         self.thresholds = ""
+        self.phase_reference_deg: float | None = None
+
+    def tuning(self) -> None:
+        self.phase_reference_deg = None
+
+    def point_finished(self, point: Any) -> str:
+        """Phase text of a finished point; it becomes the reference for the next one."""
+        text = _phase_text(point, self.phase_reference_deg)
+        if point.phase_deg is not None:
+            self.phase_reference_deg = _branch(point.phase_deg, self.phase_reference_deg)
+        return text
 
     def start(self, plan: Any, n_tunings: int, n_points: int) -> None:
         self.plan, self.n_tunings, self.n_points = plan, n_tunings, n_points
@@ -78,8 +108,15 @@ class _Progress:
             self.t_now_s = live.t_end_s
 
     def remaining_s(self) -> float | None:
+        if self.done >= self.n_tunings * self.n_points:
+            return 0.0
         if not self._typical_s or self.status is None:
             return None
+        elapsed_s = self.elapsed_s()
+        total = self.n_tunings * self.n_points
+        if elapsed_s is not None and self.done >= self.n_points:
+            # a whole tuning measured: extrapolate what this bench really takes
+            return elapsed_s / self.done * (total - self.done)
         pi, ti = self.status.point_index, self.status.tuning_index
         this_tuning = sum(self._typical_s[pi:])
         later = (self.n_tunings - ti - 1) * sum(self._typical_s)
@@ -107,6 +144,7 @@ class RichDisplay(SweepObserver):
         self._live.start()
 
     def tuning_started(self, index, tuning) -> None:
+        self.p.tuning()
         self.p.tuning_rows.append([tuning.name, "0", "-", "-"])
         self._refresh(force=True)
 
@@ -117,6 +155,7 @@ class RichDisplay(SweepObserver):
     def point_done(self, tuning_index, point_index, point, margins) -> None:
         self.p.done += 1
         self.p.t_now_s = point.t_end_s
+        self.p.point_finished(point)
         gm, pm = _margin_texts(margins)
         self.p.tuning_rows[tuning_index] = [
             self.p.tuning_rows[tuning_index][0], str(point_index + 1), gm, pm]
@@ -145,13 +184,15 @@ class RichDisplay(SweepObserver):
             f"{p.done}/{total} points   bench time {_duration(p.elapsed_s())}   "
             f"remaining ~{_duration(p.remaining_s())}   stop if {p.thresholds}",
         )
-        bar = ProgressBar(total=total, completed=p.done, width=60)
+        bar = Table.grid(padding=(0, 1))
+        bar.add_row(ProgressBar(total=total, completed=p.done, width=60),
+                    Text(f"{100 * p.done / total:.0f} %"))
         cur = Text("")
         s = p.status
         if s is not None:
             live = s.live
             gain = _fmt_ci(live.gain_db, live.gain_db_ci, "dB") if live is not None else "-"
-            phase = _fmt_ci(live.phase_deg, live.phase_deg_ci, "deg", 1) if live is not None else "-"
+            phase = _phase_text(live, p.phase_reference_deg)
             tuning = p.tuning_rows[s.tuning_index][0] if s.tuning_index < len(p.tuning_rows) else ""
             cur = Text(
                 f"{tuning}  T = {s.point.period_s:g} s ({s.point.omega_rad_s:.3g} rad/s)  "
@@ -182,6 +223,7 @@ class PlainDisplay(SweepObserver):
                   f"stop if {self.p.thresholds}")
 
     def tuning_started(self, index, tuning) -> None:
+        self.p.tuning()
         self._say(f"tuning {index + 1}/{self.p.n_tunings} {tuning.name}: "
                   + ", ".join(f"{k} = {v:g}" for k, v in tuning.calibration.items()))
 
@@ -194,11 +236,12 @@ class PlainDisplay(SweepObserver):
 
     def point_done(self, tuning_index, point_index, point, margins) -> None:
         self.p.done += 1
+        phase = self.p.point_finished(point)
         gm, pm = _margin_texts(margins)
         flag = "settled" if point.settled else f"NOT settled ({point.reason})"
         self._say(
             f"  T = {point.period_s:g} s done: gain {_fmt_ci(point.gain_db, point.gain_db_ci, 'dB')}, "
-            f"phase {_fmt_ci(point.phase_deg, point.phase_deg_ci, 'deg', 1)}, "
+            f"phase {phase}, "
             f"{point.periods_used} periods, {flag}; margins so far: GM {gm}, PM {pm}"
         )
 
