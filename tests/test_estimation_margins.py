@@ -236,3 +236,14 @@ def test_example_truth_agrees_with_python_control():
     assert truth["omega_pc_rad_s"] == pytest.approx(wpc, rel=1e-4)
     assert truth["omega_gc_rad_s"] == pytest.approx(wgc, rel=1e-4)
     assert truth["modulus_margin"] == pytest.approx(sm, rel=1e-4)
+
+
+@pytest.mark.parametrize("omegas, gaps", [
+    ([1.0, 2.0, 4.0, 8.0], 0),          # octave steps: no note
+    ([1.26, 1.57, 12.6, 15.7], 1),      # the thesis's 4 s -> 0.5 s jump: 3 octaves
+    ([1.0, 3.0, 9.0], 2),
+])
+def test_wide_gaps_between_points_are_noted(omegas, gaps):
+    pts = [point(w, -6.0 - i, -100.0 - 30.0 * i) for i, w in enumerate(omegas)]
+    notes = [n for n in compute_margins(pts).notes if "octaves apart" in n]
+    assert len(notes) == gaps

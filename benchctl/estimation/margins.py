@@ -221,6 +221,24 @@ def crossings_of(u: np.ndarray, values: np.ndarray, level: float) -> np.ndarray:
     return np.unique(np.array(out, dtype=float))
 
 
+GAP_OCTAVES = 1.5
+"""Adjacent points further apart than this (octaves) get a note: between them the
+response is interpolated, and a crossing there may be missed or misplaced."""
+
+
+def _gap_notes(omega_rad_s: np.ndarray) -> list[str]:
+    notes = []
+    for lo, hi in zip(omega_rad_s[:-1], omega_rad_s[1:]):
+        octaves = math.log2(hi / lo) if lo > 0 else math.inf
+        if octaves > GAP_OCTAVES:
+            notes.append(
+                f"{lo:.3g} and {hi:.3g} rad/s are {octaves:.1f} octaves apart: the response "
+                "between them is interpolated, a crossing there may be missed; measure a "
+                "frequency in between to be sure"
+            )
+    return notes
+
+
 def compute_margins(points: Sequence[PointEstimate]) -> Margins:
     """Gain, phase and modulus margins of the measured loop, with bounds.
 
@@ -282,6 +300,7 @@ def compute_margins(points: Sequence[PointEstimate]) -> Margins:
         notes.append(f"no 0 dB crossing in {span} (gain {gain.min():.2f} to "
                      f"{gain.max():.2f} dB): phase margin not bracketed")
 
+    notes += _gap_notes(fr.omega_rad_s)
     mm, omega_mm = _modulus_margin(u, gain, phase)
     return Margins(gm=gm, gm_db=gm_db, omega_pc_rad_s=omega_pc, pm_deg=pm,
                    omega_gc_rad_s=omega_gc, modulus_margin=mm, omega_mm_rad_s=omega_mm,

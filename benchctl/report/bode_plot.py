@@ -28,7 +28,7 @@ from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.ticker import FuncFormatter, LogLocator, MultipleLocator
+from matplotlib.ticker import FuncFormatter, LogLocator, MultipleLocator, NullFormatter
 
 from benchctl.errors import InputError
 from benchctl.report.results import atomic_write_bytes, validate_results
@@ -348,6 +348,7 @@ def _style_axes(ax_gain: Any, ax_phase: Any, omega_lim: tuple[float, float]) -> 
     if omega_lim[1] / omega_lim[0] < 1e3:  # label 1-2-5 in plain numbers, not 10^k only
         ax_phase.xaxis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
         ax_phase.xaxis.set_major_formatter(FuncFormatter(lambda x, _pos: f"{x:g}"))
+        ax_phase.xaxis.set_minor_formatter(NullFormatter())  # no "3x10^0" minor labels
     low_deg, high_deg = ax_phase.get_ylim()
     for k in range(1, 8):  # the -180 line repeats every 360 deg for unwrapped phase
         for level in (-180.0 - 360.0 * k, -180.0 + 360.0 * k):
