@@ -3,6 +3,7 @@ MDF4 file holds, bit for bit, and `benchctl analyze` reads it back by signal nam
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -68,7 +69,5 @@ def test_daq_to_mdf_bit_for_bit(tmp_path, can_channel):
 
     # and analyze reads it back by the thesis's signal names (default mapping for MDF4)
     assert main(["analyze", str(path), "--json", str(tmp_path / "a.json")]) == 0
-    import json
-
     doc = json.loads((tmp_path / "a.json").read_text())
     assert [round(p["period_s"], 6) for p in doc["points"]] == [0.5]
