@@ -115,7 +115,7 @@ frequencies:
   settle:                        # optional; these are the defaults
     mode: adaptive               # adaptive: measure until the confidence targets are met
                                  # fixed: settle_periods + measure_periods, as the thesis did
-    settle_periods: 3            # both modes: periods discarded after a period switch
+    settle_periods: 3            # fixed: periods discarded after a period switch; adaptive: at most
     min_periods: 5               # adaptive: measured periods, at least
     max_periods: 60              # adaptive: at most (>= min_periods)
     max_time_s: 120              # adaptive: at most this long per frequency, settling included;

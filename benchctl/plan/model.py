@@ -153,8 +153,9 @@ class FrequencyPlan:
 class SettleConfig:
     """When a frequency point has settled and is measured enough (``frequencies.settle:``).
 
-    In both modes the first ``settle_periods`` periods after the period signal shows
-    the new period are discarded as the transient.
+    The transient after the period signal shows a new period is discarded: in fixed
+    mode exactly ``settle_periods`` periods, as the thesis did; in adaptive mode the
+    periods until the per-period estimates are stationary, at most ``settle_periods``.
 
     Attributes
     ----------
@@ -170,7 +171,8 @@ class SettleConfig:
     ci_gain_db, ci_phase_deg : float
         Adaptive mode: target 95 % confidence half-width of the gain (dB) and phase (deg).
     settle_periods : int
-        Periods discarded after a period switch.
+        Fixed mode: periods discarded after a period switch. Adaptive mode: the most
+        periods the stationarity test may discard.
     measure_periods : int
         Fixed mode: periods measured.
     period_timeout_s : float
