@@ -51,6 +51,9 @@ tunings:
   - {name: "P=2.1", calibration: {tVcAesCt_fac_ThrCtrlPCmp: 2.1}}
 
 frequencies:
+  # The thesis's periods. Note the jump from 4 s to 0.5 s (3 octaves): a -180 deg
+  # crossing in between is interpolated over, not measured (the simulated loop has one at
+  # P=0.2, near 5.5 rad/s); add periods such as 2, 1.2 and 0.8 s to see it.
   periods_s: [5, 4, 0.5, 0.4, 0.3, 0.25, 0.23, 0.2]
   amplitude: 1.0                # % of throttle demand, the same at every frequency
   estimator: default

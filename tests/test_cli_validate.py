@@ -85,3 +85,14 @@ def test_names_with_brackets_are_shown_literally(tmp_path, capsys):
     text = edit(text, "{name: Sel,", "{name: 'Arr[red]',")
     assert main(["validate", str(write(tmp_path, text))]) == 0
     assert "Arr[red]" in capsys.readouterr().out
+
+
+def test_validate_warns_about_wide_frequency_gaps(capsys):
+    from pathlib import Path
+
+    from benchctl.cli import main
+
+    plan = Path(__file__).resolve().parents[1] / "configs" / "static-waves-2.yaml"
+    assert main(["validate", str(plan)]) == 0
+    out = capsys.readouterr().out
+    assert "warning: 1.57 and 12.6 rad/s are 3.0 octaves apart" in " ".join(out.split())

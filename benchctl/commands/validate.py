@@ -15,6 +15,7 @@ from rich.table import Table
 from rich.text import Text
 
 from benchctl.errors import EXIT_BAD_INPUT, EXIT_OK
+from benchctl.estimation.margins import frequency_gap_notes
 from benchctl.plan import PlanErrors, PlanSummary, load_plan, summarize
 from benchctl.plan.model import SettleConfig, StopConfig
 from benchctl.plan.summary import DurationRange
@@ -122,6 +123,8 @@ def _print_summary(out: Console, summary: PlanSummary, path: str) -> None:
                        format_duration(total.min_s), format_duration(total.typical_s),
                        format_duration(total.max_s))
     out.print(points)
+    for note in frequency_gap_notes([p.omega_rad_s for p in summary.points]):
+        out.print(f"warning: {note}", style="yellow", markup=False)
     out.print(f"Bench time per tuning: {_range_text(summary.per_tuning)}", markup=False)
     out.print(f"Bench time in total:   {_range_text(summary.total)}", style="bold", markup=False)
 

@@ -226,7 +226,9 @@ GAP_OCTAVES = 1.5
 response is interpolated, and a crossing there may be missed or misplaced."""
 
 
-def _gap_notes(omega_rad_s: np.ndarray) -> list[str]:
+def frequency_gap_notes(omega_rad_s: Sequence[float] | np.ndarray) -> list[str]:
+    """A note for each pair of adjacent frequencies more than :data:`GAP_OCTAVES` apart."""
+    omega_rad_s = np.sort(np.asarray(omega_rad_s, dtype=float))
     notes = []
     for lo, hi in zip(omega_rad_s[:-1], omega_rad_s[1:]):
         octaves = math.log2(hi / lo) if lo > 0 else math.inf
@@ -300,7 +302,7 @@ def compute_margins(points: Sequence[PointEstimate]) -> Margins:
         notes.append(f"no 0 dB crossing in {span} (gain {gain.min():.2f} to "
                      f"{gain.max():.2f} dB): phase margin not bracketed")
 
-    notes += _gap_notes(fr.omega_rad_s)
+    notes += frequency_gap_notes(fr.omega_rad_s)
     mm, omega_mm = _modulus_margin(u, gain, phase)
     return Margins(gm=gm, gm_db=gm_db, omega_pc_rad_s=omega_pc, pm_deg=pm,
                    omega_gc_rad_s=omega_gc, modulus_margin=mm, omega_mm_rad_s=omega_mm,
