@@ -174,3 +174,14 @@ def test_a_segment_without_response_is_reported_not_dropped(tmp_path, capsys):
     assert "no component" in flat["reason"]
     assert doc["points"][0]["gain_db"] == pytest.approx(20 * math.log10(0.5), abs=1e-4)
     assert "Hw has no component" in capsys.readouterr().out
+
+
+def test_skip_short_leaves_out_a_cut_segment(tmp_path, capsys):
+    # a whole 0.5 s segment, then a 1 s segment cut after 0.3 s (an early stop)
+    text = HEADER + _rows(300, "0.5") + _rows(30, "1", start=300)
+    path = _csv(tmp_path, text)
+    assert main(["analyze", str(path)]) == 2
+    assert "--skip-short" in capsys.readouterr().err
+    assert main(["analyze", str(path), "--skip-short", "--json", str(tmp_path / "a.json")]) == 0
+    doc = json.loads((tmp_path / "a.json").read_text())
+    assert [p["period_s"] for p in doc["points"]] == [0.5]

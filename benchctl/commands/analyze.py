@@ -51,13 +51,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="OUT", dest="json_out",
                         help="also write points and margins to this JSON file")
     parser.add_argument("--signals", metavar="MAP", help=_SIGNALS_HELP)
+    parser.add_argument("--skip-short", action="store_true",
+                        help="leave out segments shorter than one period (e.g. the point an "
+                             "early stop cut) instead of failing")
 
 
 def run(args: argparse.Namespace) -> int:
     """Analyse ``args.recording``; return 0 (errors raise RecordingError, exit 2)."""
     signal_map = parse_signal_map(args.signals) if args.signals else None
     recording = read_recording(args.recording, signal_map)
-    estimated = _estimate(recording, args.estimator)
+    estimated = _estimate(recording, args.estimator, skip_short=args.skip_short)
     measured = unwrap_points(estimated)   # finite points: sorted, phase unwrapped
     if not measured:
         raise RecordingError("no segment gave a finite gain and phase (is the oscillator "
@@ -75,13 +78,15 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _estimate(recording: Recording, estimator: str) -> list[PointEstimate]:
+def _estimate(recording: Recording, estimator: str, *, skip_short: bool = False
+              ) -> list[PointEstimate]:
     """One point per segment; estimation problems become RecordingErrors."""
     try:
         results = estimate_segments(recording.time_s, recording.hw, recording.ch,
-                                    recording.period_s, recording.osc, estimator=estimator)
+                                    recording.period_s, recording.osc, estimator=estimator,
+                                    skip_short=skip_short)
     except SegmentTooShortError as exc:
-        raise RecordingError(str(exc), file=recording.source,
+        raise RecordingError(f"{exc} (--skip-short leaves it out)", file=recording.source,
                              line=recording.line_of(exc.segment.start)) from exc
     except NoSegmentError as exc:
         raise RecordingError(f"{exc} (signal {recording.signals.period})",

@@ -113,6 +113,7 @@ def find_segments(time_s: np.ndarray, period_s: np.ndarray) -> list[Segment]:
 def estimate_segments(time_s: np.ndarray, hw: np.ndarray, ch: np.ndarray,
                       period_s: np.ndarray, osc: np.ndarray | None = None, *,
                       estimator: str = "default", criteria: SettleCriteria | None = None,
+                      skip_short: bool = False,
                       **estimator_options) -> list[SegmentResult]:
     """Estimate one point per segment.
 
@@ -126,6 +127,9 @@ def estimate_segments(time_s: np.ndarray, hw: np.ndarray, ch: np.ndarray,
         Which estimator.
     criteria : SettleCriteria, optional
         Default :data:`OFFLINE_CRITERIA`.
+    skip_short : bool
+        Leave out segments with no whole period (e.g. a point cut by an early stop)
+        instead of raising.
     **estimator_options
         Options of the estimator.
 
@@ -152,6 +156,8 @@ def estimate_segments(time_s: np.ndarray, hw: np.ndarray, ch: np.ndarray,
         tracker.feed(time_s[sl], hw[sl], ch[sl], seg.period_s,
                      None if osc is None else osc[sl])
         if tracker.estimator.periods_complete == 0:
+            if skip_short:
+                continue
             raise SegmentTooShortError(
                 f"segment at t = {seg.t_start_s:.6g} s (period {seg.period_s:g} s) lasts "
                 f"{seg.duration_s:.3g} s, shorter than one period", seg)
