@@ -63,6 +63,13 @@ def test_short_plan_end_to_end(tmp_path, capsys):
     names = {bytes(n).rstrip(b"\0").decode() for n in mdf.get("calibration_name").samples}
     assert {"loop_gain", "cVcAesCo_t_OscrPerd", "cVcAesCo_X_OscrAmp"} <= names
     assert "sweep completed" in capsys.readouterr().out
+    # the recording analyses offline, one tuning at a time, to the same margins
+    recording = str(out / "recording.mf4")
+    assert main(["analyze", recording]) == 2
+    assert "holds 2 tunings (K=1, K=2); choose one with --tuning" in capsys.readouterr().err
+    assert main(["analyze", recording, "--tuning", "K=2", "--json", str(tmp_path / "k2.json")]) == 0
+    offline = json.loads((tmp_path / "k2.json").read_text())["margins"]
+    assert abs(offline["gm_db"] - doc["tunings"][1]["margins"]["gm_db"]) < 0.3
 
 
 def test_unstable_tuning_is_never_reached(tmp_path):

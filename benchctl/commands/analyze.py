@@ -51,6 +51,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="OUT", dest="json_out",
                         help="also write points and margins to this JSON file")
     parser.add_argument("--signals", metavar="MAP", help=_SIGNALS_HELP)
+    parser.add_argument("--tuning", metavar="NAME",
+                        help="a benchctl sweep recording holds every tuning: analyse this one")
     parser.add_argument("--skip-short", action="store_true",
                         help="leave out segments shorter than one period (e.g. the point an "
                              "early stop cut) instead of failing")
@@ -59,7 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Analyse ``args.recording``; return 0 (errors raise RecordingError, exit 2)."""
     signal_map = parse_signal_map(args.signals) if args.signals else None
-    recording = read_recording(args.recording, signal_map)
+    recording = _select_tuning(read_recording(args.recording, signal_map), args.tuning)
     estimated = _estimate(recording, args.estimator, skip_short=args.skip_short)
     measured = unwrap_points(estimated)   # finite points: sorted, phase unwrapped
     if not measured:
@@ -76,6 +78,25 @@ def run(args: argparse.Namespace) -> int:
     if args.json_out:
         console.print(f"wrote {args.json_out}", markup=False)
     return EXIT_OK
+
+
+def _select_tuning(recording: Recording, name: str | None) -> Recording:
+    """Restrict a sweep recording to one tuning's window (mixing tunings is meaningless)."""
+    names = [w.name for w in recording.tunings]
+    if name is None:
+        if len(names) > 1:
+            raise RecordingError(
+                f"the recording holds {len(names)} tunings ({', '.join(names)}); "
+                "choose one with --tuning NAME", file=recording.source)
+        if not names:
+            return recording
+        name = names[0]
+    for window in recording.tunings:
+        if window.name == name:
+            return recording.window(window.t_start_s, window.t_end_s)
+    known = ", ".join(names) if names else "none: not a benchctl sweep recording"
+    raise RecordingError(f"no tuning {name!r} in the recording (tunings: {known})",
+                         file=recording.source)
 
 
 def _estimate(recording: Recording, estimator: str, *, skip_short: bool = False

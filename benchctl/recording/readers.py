@@ -73,6 +73,26 @@ SIGNAL_KEYS = ("hw", "ch", "period", "osc", "time")
 
 
 @dataclass(frozen=True)
+class TuningWindow:
+    """The stretch of a benchctl sweep recording that belongs to one tuning.
+
+    Attributes
+    ----------
+    name : str
+    t_start_s, t_end_s : float
+        ECU time window ``[t_start_s, t_end_s)``; the last tuning ends at ``inf``.
+    """
+
+    name: str
+    t_start_s: float
+    t_end_s: float
+
+
+TUNING_EVENT_PREFIX = "next: tuning "
+"""How the sweep marks, in the recording's event group, that a tuning begins."""
+
+
+@dataclass(frozen=True)
 class Recording:
     """A recording's samples on one time base.
 
@@ -93,6 +113,8 @@ class Recording:
     data_start_line : int or None
         CSV: 1-based line number of the first data row (sample ``i`` is on line
         ``data_start_line + i``); ``None`` for MDF.
+    tunings : tuple of TuningWindow
+        A benchctl sweep recording: where each tuning's data lies (empty otherwise).
     """
 
     source: str
@@ -103,6 +125,17 @@ class Recording:
     osc: np.ndarray | None
     signals: SignalNames
     data_start_line: int | None = None
+    tunings: tuple[TuningWindow, ...] = ()
+
+    def window(self, t_start_s: float, t_end_s: float) -> Recording:
+        """The samples with ``t_start_s <= time < t_end_s`` (no tuning windows)."""
+        keep = (self.time_s >= t_start_s) & (self.time_s < t_end_s)
+        first = int(np.argmax(keep)) if keep.any() else 0
+        return replace(
+            self, time_s=self.time_s[keep], hw=self.hw[keep], ch=self.ch[keep],
+            period_s=self.period_s[keep], osc=None if self.osc is None else self.osc[keep],
+            data_start_line=None if self.data_start_line is None else self.data_start_line + first,
+            tunings=())
 
     @property
     def n_samples(self) -> int:
@@ -399,6 +432,7 @@ def read_mdf_recording(path: str | Path, signals: SignalNames | None = None) -> 
         resolved = {role: (name if role == "osc" else _resolve(mdf, name, file, required=True))
                     for role, name in roles.items()}
         raw = {role: _get_signal(mdf, name, file) for role, name in resolved.items()}
+        tunings = _tuning_windows(mdf)
     finally:
         mdf.close()
     t_hw, hw = raw["hw"]
@@ -424,7 +458,24 @@ def read_mdf_recording(path: str | Path, signals: SignalNames | None = None) -> 
                        osc=resolved.get("osc"), time="", osc_required=names.osc_required)
     return Recording(source=file, time_s=t, hw=out["hw"], ch=out["ch"],
                      period_s=np.nan_to_num(out["period"], nan=0.0), osc=out.get("osc"),
-                     signals=used)
+                     signals=used, tunings=tunings)
+
+
+def _tuning_windows(mdf) -> tuple[TuningWindow, ...]:
+    """Tuning windows from a benchctl recording's ``event_text`` group (else none)."""
+    if "event_text" not in mdf.channels_db:
+        return ()
+    try:
+        sig = mdf.get("event_text")
+    except Exception:  # noqa: BLE001 - not ours, or damaged: no windows
+        return ()
+    starts = []
+    for t, text in zip(sig.timestamps, sig.samples):
+        text = bytes(text).rstrip(b"\0").decode("utf-8", "replace")
+        if text.startswith(TUNING_EVENT_PREFIX):
+            starts.append((float(t), text[len(TUNING_EVENT_PREFIX):]))
+    ends = [t for t, _ in starts[1:]] + [math.inf]
+    return tuple(TuningWindow(name, t0, t1) for (t0, name), t1 in zip(starts, ends))
 
 
 def _resolve(mdf, name: str, file: str, *, required: bool) -> str | None:
