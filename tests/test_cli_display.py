@@ -51,6 +51,17 @@ def feed(display):
     display.sweep_finished("completed", None)
 
 
+def test_margins_against_thresholds():
+    from benchctl.commands._display import _against_thresholds
+
+    class Stop:
+        min_gain_margin_db, min_phase_margin_deg = 4.0, 30.0
+
+    assert _against_thresholds(Margins(), Stop()) == "BELOW: GM"  # lower bound 3.9 < 4
+    Stop.min_gain_margin_db = 3.0
+    assert _against_thresholds(Margins(), Stop()) == "ok"
+
+
 def test_plain_display_lines():
     out = io.StringIO()
     feed(PlainDisplay(out))
@@ -71,3 +82,4 @@ def test_rich_display_renders():
     text = out.getvalue()
     assert "loop-short" in text and "2/10 points" in text
     assert "K=1" in text and "4.00 ±0.10 dB" in text and "not bracketed" in text
+    assert "vs thresholds" in text and "ok" in text  # GM 3.9 dB lower bound >= 1 dB

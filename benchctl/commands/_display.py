@@ -53,6 +53,23 @@ def _margin_texts(margins: Any) -> tuple[str, str]:
     return gm, pm
 
 
+def _against_thresholds(margins: Any, stop: Any) -> str:
+    """``ok`` or ``BELOW ...`` comparing the margins' lower bounds with the thresholds."""
+    if margins is None:
+        return ""
+    below = []
+    for value, ci, limit, label in (
+        (margins.gm_db, margins.gm_db_ci, stop.min_gain_margin_db, "GM"),
+        (margins.pm_deg, margins.pm_deg_ci, stop.min_phase_margin_deg, "PM"),
+    ):
+        if value is None or limit is None:
+            continue
+        low = ci[0] if ci is not None and ci[0] is not None else value
+        if low < limit:
+            below.append(label)
+    return "BELOW: " + ", ".join(below) if below else "ok"
+
+
 def _duration(seconds: float | None) -> str:
     if seconds is None:
         return "-"
@@ -145,7 +162,7 @@ class RichDisplay(SweepObserver):
 
     def tuning_started(self, index, tuning) -> None:
         self.p.tuning()
-        self.p.tuning_rows.append([tuning.name, "0", "-", "-"])
+        self.p.tuning_rows.append([tuning.name, "0", "-", "-", ""])
         self._refresh(force=True)
 
     def point_update(self, status) -> None:
@@ -158,7 +175,8 @@ class RichDisplay(SweepObserver):
         self.p.point_finished(point)
         gm, pm = _margin_texts(margins)
         self.p.tuning_rows[tuning_index] = [
-            self.p.tuning_rows[tuning_index][0], str(point_index + 1), gm, pm]
+            self.p.tuning_rows[tuning_index][0], str(point_index + 1), gm, pm,
+            _against_thresholds(margins, self.p.plan.stop)]
         self._refresh(force=True)
 
     def note(self, text: str) -> None:
@@ -199,10 +217,11 @@ class RichDisplay(SweepObserver):
                 f"[{s.state}]  periods {s.periods_collected}  gain {gain}  phase {phase}"
             )
         table = Table(box=None, pad_edge=False)
-        for col in ("tuning", "points", "gain margin", "phase margin"):
+        for col in ("tuning", "points", "gain margin", "phase margin", "vs thresholds"):
             table.add_column(col)
         for row in p.tuning_rows:
-            table.add_row(*row)
+            style = "bold red" if row[4].startswith("BELOW") else None
+            table.add_row(*row, style=style)
         return Group(head, bar, cur, table)
 
 
