@@ -124,6 +124,8 @@ frequencies:
     ci_phase_deg: 3.0            # adaptive: ... and of the phase, degrees
     measure_periods: 20          # fixed: measured periods
     period_timeout_s: 10         # both: longest wait for `period` to show a new period
+    critical_ci_factor: 0.5      # adaptive: CI targets x this near -180 deg / 0 dB, where the
+                                 # margins are read (1 = every point alike)
 
 # ---------------------------------------------------------------------------------
 # When to stop early. The sweep then restores every calibration, switches the

@@ -214,3 +214,31 @@ def test_max_time_while_settling():
     point = tracker.point()
     assert not point.settled and point.reason.startswith("max_time_s (0.5 s) reached while")
     assert point.periods_used >= 1
+
+
+@pytest.mark.parametrize("response, critical", [
+    (0.5 * np.exp(1j * math.radians(-175.0)), True),    # near -180 deg
+    (0.95 * np.exp(1j * math.radians(-120.0)), True),   # near 0 dB
+    (0.3 * np.exp(1j * math.radians(-120.0)), False),   # neither
+])
+def test_points_near_a_crossing_get_tighter_ci_targets(response, critical):
+    from benchctl.estimation.synthetic import sine_pair
+
+    data = sine_pair(response, PERIOD, 200 * SPP, TS, snr_db=10.0)
+    used = {}
+    for factor in (1.0, 0.5):
+        criteria = SettleCriteria(min_periods=3, max_periods=200, ci_gain_db=0.5,
+                                  ci_phase_deg=3.0, critical_ci_factor=factor)
+        tracker = PointTracker(criteria)
+        feed_in_blocks(tracker, data.t_s, data.hw, data.ch)
+        point = tracker.point()
+        assert point.settled
+        used[factor] = point.periods_used
+        if factor == 0.5 and critical:
+            assert point.gain_db_ci.half_width <= 0.25 and "tightened" in point.reason
+    assert (used[0.5] > used[1.0]) == critical
+
+
+def test_critical_factor_is_validated():
+    with pytest.raises(CriteriaError, match="critical_ci_factor"):
+        SettleCriteria(critical_ci_factor=1.5)

@@ -72,6 +72,13 @@ class SettleCriteria:
     stationarity_level : float
         Adaptive: level of the stationarity test (probability of rejecting a period
         that is already stationary).
+    critical_ci_factor : float
+        Adaptive: the CI targets are multiplied by this for a *critical* point, one
+        whose estimate lies within ``critical_phase_deg`` of -180 deg (mod 360) or
+        within ``critical_gain_db`` of 0 dB: the margins are read by interpolating
+        between such points, so their errors become the margins' errors. 1 = off.
+    critical_phase_deg, critical_gain_db : float
+        Adaptive: what counts as near the -180 deg and the 0 dB crossing.
     """
 
     mode: str = "adaptive"
@@ -84,6 +91,9 @@ class SettleCriteria:
     measure_periods: int = 20
     stationarity_periods: int = 3
     stationarity_level: float = 0.05
+    critical_ci_factor: float = 1.0
+    critical_phase_deg: float = 30.0
+    critical_gain_db: float = 3.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -104,12 +114,29 @@ class SettleCriteria:
             if (not isinstance(value, numbers.Real) or isinstance(value, bool)
                     or not value > 0 or math.isnan(value)):
                 raise CriteriaError(f"{name} must be a positive number, not {value!r}")
+        if not (isinstance(self.critical_ci_factor, numbers.Real)
+                and 0.0 < self.critical_ci_factor <= 1.0):
+            raise CriteriaError(f"critical_ci_factor must lie in (0, 1], "
+                                f"not {self.critical_ci_factor!r}")
+        for name in ("critical_phase_deg", "critical_gain_db"):
+            value = getattr(self, name)
+            if not isinstance(value, numbers.Real) or not value >= 0:
+                raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")
         if not 0.0 < self.stationarity_level < 1.0:
             raise CriteriaError(f"stationarity_level must lie in (0, 1), "
                                 f"not {self.stationarity_level!r}")
         if self.max_periods is not None and self.max_periods < self.min_periods:
             raise CriteriaError(f"max_periods ({self.max_periods}) is below min_periods "
                                 f"({self.min_periods})")
+
+
+def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
+    """Whether a point lies near the -180 deg or the 0 dB crossing (see SettleCriteria)."""
+    if criteria.critical_ci_factor >= 1.0:
+        return False
+    phase_off = abs((estimate.phase_deg + 180.0 + 180.0) % 360.0 - 180.0)
+    return (phase_off <= criteria.critical_phase_deg
+            or abs(estimate.gain_db) <= criteria.critical_gain_db)
 
 
 class PointTracker:
@@ -250,9 +277,11 @@ class PointTracker:
                 self._finish(False, f"max_time_s ({c.max_time_s:g} s) reached after {used} of "
                                     f"{c.measure_periods} periods")
             return
-        if (used >= c.min_periods and est.gain_ci_half_width_db <= c.ci_gain_db
-                and est.phase_ci_half_width_deg <= c.ci_phase_deg):
-            self._finish(True, f"CI targets met after {used} periods ({_ci_text(est)})")
+        scale = c.critical_ci_factor if is_critical(est, c) else 1.0
+        if (used >= c.min_periods and est.gain_ci_half_width_db <= scale * c.ci_gain_db
+                and est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
+            what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
+            self._finish(True, f"{what} met after {used} periods ({_ci_text(est)})")
         elif c.max_periods is not None and used >= c.max_periods:
             self._finish(False, f"max_periods ({c.max_periods}) reached before the CI targets "
                                 f"({_ci_text(est)}; targets +/-{c.ci_gain_db:g} dB, "

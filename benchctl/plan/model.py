@@ -177,6 +177,10 @@ class SettleConfig:
         Fixed mode: periods measured.
     period_timeout_s : float
         Longest wait for the period signal to show a newly written period, in s.
+    critical_ci_factor : float
+        Adaptive mode: the CI targets are multiplied by this for a point near the
+        -180 deg or the 0 dB crossing (within 30 deg / 3 dB), where the margins are
+        read; 1 treats every point alike.
     """
 
     mode: SettleMode = "adaptive"
@@ -188,6 +192,7 @@ class SettleConfig:
     settle_periods: int = 3
     measure_periods: int = 20
     period_timeout_s: float = 10.0
+    critical_ci_factor: float = 0.5
 
 
 @dataclass(frozen=True)

@@ -228,9 +228,11 @@ def read_settle(section: Section | None) -> SettleConfig | None:
     settle_periods = section.integer("settle_periods", default=d.settle_periods, ge=0)
     measure_periods = section.integer("measure_periods", default=d.measure_periods, ge=1)
     period_timeout_s = section.number("period_timeout_s", default=d.period_timeout_s, gt=0)
+    critical_ci_factor = section.number("critical_ci_factor", default=d.critical_ci_factor,
+                                        gt=0, le=1)
     section.finish()
     values = (mode, min_periods, max_periods, max_time_s, ci_gain_db, ci_phase_deg,
-              settle_periods, measure_periods, period_timeout_s)
+              settle_periods, measure_periods, period_timeout_s, critical_ci_factor)
     if min_periods is not None and max_periods is not None and max_periods < min_periods:
         section.log.add(section.where("max_periods"), f"must be >= min_periods ({min_periods}), got {max_periods}")
         return None

@@ -22,4 +22,5 @@ def settle_criteria(settle: SettleConfig) -> SettleCriteria:
         ci_phase_deg=settle.ci_phase_deg,
         settle_periods=settle.settle_periods,
         measure_periods=settle.measure_periods,
+        critical_ci_factor=settle.critical_ci_factor,
     )
