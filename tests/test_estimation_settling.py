@@ -242,3 +242,25 @@ def test_points_near_a_crossing_get_tighter_ci_targets(response, critical):
 def test_critical_factor_is_validated():
     with pytest.raises(CriteriaError, match="critical_ci_factor"):
         SettleCriteria(critical_ci_factor=1.5)
+
+
+def test_a_slow_transient_is_dropped_by_the_split_half_check():
+    # phase deviation decaying over ~6 periods: too slow for the period-by-period test
+    t, hw, ch = drifting_loop(200, deviation_deg=6.0, decay_periods=6.0, noise=0.002)
+    tracker = PointTracker(SettleCriteria(min_periods=5, max_periods=150, ci_gain_db=0.5,
+                                          ci_phase_deg=1.0))
+    feed_in_blocks(tracker, t, hw, ch)
+    point = tracker.point()
+    assert point.settled
+    assert tracker.transient_drops >= 1
+    # the point accepted without the check (5 periods after the 3 discarded) carried
+    # the transient; the accepted one carries a fraction of it
+    naive = tracker.estimator.estimate(3, 3 + 5)
+    assert abs(point.phase_deg + 120.0) < 0.3 * abs(naive.phase_deg + 120.0)
+
+
+def test_a_stationary_point_is_not_dropped():
+    t, hw, ch = drifting_loop(200, deviation_deg=0.0, noise=0.02, seed=3)
+    tracker = PointTracker(SettleCriteria(min_periods=5, ci_gain_db=0.5, ci_phase_deg=3.0))
+    feed_in_blocks(tracker, t, hw, ch)
+    assert tracker.point().settled and tracker.transient_drops == 0

@@ -38,6 +38,8 @@ from benchctl.estimation.base import SineEstimator, make_estimator
 from benchctl.estimation.types import PointEstimate
 
 MODES = ("adaptive", "fixed")
+MIN_HALF_PERIODS = 2
+"""Fewest periods in each half for the split-half transient check."""
 STATES = ("settling", "integrating", "done")
 _DB_PER_NEPER = 20.0 / math.log(10.0)
 
@@ -167,6 +169,7 @@ class PointTracker:
         self._seen_complete = 0
         self._final: PointEstimate | None = None
         self._current: PointEstimate | None = None
+        self.transient_drops = 0
         self._live: PointEstimate | None = None
         self._live_key = -1
 
@@ -264,6 +267,31 @@ class PointTracker:
 
     # ------------------------------------------------------------------ decisions
 
+    def _transient_left(self, est: PointEstimate) -> bool:
+        """Split-half check before a point is accepted (adaptive mode).
+
+        A lightly damped loop's transient can decay over many periods, too slowly for
+        the stationarity test to see period by period. If the estimate from the later
+        half of the measured periods differs from the whole by more than the later
+        half's own 95 % CI, the earlier half is dropped as transient and integration
+        goes on. Under stationarity this fires in about 0.6 % of points.
+        """
+        used = est.periods_used
+        if used < 2 * MIN_HALF_PERIODS:
+            return False
+        late_first = self._first_period + used // 2
+        late = self.estimator.estimate(late_first)
+        if late is None or late.gain_db_ci is None or late.phase_deg_ci is None:
+            return False
+        d_gain = abs(late.gain_db - est.gain_db)
+        d_phase = abs((late.phase_deg - est.phase_deg + 180.0) % 360.0 - 180.0)
+        if d_gain <= late.gain_ci_half_width_db and d_phase <= late.phase_ci_half_width_deg:
+            return False
+        self._first_period = late_first
+        self._current = late
+        self.transient_drops += 1
+        return True
+
     def _judge(self) -> None:
         c, est = self.criteria, self._current
         if est is None:
@@ -280,6 +308,8 @@ class PointTracker:
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
         if (used >= c.min_periods and est.gain_ci_half_width_db <= scale * c.ci_gain_db
                 and est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
+            if self._transient_left(est):
+                return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
             self._finish(True, f"{what} met after {used} periods ({_ci_text(est)})")
         elif c.max_periods is not None and used >= c.max_periods:
