@@ -60,8 +60,9 @@ frequencies:
   settle:
     mode: adaptive
     settle_periods: 3           # at most this many discarded as transient after a period switch
-    min_periods: 3              # the CI targets decide; at 5 s and 4 s the loop answers with
-                                # 30 dB SNR and 3 periods already give +/-0.02 dB, +/-0.2 deg
+    min_periods: 4              # the CI targets decide; 4 is the least the split-half check
+                                # against a slow transient needs (at 5 s and 4 s the loop
+                                # answers with 30 dB SNR: +/-0.02 dB, +/-0.2 deg)
     max_periods: 60
     max_time_s: 120
     ci_gain_db: 0.5             # 95 % confidence half-width targets

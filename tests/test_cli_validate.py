@@ -24,7 +24,7 @@ def test_valid_plan_prints_the_summary(capsys):
     assert status == 0 and err == ""
     assert "valid plan 'static-waves-2'" in out
     assert "9 tunings x 8 frequencies = 72 points" in out
-    assert "Bench time in total:   min 9m48s" in out
+    assert "Bench time in total:   min 11m25s" in out
     for name in ("cVcAesCt_B_ThrCtrlFbSel", "tVcAesCt_fac_ThrCtrlPCmp", "cVcAesCo_t_OscrPerd"):
         assert name in out
     assert "0.2, 0.4, 0.6, 0.8, 1, 1.2, 1.4, 2, 2.1" in out

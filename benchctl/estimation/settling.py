@@ -39,7 +39,9 @@ from benchctl.estimation.types import PointEstimate
 
 MODES = ("adaptive", "fixed")
 MIN_HALF_PERIODS = 2
-"""Fewest periods in each half for the split-half transient check."""
+"""Fewest periods in each half for the split-half transient check; an adaptive point is
+therefore accepted after 4 measured periods at the earliest (seen: 3 periods accepted a
+slowly converging point 0.46 dB off with a CI of +/-0.08 dB)."""
 STATES = ("settling", "integrating", "done")
 _DB_PER_NEPER = 20.0 / math.log(10.0)
 
@@ -306,7 +308,8 @@ class PointTracker:
                                     f"{c.measure_periods} periods")
             return
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
-        if (used >= c.min_periods and est.gain_ci_half_width_db <= scale * c.ci_gain_db
+        enough = max(c.min_periods, 2 * MIN_HALF_PERIODS)  # the split-half check needs them
+        if (used >= enough and est.gain_ci_half_width_db <= scale * c.ci_gain_db
                 and est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
             if self._transient_left(est):
                 return  # the early half still carried the transient: dropped, go on
