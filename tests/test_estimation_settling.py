@@ -264,3 +264,20 @@ def test_a_stationary_point_is_not_dropped():
     tracker = PointTracker(SettleCriteria(min_periods=5, ci_gain_db=0.5, ci_phase_deg=3.0))
     feed_in_blocks(tracker, t, hw, ch)
     assert tracker.point().settled and tracker.transient_drops == 0
+
+
+@pytest.mark.parametrize("snr_db, gives_up", [(-10.0, True), (20.0, False)])
+def test_a_point_whose_targets_are_out_of_reach_is_given_up_early(snr_db, gives_up):
+    from benchctl.estimation.synthetic import sine_pair
+
+    data = sine_pair(0.3 * np.exp(1j * math.radians(-120.0)), PERIOD, 200 * SPP, TS,
+                     snr_db=snr_db)
+    tracker = PointTracker(SettleCriteria(min_periods=5, max_periods=100, ci_gain_db=0.2,
+                                          ci_phase_deg=1.0, critical_ci_factor=1.0))
+    feed_in_blocks(tracker, data.t_s, data.hw, data.ch)
+    point = tracker.point()
+    if gives_up:
+        assert not point.settled and "out of reach" in point.reason
+        assert point.periods_used < 100
+    else:
+        assert point.settled

@@ -134,6 +134,19 @@ class SettleCriteria:
                                 f"({self.min_periods})")
 
 
+FUTILITY_MIN_PERIODS = 20
+"""Periods after which a point whose CI targets are clearly out of reach is given up."""
+FUTILITY_FACTOR = 2.0
+"""'Clearly': the CI's 1/sqrt(N) law projects more than this times max_periods."""
+
+
+def _projected_periods(est: PointEstimate, c: SettleCriteria) -> float:
+    """Periods the CI targets need if the half-widths shrink as 1/sqrt(N)."""
+    ratio = max(est.gain_ci_half_width_db / c.ci_gain_db,
+                est.phase_ci_half_width_deg / c.ci_phase_deg)
+    return est.periods_used * ratio * ratio
+
+
 def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
     """Whether a point lies near the -180 deg or the 0 dB crossing (see SettleCriteria)."""
     if criteria.critical_ci_factor >= 1.0:
@@ -315,6 +328,12 @@ class PointTracker:
                 return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
             self._finish(True, f"{what} met after {used} periods ({_ci_text(est)})")
+        elif (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
+              and _projected_periods(est, c) > FUTILITY_FACTOR * c.max_periods):
+            self._finish(False, f"CI targets out of reach: after {used} periods "
+                                f"({_ci_text(est)}) they would need about "
+                                f"{_projected_periods(est, c):.0f}, max_periods is "
+                                f"{c.max_periods}")
         elif c.max_periods is not None and used >= c.max_periods:
             self._finish(False, f"max_periods ({c.max_periods}) reached before the CI targets "
                                 f"({_ci_text(est)}; targets +/-{c.ci_gain_db:g} dB, "
