@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
@@ -21,6 +20,7 @@ from benchctl.errors import EXIT_OK, EstimationError, RecordingError
 from benchctl.estimation import (
     NoSegmentError,
     SegmentTooShortError,
+    bode_order,
     compute_margins,
     estimate_segments,
     unwrap_points,
@@ -68,9 +68,7 @@ def run(args: argparse.Namespace) -> int:
         raise RecordingError("no segment gave a finite gain and phase (is the oscillator "
                              "visible in Hw?)", file=recording.source)
     margins = compute_margins(measured)
-    unusable = [p for p in estimated if not (math.isfinite(p.gain_db)
-                                             and math.isfinite(p.phase_deg))]
-    points = sorted(measured + unusable, key=lambda p: p.omega_rad_s)
+    points = bode_order(estimated)
     if args.json_out:
         write_json_atomic(Path(args.json_out), analysis_to_dict(args.estimator, points, margins))
     console = Console(highlight=False, soft_wrap=True)

@@ -17,6 +17,7 @@ from benchctl.estimation.base import (
 from benchctl.estimation.margins import (
     FrequencyResponse,
     ResponseCurve,
+    bode_order,
     compute_margins,
     frequency_response,
     response_curve,
@@ -53,6 +54,7 @@ __all__ = [
     "SettleCriteria",
     "SineEstimator",
     "UnknownEstimatorError",
+    "bode_order",
     "compute_margins",
     "estimate_segments",
     "find_segments",

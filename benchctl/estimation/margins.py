@@ -122,6 +122,17 @@ def unwrap_points(points: Sequence[PointEstimate]) -> list[PointEstimate]:
     return out
 
 
+def bode_order(points: Sequence[PointEstimate]) -> list[PointEstimate]:
+    """Every point, sorted by frequency, finite ones with the phase unwrapped.
+
+    The order the margins, ``results.json``, ``analyze`` and the Bode plot use. Points
+    without a finite response are kept for the record, at their frequency (or last).
+    """
+    unusable = [p for p in points if not _finite_point(p)]
+    return sorted(unwrap_points(points) + unusable,
+                  key=lambda p: (not math.isfinite(p.omega_rad_s), p.omega_rad_s))
+
+
 def frequency_response(points: Sequence[PointEstimate]) -> FrequencyResponse:
     """Sorted, unwrapped response with points at the same frequency merged.
 

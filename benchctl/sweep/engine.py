@@ -35,11 +35,10 @@ from benchctl.errors import (
     EXIT_OK,
     EXIT_STOPPED_EARLY,
     BenchError,
-    SafeStateError,
 )
-from benchctl.estimation import PointTracker, compute_margins, unwrap_points
+from benchctl.estimation import PointTracker, bode_order, compute_margins
 from benchctl.plan.model import FrequencyPoint, Plan
-from benchctl.recording.mdf_writer import MdfRecorder
+from benchctl.recording.mdf_writer import MdfRecorder, SignalSpec
 from benchctl.report.results import ResultsFile
 from benchctl.report.serialize import margins_to_dict, point_to_dict
 from benchctl.sweep.criteria import settle_criteria
@@ -57,18 +56,6 @@ PERIOD_MATCH_REL = 1e-5
 
 WALL_STALL_MIN_S = 2.0
 """Shortest wall-clock wait for a DAQ block before the stall watchdog trips (host hiccups)."""
-
-
-def bode_order(points: list) -> list:
-    """Points sorted by frequency with the phase unwrapped, as the margins see them.
-
-    Points without a finite response (kept by the sweep for the record) follow, as
-    measured.
-    """
-    shown = unwrap_points(points)
-    kept = {id(p) for p in points if any(
-        p.omega_rad_s == q.omega_rad_s and p.t_start_s == q.t_start_s for q in shown)}
-    return shown + [p for p in points if id(p) not in kept]
 
 
 class _StopEarly(Exception):
@@ -139,8 +126,7 @@ class Sweep:
         self._t_now_s: float | None = None
         self._t_first_write_s: float | None = None
         self._wrote_any = False
-        limits = [SignalLimit(w.signal, w.lower, w.upper) for w in plan.stop.watchdogs]
-        self._limits = limits
+        self._limits = [SignalLimit(w.signal, w.lower, w.upper) for w in plan.stop.watchdogs]
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
 
     # ------------------------------------------------------------------ public
@@ -198,8 +184,6 @@ class Sweep:
         self._results.start(self.plan.name, initial)
 
     def _open_recording(self) -> None:
-        from benchctl.recording.mdf_writer import SignalSpec
-
         specs = [SignalSpec(name, self._unit(name), "F64") for name in self.plan.signals.recorded()]
         self._recorder = MdfRecorder(
             self.out_dir / "recording.mf4",
