@@ -278,6 +278,6 @@ class SimulatedBench:
                     self._tick(transport)
                     if self._stop_event.is_set():
                         break
-        except Exception as exc:  # the thread's edge: record, log, stop serving
+        except Exception as exc:  # noqa: BLE001 - the thread's edge: record, log, stop serving
             self._error = f"{type(exc).__name__}: {exc}"
             _LOG.exception("simulated bench on %r stopped", self.channel)

@@ -285,7 +285,7 @@ def truth_from_loop(loop: DiscreteLoop, omega_rad_s: Sequence[float] | np.ndarra
     for i in np.nonzero(np.diff(levels))[0]:
         level = -180.0 + 360.0 * max(levels[i], levels[i + 1])
         ref = 0.5 * (phase_dense[i] + phase_dense[i + 1])
-        w = optimize.brentq(lambda v: phase_at(v, ref) - level, dense[i], dense[i + 1], xtol=1e-12, rtol=1e-12)
+        w = optimize.brentq(lambda v, r=ref, lv=level: phase_at(v, r) - lv, dense[i], dense[i + 1], xtol=1e-12, rtol=1e-12)
         pc.append((w, float(abs(evaluator(w)[0]))))
     # a real negative L at exactly pi/T (e.g. odd whole-sample delays) is a crossing too
     l_nyquist = complex(evaluator(nyquist)[0])

@@ -14,7 +14,6 @@ in :attr:`A2lDescription.unsupported` with the reason, which name resolution rep
 from __future__ import annotations
 
 import logging
-
 import math
 import re
 from collections.abc import Mapping

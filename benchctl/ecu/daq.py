@@ -432,7 +432,7 @@ class DaqStream:
             timestamps_ns, values = self._buffer.take()
             try:
                 self._process(timestamps_ns, values, final)
-            except Exception as exc:  # the thread's edge: keep the first error for stop()
+            except Exception as exc:  # noqa: BLE001 - the thread's edge: keep the first error for stop()
                 if self.error is None:
                     self.error = exc
                     _LOG.error("DAQ stream %s: %s", self.event.name, exc)

@@ -70,7 +70,7 @@ class _NoTimeoutRestart(threading.Event):
     command answered within ``timeout_s``.
     """
 
-    def set(self) -> None:  # noqa: A003 - the Event interface
+    def set(self) -> None:
         return None
 
 

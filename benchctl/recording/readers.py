@@ -421,7 +421,7 @@ def read_mdf_recording(path: str | Path, signals: SignalNames | None = None) -> 
     names = signals or THESIS_SIGNALS
     try:
         mdf = MDF(file)
-    except Exception as exc:  # asammdf raises many types for a bad file  # noqa: BLE001
+    except Exception as exc:  # asammdf raises many types for a bad file
         raise RecordingError(f"not a readable MDF file: {exc}", file=file) from exc
     try:
         roles = {"hw": names.hw, "ch": names.ch, "period": names.period}
@@ -507,7 +507,7 @@ def _get_signal(mdf, name: str, file: str) -> tuple[np.ndarray, np.ndarray]:
         times = np.asarray(sig.timestamps, dtype=float)
     except (ValueError, TypeError) as exc:
         raise RecordingError(f"samples are not numeric: {exc}", file=file, key=name) from exc
-    except Exception as exc:  # asammdf's MdfException and friends  # noqa: BLE001
+    except Exception as exc:  # asammdf's MdfException and friends
         raise RecordingError(f"cannot read the signal: {exc}", file=file, key=name) from exc
     if values.ndim != 1 or values.size == 0:
         raise RecordingError("signal has no samples (or is not a scalar signal)", file=file,

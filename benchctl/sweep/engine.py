@@ -150,7 +150,7 @@ class Sweep:
                 status, reason = "stopped_early", "interrupted by SIGINT"
             except BenchError as exc:
                 status, reason = "failed", str(exc)
-            except Exception as exc:  # a bug must still end in the safe state
+            except Exception as exc:  # noqa: BLE001 - a bug must still end in the safe state
                 status, reason = "failed", f"internal error: {exc!r}"
                 (self.out_dir / "error.log").write_text(traceback.format_exc())
             finally:
@@ -434,6 +434,6 @@ class Sweep:
             from benchctl.report.bode_plot import plot_bode
 
             return plot_bode(self._results.document, self.out_dir / "bode.png")
-        except Exception as exc:  # the plot is a convenience; results.json is the record
+        except Exception as exc:  # noqa: BLE001 - the plot is a convenience; results.json is the record
             log.error("Bode plot failed: %s", exc)
             return None

@@ -39,7 +39,7 @@ class Command(IntEnum):
     min_length: int
     resource: Resource
 
-    def __new__(cls, code: int, min_length: int, resource: Resource = Resource.NONE) -> "Command":
+    def __new__(cls, code: int, min_length: int, resource: Resource = Resource.NONE) -> Command:
         member = int.__new__(cls, code)
         member._value_ = code
         member.min_length = min_length
@@ -83,7 +83,7 @@ class ErrorCode(IntEnum):
     text: str
     severity: str
 
-    def __new__(cls, code: int, text: str, severity: str) -> "ErrorCode":
+    def __new__(cls, code: int, text: str, severity: str) -> ErrorCode:
         member = int.__new__(cls, code)
         member._value_ = code
         member.text = text

@@ -177,7 +177,7 @@ class XcpSlave:
         except XcpCommandError as exc:
             _LOG.debug("XCP %s -> %s", command.name, exc)
             return [_err(exc)] if was_connected else []  # a bad CONNECT gets no answer
-        except Exception:  # the protocol edge: never crash, answer ERR_GENERIC
+        except Exception:  # noqa: BLE001 - the protocol edge: never crash, answer ERR_GENERIC
             _LOG.exception("XCP slave: %s (%s) failed", command.name, request.hex(" "))
             return [_err(XcpCommandError(ErrorCode.ERR_GENERIC))]
 
