@@ -37,6 +37,11 @@ def prepare(args: argparse.Namespace):
 def report(outcome: SweepOutcome) -> int:
     """Print where the results are and how the sweep ended; return the exit status."""
     err = sys.stderr
+    for problem in outcome.output_problems:
+        print(f"benchctl: output failed: {problem}", file=err)
+    if any(p.startswith("results.json") for p in outcome.output_problems):
+        print(f"benchctl: {outcome.results_path} may not hold the end of the sweep; "
+              f"the recording is {outcome.recording_path or 'not written'}", file=err)
     print(f"results: {outcome.results_path}", file=sys.stdout)
     if outcome.bode_path:
         print(f"Bode plot: {outcome.bode_path}", file=sys.stdout)

@@ -114,7 +114,7 @@ class EcuSession:
         self.symbols = symbols if symbols is not None else build_symbol_table(config)
         seed_key = load_seed_key(config.seed_key) if config.seed_key else None
         self._link = XcpLink(config, bus=bus, seed_key=seed_key)
-        self._on_write = on_write
+        self.on_write = on_write
         self._originals: dict[str, EncodedValue] = {}
         self._stream: DaqStream | None = None
 
@@ -173,6 +173,10 @@ class EcuSession:
     def read(self, name: str) -> float:
         """Read one object (calibration or measurement) in physical units."""
         return self.read_value(name).physical
+
+    def unit(self, name: str) -> str:
+        """Physical unit of a symbol ("" when it has none)."""
+        return self.symbols.resolve(name).unit
 
     def limits(self, name: str) -> list[Limits]:
         """Every limit a write of ``name`` must satisfy: the A2L's (or table's) and the plan's."""
@@ -254,8 +258,8 @@ class EcuSession:
         back = self._link.upload(symbol.address, symbol.extension, symbol.size_bytes)
         record = WriteRecord(symbol.name, encoded.physical, encoded.raw_value, encoded.raw_bytes,
                              back == encoded.raw_bytes, self.ecu_time_s(), requested, restore)
-        if self._on_write is not None:
-            self._on_write(record)
+        if self.on_write is not None:
+            self.on_write(record)
         if not record.verified:
             raise CalibrationError(f"{symbol.name}: read-back {back.hex(' ')} differs from the "
                                    f"written {encoded.raw_bytes.hex(' ')}")

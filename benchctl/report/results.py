@@ -33,7 +33,7 @@ import math
 import numbers
 import os
 import secrets
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -194,7 +194,44 @@ class ResultsFile:
     @property
     def status(self) -> str:
         """str: the current status, one of :data:`STATUSES`."""
-        return self._document["status"]
+        return str(self._document["status"])
+
+    @property
+    def started(self) -> bool:
+        """bool: :meth:`start` (or :meth:`reopen`) was called."""
+        return self._started
+
+    def reopen(self, document: Mapping[str, Any]) -> None:
+        """Continue an earlier sweep's document (``benchctl resume``): status back to running.
+
+        Parameters
+        ----------
+        document : mapping
+            The earlier ``results.json`` as read by :func:`load_results`.
+        """
+        if self._started:
+            raise RuntimeError(f"{self._path}: results already started")
+        self._document = copy.deepcopy(dict(document))
+        self._document["status"] = "running"
+        self._started = True
+        self._write()
+
+    def set_field(self, key: str, value: Any) -> None:
+        """Set a top-level field (``link``, ``critical``, ``resumed``, ...) and write."""
+        if key in ("status", "tunings"):
+            raise ValueError(f"{key!r} is set by its own method")
+        self._check_open()
+        self._document[key] = to_json_value(value, key)
+        self._write()
+
+    def set_tuning_field(self, tuning: TuningRef, key: str, value: Any) -> None:
+        """Set a per-tuning field (``truth``, ``quiet_check``, ``prediction``, ...) and write."""
+        if key in ("name", "points", "margins"):
+            raise ValueError(f"{key!r} is set by its own method")
+        self._check_open()
+        index = self._tuning_index(tuning)
+        self._document["tunings"][index][key] = to_json_value(value, f"tunings[{index}].{key}")
+        self._write()
 
     def start(self, plan_name: str, calibration_initial: Mapping[str, Any] | None = None) -> None:
         """Begin the document with status ``"running"`` and write it for the first time.
@@ -265,7 +302,7 @@ class ResultsFile:
         self._write()
         return len(points) - 1
 
-    def set_points(self, tuning: TuningRef, points: list[Mapping[str, Any]]) -> None:
+    def set_points(self, tuning: TuningRef, points: Sequence[Mapping[str, Any]]) -> None:
         """Replace a tuning's points (e.g. re-sorted by frequency with the phase unwrapped).
 
         Parameters
@@ -293,10 +330,7 @@ class ResultsFile:
 
     def set_truth(self, tuning: TuningRef, truth: Mapping[str, Any]) -> None:
         """Set a tuning's true response (dry run only): ``{"points": [...], "margins": {...}}``."""
-        self._check_open()
-        index = self._tuning_index(tuning)
-        self._document["tunings"][index]["truth"] = to_json_value(truth, f"tunings[{index}].truth")
-        self._write()
+        self.set_tuning_field(tuning, "truth", truth)
 
     def finish(
         self,

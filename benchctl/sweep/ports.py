@@ -2,12 +2,13 @@
 
 :class:`~benchctl.ecu.session.EcuSession` implements :class:`EcuPort` for the bench
 and, in a dry run, for the simulator (over XCP on a virtual CAN bus), so the sweep has
-one code path. Tests may implement it with a fake.
+one code path; mypy checks that it does (``benchctl/sweep/wiring.py`` passes a session
+where a port is expected). Tests implement it with a fake.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Protocol
 
 import numpy as np
@@ -16,9 +17,25 @@ import numpy as np
 class DaqBlockLike(Protocol):
     """A block of DAQ samples in ECU time."""
 
-    ecu_time_s: np.ndarray
-    values: dict[str, np.ndarray]
-    lost_samples: int
+    @property
+    def ecu_time_s(self) -> np.ndarray: ...
+    @property
+    def values(self) -> Mapping[str, np.ndarray]: ...
+    @property
+    def lost_samples(self) -> int: ...
+
+
+class WriteRecordLike(Protocol):
+    """One verified calibration write."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def physical(self) -> float: ...
+    @property
+    def raw_value(self) -> int | float: ...
+    @property
+    def ecu_time_s(self) -> float | None: ...
 
 
 class DaqStreamPort(Protocol):
@@ -32,20 +49,21 @@ class EcuPort(Protocol):
     """What the sweep needs from an ECU."""
 
     on_write: Callable[[Any], None] | None
+    """Called with every write record (the session's hook; the sweep sets it)."""
 
     def read(self, name: str) -> float:
         """Physical value of a calibration or measurement."""
 
-    def write(self, name: str, value: float) -> Any:
+    def write(self, name: str, value: float) -> WriteRecordLike:
         """Write a calibration (limits enforced, read back and verified)."""
 
-    def restore(self) -> Any:
+    def restore(self) -> Sequence[WriteRecordLike]:
         """Write back every original value and verify; SafeStateError when it cannot."""
 
     def unit(self, name: str) -> str:
         """Physical unit of a symbol."""
 
     def start_daq(
-        self, signals: Sequence[str], event: int | str, sink: Callable[[DaqBlockLike], None]
+        self, signals: Sequence[str], event: int | str, sink: Callable[[Any], None]
     ) -> DaqStreamPort:
         """Stream ``signals`` on ``event``; ``sink`` receives blocks on one thread."""

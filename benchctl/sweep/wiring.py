@@ -35,28 +35,14 @@ DRY_RUN_SWITCH_INTERVAL_S = 0.001
 """GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with it (facts file)."""
 
 
-class _WriteForward:
-    """The session's ``on_write`` hook, pointed at the sweep once it exists."""
-
-    def __init__(self) -> None:
-        self.target: Callable[[Any], None] | None = None
-
-    def __call__(self, record: Any) -> None:
-        if self.target is not None:
-            self.target(record)
-
-
 def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
-               observer: SweepObserver | None, truth=None) -> SweepOutcome:
+               observer: SweepObserver | None, truth: Callable[[], Any] | None = None) -> SweepOutcome:
     from benchctl.ecu.session import EcuSession
 
-    forward = _WriteForward()
-    session = EcuSession(ecu_config, on_write=forward)
+    session = EcuSession(ecu_config)
     session.open()
     try:
-        sweep = Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth)
-        forward.target = sweep.log_write
-        return sweep.run()
+        return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth).run()
     finally:
         session.close()
 
@@ -69,6 +55,7 @@ def run_on_bench(plan: Plan, out_dir: Path, observer: SweepObserver | None = Non
             "use `benchctl dry-run`",
             file=str(plan.source),
         )
+    assert plan.ecu is not None  # dry_run_only is False exactly when there is an ecu: section
     return _run_sweep(plan, plan.ecu, out_dir, observer)
 
 

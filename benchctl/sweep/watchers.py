@@ -1,0 +1,74 @@
+"""Watchers: judges of every DAQ block, each able to stop the sweep with its reason.
+
+A watcher sees each block (and the ECU time of the block before) and returns a
+:class:`~benchctl.sweep.watchdog.Trip` or ``None``; the sweep turns a trip into an early
+stop and the safe state. Watchers are registered, not written into the loop: the plan's
+signal limits, NaN, lost DAQ samples and gaps of ECU time ship here; the instability
+detector and the operating-point check join the same list.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+from benchctl.errors import SweepStopped
+from benchctl.plan.model import Plan
+from benchctl.sweep.ports import DaqBlockLike
+from benchctl.sweep.watchdog import SignalLimit, Trip, check_finite, check_limits
+
+StopSweep = SweepStopped
+"""Raised inside the sweep by a threshold or a watcher (exit status 3)."""
+
+
+class BlockWatcher(Protocol):
+    """Judges one DAQ block."""
+
+    def check(self, block: DaqBlockLike, t_prev_s: float | None) -> Trip | None:
+        """A trip, or None; ``t_prev_s`` is the ECU time of the previous block's last sample."""
+
+
+class LossWatcher:
+    """DAQ samples the stream counted as lost (the ECU link decides what a loss is)."""
+
+    def check(self, block: DaqBlockLike, t_prev_s: float | None) -> Trip | None:
+        if not block.lost_samples:
+            return None
+        t0 = float(block.ecu_time_s[0])
+        return Trip("lost_daq", None, float(block.ecu_time_s[-1]),
+                    f"watchdog: {block.lost_samples} DAQ samples lost before t = {t0:.3f} s")
+
+
+class EcuGapWatcher:
+    """A gap of ECU time between two blocks longer than ``stop.daq_timeout_s``."""
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = float(timeout_s)
+
+    def check(self, block: DaqBlockLike, t_prev_s: float | None) -> Trip | None:
+        if t_prev_s is None:
+            return None
+        gap_s = float(block.ecu_time_s[0]) - t_prev_s
+        if gap_s <= self.timeout_s:
+            return None
+        return Trip("stall", None, float(block.ecu_time_s[-1]),
+                    f"watchdog: DAQ gap of {gap_s:.3f} s of ECU time at t = {t_prev_s:.3f} s")
+
+
+class LimitWatcher:
+    """NaN or infinite samples, and the plan's signal limits (``stop.watchdogs``)."""
+
+    def __init__(self, limits: list[SignalLimit]) -> None:
+        self.limits = limits
+
+    def check(self, block: DaqBlockLike, t_prev_s: float | None) -> Trip | None:
+        return check_finite(block.ecu_time_s, block.values) or check_limits(
+            block.ecu_time_s, block.values, self.limits)
+
+
+def block_watchers(plan: Plan) -> list[BlockWatcher]:
+    """The watchers every sweep runs, from the plan's ``stop:`` section."""
+    limits = [SignalLimit(w.signal, w.lower, w.upper) for w in plan.stop.watchdogs]
+    return [LossWatcher(), EcuGapWatcher(plan.stop.daq_timeout_s), LimitWatcher(limits)]
+
+
+__all__ = ["BlockWatcher", "EcuGapWatcher", "LimitWatcher", "LossWatcher", "StopSweep", "block_watchers"]

@@ -1,0 +1,170 @@
+"""Every branch of the sweep's end against a fake ECU port, in milliseconds.
+
+A completed sweep, a period that never shows, a restore that fails and then works, a
+restore that never works, an ECU whose oscillator was on before the sweep, a recording
+and a results.json that fail mid-sweep (a full disk): each ends with the oscillator off
+and every calibration restored and verified, or says loudly that it is not.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from benchctl.errors import EXIT_FAILURE, EXIT_OK
+from benchctl.plan import load_plan
+from benchctl.report.results import load_results
+from benchctl.sweep import safe_state
+from benchctl.sweep.engine import Sweep
+from benchctl.sweep.safe_state import OscillatorNames, SafeState
+from benchctl.sweep.sinks import RecordingSink, ResultsSink, SweepSink
+from tests.fake_ecu import AMP, ENA, FAKE_PLAN, GAIN, PERIOD, FakeEcu
+
+
+@pytest.fixture(autouse=True)
+def fast_retries(monkeypatch):
+    monkeypatch.setattr(safe_state, "RETRY_INTERVAL_S", 0.001)
+
+
+@pytest.fixture()
+def plan(tmp_path):
+    path = tmp_path / "plan.yaml"
+    path.write_text(FAKE_PLAN)
+    return load_plan(path)
+
+
+def run(plan, ecu, tmp_path, **options):
+    sweep = Sweep(plan, ecu, out_dir=tmp_path / "out", safe_state_timeout_s=options.pop("timeout_s", 0.2),
+                  **options)
+    return sweep, sweep.run()
+
+
+ORIGINAL = {PERIOD: 1.0, AMP: 0.0, ENA: 0.0, GAIN: 0.5}
+
+
+def test_completed_sweep_restores_everything(plan, tmp_path):
+    ecu = FakeEcu()
+    _, outcome = run(plan, ecu, tmp_path)
+    assert (outcome.status, outcome.exit_status, outcome.safe_state_ok) == ("completed", EXIT_OK, True)
+    assert ecu.values == ORIGINAL
+    doc = load_results(outcome.results_path)
+    assert doc["status"] == "completed"
+    assert doc["calibration_final"] == ORIGINAL
+    assert [len(t["points"]) for t in doc["tunings"]] == [2, 2]
+    # the fake's loop is known in closed form: the measured gain agrees
+    point = doc["tunings"][1]["points"][0]
+    ecu.values[GAIN] = 1.0  # the tuning's P
+    assert point["gain_db"] == pytest.approx(20 * math.log10(abs(ecu.loop(point["omega_rad_s"]))), abs=0.1)
+
+
+def test_period_never_shown_fails_into_the_safe_state(plan, tmp_path):
+    ecu = FakeEcu(ignore_period=True)
+    _, outcome = run(plan, ecu, tmp_path)
+    assert outcome.status == "failed" and outcome.exit_status == EXIT_FAILURE
+    assert "did not show the new period 1 s" not in outcome.stop_reason  # 1 s is the boot period
+    assert "did not show the new period" in outcome.stop_reason
+    assert outcome.safe_state_ok and ecu.values == ORIGINAL
+    assert load_results(outcome.results_path)["status"] == "failed"
+
+
+def test_restore_failing_twice_is_retried_until_verified(plan, tmp_path):
+    ecu = FakeEcu(restore_failures=2)
+    _, outcome = run(plan, ecu, tmp_path, timeout_s=5.0)
+    assert outcome.status == "completed" and outcome.safe_state_ok
+    assert ecu.restores == 3 and ecu.values == ORIGINAL
+
+
+def test_restore_that_never_works_is_reported_not_verified(plan, tmp_path):
+    ecu = FakeEcu(restore_failures=10**6)
+    _, outcome = run(plan, ecu, tmp_path, timeout_s=0.05)
+    assert outcome.status == "failed" and not outcome.safe_state_ok
+    assert "restore: could not restore" in outcome.stop_reason
+    assert ecu.values[AMP] == 0.0 and ecu.values[ENA] == 0.0  # the oscillator is off all the same
+    doc = load_results(outcome.results_path)
+    assert doc["status"] == "failed" and "could not restore" in doc["stop_reason"]
+
+
+def test_oscillator_on_before_the_sweep_is_left_off(plan, tmp_path):
+    ecu = FakeEcu(values={PERIOD: 1.0, AMP: 0.5, ENA: 1.0, GAIN: 0.5})
+    _, outcome = run(plan, ecu, tmp_path)
+    assert outcome.safe_state_ok
+    assert ecu.values[AMP] == 0.0 and ecu.values[ENA] == 0.0 and ecu.values[GAIN] == 0.5
+    assert load_results(outcome.results_path)["calibration_final"][AMP] == 0.0
+
+
+def test_ecu_that_stops_answering_mid_sweep(plan, tmp_path):
+    ecu = FakeEcu(write_fails_after=5)
+    _, outcome = run(plan, ecu, tmp_path)
+    assert outcome.status == "failed" and "no answer writing" in outcome.stop_reason
+    assert outcome.safe_state_ok and ecu.values == ORIGINAL  # restore writes still go through
+
+
+class FailingSink(SweepSink):
+    """Raises OSError (a full disk) on the n-th call of ``call``."""
+
+    def __init__(self, inner: SweepSink, call: str, nth: int) -> None:
+        self.inner, self.call, self.nth = inner, call, nth
+        self.name, self.critical = inner.name, True
+
+    def __getattribute__(self, attr):
+        if attr in ("inner", "call", "nth", "name", "critical") or attr.startswith("__"):
+            return object.__getattribute__(self, attr)
+        method = getattr(self.inner, attr)
+        if attr != self.call:
+            return method
+
+        def failing(*args):
+            self.nth -= 1
+            if self.nth <= 0:
+                raise OSError(28, "No space left on device")
+            return method(*args)
+
+        return failing
+
+
+@pytest.mark.parametrize("which", ["recording", "results"])
+def test_full_disk_stops_measuring_and_still_restores(plan, tmp_path, which):
+    ecu = FakeEcu()
+    sweep = Sweep(plan, ecu, out_dir=tmp_path / "out", safe_state_timeout_s=0.2)
+    recording = RecordingSink(sweep.recording_path, [("Hw", ""), ("Ch", ""), ("Osc", ""), ("PerNow", "")], {})
+    results = ResultsSink(sweep.results)
+    if which == "recording":
+        recording = FailingSink(recording, "samples", 30)
+    else:
+        results = FailingSink(results, "points", 2)
+    sweep = Sweep(plan, ecu, out_dir=tmp_path / "out", safe_state_timeout_s=0.2, sinks=[recording, results])
+    outcome = sweep.run()
+    assert outcome.status == "failed" and "No space left on device" in outcome.stop_reason
+    assert outcome.safe_state_ok and ecu.values == ORIGINAL
+    assert any("No space left" in p for p in outcome.output_problems)
+    doc = load_results(outcome.results_path)
+    if which == "recording":
+        assert doc["status"] == "failed" and doc["calibration_final"] == ORIGINAL
+    else:  # results.json keeps its last good state: one point, still running; the CLI says so
+        assert doc["status"] == "running" and len(doc["tunings"][0]["points"]) == 1
+
+
+def test_safe_state_alone_reconnects_until_the_link_is_back():
+    class Flaky(FakeEcu):
+        down = 3
+
+        def write(self, name, value, *, restore=False):
+            if self.down > 0:
+                raise OSError("link down")
+            return super().write(name, value, restore=restore)
+
+        def reconnect(self, timeout_s):
+            self.down -= 1
+            self.reconnects = getattr(self, "reconnects", 0) + 1
+
+    ecu = Flaky()
+    ecu.down = 0
+    ecu.write(GAIN, 3.0)
+    ecu.down = 3
+    now = [0.0]
+    report = SafeState(ecu, OscillatorNames(AMP, ENA), [GAIN, AMP, ENA], timeout_s=10.0,
+                       clock=lambda: now[0], sleep=lambda s: now.__setitem__(0, now[0] + s)).reach(
+        wrote_any=True, stream=None)
+    assert report.ok and report.reconnects == 3 and report.rounds == 4
+    assert report.calibration_final == {GAIN: 0.5, AMP: 0.0, ENA: 0.0}
