@@ -50,6 +50,7 @@ class FakeEcu:
     restore_failures: int = 0
     write_fails_after: int | None = None
     on_write: Callable[[Any], None] | None = None
+    extra: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
     writes: list[tuple[str, float]] = field(default_factory=list)
     restores: int = 0
 
@@ -117,12 +118,14 @@ class FakeEcu:
         ch_c = -lw * hw_c
         phase = np.exp(1j * w * t)
         noise = self.noise * self._rng.standard_normal((2, n))
-        return Block(t, {
+        values = {
             HW: (hw_c * phase).imag + noise[0],
             CH: (ch_c * phase).imag + noise[1],
             OSC: amp * np.sin(w * t),
             PER_NOW: np.full(n, period_s),
-        })
+        }
+        values.update({name: f(t) for name, f in self.extra.items()})
+        return Block(t, values)
 
 
 class FakeStream:

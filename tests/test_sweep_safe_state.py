@@ -168,3 +168,52 @@ def test_safe_state_alone_reconnects_until_the_link_is_back():
         wrote_any=True, stream=None)
     assert report.ok and report.reconnects == 3 and report.rounds == 4
     assert report.calibration_final == {GAIN: 0.5, AMP: 0.0, ENA: 0.0}
+
+
+def plan_with(tmp_path, text):
+    path = tmp_path / "plan2.yaml"
+    path.write_text(text)
+    return load_plan(path)
+
+
+def test_point_off_the_operating_point_is_measured_again(tmp_path):
+    text = FAKE_PLAN.replace("    - {name: Osc,", "    - {name: nEng, address: 0x2010, dtype: F32, kind: measurement}\n    - {name: Osc,")
+    text = text.replace("period: PerNow, event: 10ms}", "period: PerNow, extra: [nEng], event: 10ms}")
+    text = text.replace("  min_phase_margin_deg: null\n",
+                        "  min_phase_margin_deg: null\n  operating_point: [{signal: nEng, tolerance: 50}]\n")
+    plan = plan_with(tmp_path, text)
+    # engine speed dips by 200 rpm from t = 3 s to t = 5 s of ECU time: the point then is measured again
+    ecu = FakeEcu(extra={"nEng": lambda t: 2000.0 - 200.0 * ((t > 3.0) & (t < 5.0))})
+    _, outcome = run(plan, ecu, tmp_path)
+    assert outcome.status == "completed" and outcome.safe_state_ok
+    doc = load_results(outcome.results_path)
+    drift = doc["tunings"][0]["operating_point_drift"]
+    assert drift[0]["signal"] == "nEng" and drift[0]["reference"] == 2000.0 and 3.0 < drift[0]["t_s"] < 5.1
+    assert all(not (3.0 < p["t_start_s"] < 5.0 or 3.0 < p["t_end_s"] < 5.0)
+               for t in doc["tunings"] for p in t["points"])
+    # a point that never holds the operating point stops the sweep after stop.remeasure + 1 tries
+    ecu = FakeEcu(extra={"nEng": lambda t: 2000.0 - 200.0 * (t > 1.0)})
+    _, outcome = run(plan, ecu, tmp_path / "2")
+    assert outcome.status == "stopped_early" and "never on the operating point" in outcome.stop_reason
+    assert outcome.safe_state_ok and ecu.values == ORIGINAL
+
+
+def test_tuning_predicted_below_the_threshold_is_never_written(tmp_path):
+    # the fake loop with a 0.3 s delay: GM 18.6, 12.6, 6.6 and 0.6 dB at P = 0.5, 1, 2, 4
+    text = FAKE_PLAN.replace("  - {name: P=1, calibration: {P: 1.0}}\n",
+                             "  - {name: P=1, calibration: {P: 1.0}}\n  - {name: P=2, calibration: {P: 2.0}}\n"
+                             "  - {name: P=4, calibration: {P: 4.0}}\n")
+    text = text.replace("periods_s: [1.0, 0.5]", "periods_s: [3.0, 2.0, 1.7, 1.5, 1.2]")  # crossing at 1.58 s
+    text = text.replace("min_gain_margin_db: null", "min_gain_margin_db: 3.0")
+    plan = plan_with(tmp_path, text)
+    ecu = FakeEcu(delay_s=0.3)
+    _, outcome = run(plan, ecu, tmp_path)
+    assert outcome.status == "stopped_early", outcome.stop_reason
+    assert "not written: its gain margin is predicted" in outcome.stop_reason
+    written = {v for n, v in ecu.writes if n == GAIN}
+    doc = load_results(outcome.results_path)
+    assert outcome.stop_reason.startswith("tuning P=4 not written") and 4.0 not in written
+    assert [t["name"] for t in doc["tunings"]] == ["P=0.5", "P=1", "P=2"]
+    crit = doc["critical"]  # truth: GM 0 dB at P = 4.28
+    assert crit["calibration"] == "P" and crit["lo"] < 4.28 < crit["hi"] and abs(crit["value"] - 4.28) < 0.25
+    assert outcome.safe_state_ok and ecu.values == ORIGINAL

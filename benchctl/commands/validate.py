@@ -100,6 +100,18 @@ def _stop_lines(stop: StopConfig) -> list[str]:
         lines.append(f"{watchdog.signal} outside [{lower}, {upper}]")
     lines.append(f"Ch amplitude grows x{stop.growth_factor:g} within {stop.growth_periods} periods")
     lines.append(f"no DAQ sample for {stop.daq_timeout_s:g} s")
+    lines.append("an oscillation the oscillator does not explain (instability detector)")
+    if stop.quiet_s > 0:
+        lines.append(f"quiet check: oscillator at 0 for {stop.quiet_s:g} s after each tuning's write; "
+                     "a tuning that oscillates by itself is never excited")
+    else:
+        lines.append("quiet check: off (stop.quiet_s: 0)")
+    if stop.predict:
+        lines.append("a tuning whose predicted margin (from the tunings before it) is below a "
+                     "threshold is never written")
+    for rule in stop.operating_point:
+        lines.append(f"operating point: {rule.signal} within +/-{rule.tolerance:g} of its start value "
+                     f"(a point measured off it is measured again, at most {stop.remeasure} times)")
     return lines
 
 

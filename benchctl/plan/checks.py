@@ -52,6 +52,11 @@ def check_plan(log: ProblemLog, parts: PlanParts) -> None:
         _check_limits(log, parts, parts.ecu)
         _check_symbols(log, parts, parts.ecu)
     recorded = parts.signals.recorded()
+    for index, rule in enumerate(parts.stop.operating_point):
+        if rule.signal not in recorded:
+            log.add(("stop", "operating_point", index, "signal"),
+                    f"{rule.signal!r} is not recorded: add it to signals.extra"
+                    f"{did_you_mean(rule.signal, recorded)}")
     for index, watchdog in enumerate(parts.stop.watchdogs):
         if watchdog.signal not in recorded:
             log.add(("stop", "watchdogs", index, "signal"),

@@ -213,6 +213,23 @@ class Watchdog:
 
 
 @dataclass(frozen=True)
+class OperatingPointRule:
+    """A signal that defines the operating point (``stop.operating_point[]``).
+
+    Attributes
+    ----------
+    signal : str
+        A recorded measurement (engine speed, load, lambda, ...).
+    tolerance : float
+        Largest allowed deviation, in the signal's physical unit, of a DAQ block's mean
+        from the signal's value at the start of the sweep.
+    """
+
+    signal: str
+    tolerance: float
+
+
+@dataclass(frozen=True)
 class StopConfig:
     """When to stop early and put the ECU in its safe state (plan section ``stop:``).
 
@@ -232,6 +249,18 @@ class StopConfig:
         Window of the growth check, in periods.
     daq_timeout_s : float
         Stop when no DAQ sample arrives for this long (ECU time gap or wall time), in s.
+    quiet_s : float
+        After each tuning's write, the oscillator stays at 0 this long (ECU time) while the
+        instability detector watches; a tuning that oscillates by itself is never
+        excited. 0 turns the quiet check off.
+    predict : bool
+        When the tunings differ in one calibration, predict the next tuning's margins
+        from those measured and do not write a tuning predicted below a threshold.
+    operating_point : tuple of OperatingPointRule
+        Signals that define the operating point, each with its tolerance.
+    remeasure : int
+        How often a point measured off the operating point is measured again before the
+        sweep stops.
     """
 
     min_gain_margin_db: float | None
@@ -240,6 +269,10 @@ class StopConfig:
     growth_factor: float = 2.0
     growth_periods: int = 5
     daq_timeout_s: float = 1.0
+    quiet_s: float = 2.0
+    predict: bool = True
+    operating_point: tuple[OperatingPointRule, ...] = ()
+    remeasure: int = 2
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from benchctl.plan.model import (
     ESTIMATORS,
     SETTLE_MODES,
     FrequencyPlan,
+    OperatingPointRule,
     OscillatorConfig,
     OutputConfig,
     SettleConfig,
@@ -250,14 +251,48 @@ def read_stop(section: Section) -> StopConfig | None:
     growth_factor = section.number("growth_factor", default=2.0, gt=1)
     growth_periods = section.integer("growth_periods", default=5, ge=1)
     daq_timeout_s = section.number("daq_timeout_s", default=1.0, gt=0)
+    quiet_s = section.number("quiet_s", default=2.0, ge=0)
+    predict = section.get("predict", _to_bool, default=True)
+    remeasure = section.integer("remeasure", default=2, ge=0)
+    operating_point = _operating_point(section)
     section.finish()
-    if missing or watchdogs is None or None in (growth_factor, growth_periods, daq_timeout_s):
+    if missing or watchdogs is None or operating_point is None or None in (
+            growth_factor, growth_periods, daq_timeout_s, quiet_s, predict, remeasure):
         return None
     if _invalid(section, "min_gain_margin_db", gm) or _invalid(section, "min_phase_margin_deg", pm):
         return None
     return StopConfig(min_gain_margin_db=gm, min_phase_margin_deg=pm, watchdogs=watchdogs,
                       growth_factor=growth_factor, growth_periods=growth_periods,  # type: ignore[arg-type]
-                      daq_timeout_s=daq_timeout_s)  # type: ignore[arg-type]
+                      daq_timeout_s=daq_timeout_s, quiet_s=quiet_s,  # type: ignore[arg-type]
+                      predict=predict, operating_point=operating_point,  # type: ignore[arg-type]
+                      remeasure=remeasure)  # type: ignore[arg-type]
+
+
+def _to_bool(value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise Invalid(f"must be true or false, got {describe(value)}")
+    return value
+
+
+def _operating_point(stop: Section) -> tuple[OperatingPointRule, ...] | None:
+    items = stop.sequence("operating_point", what="operating-point rules ({signal: ..., tolerance: ...})")
+    if items is None:
+        return () if "operating_point" not in stop.mapping else None
+    rules: list[OperatingPointRule] = []
+    ok = True
+    for index, item in enumerate(items):
+        section = Section.of(stop.log, (*stop.where("operating_point"), index), item)
+        if section is None:
+            ok = False
+            continue
+        signal = section.name("signal", required=True)
+        tolerance = section.number("tolerance", required=True, gt=0)
+        section.finish()
+        if signal is None or tolerance is None:
+            ok = False
+            continue
+        rules.append(OperatingPointRule(signal=signal, tolerance=tolerance))
+    return tuple(rules) if ok else None
 
 
 def _invalid(section: Section, key: str, value: float | None) -> bool:

@@ -38,6 +38,7 @@ from benchctl.recording.readers import TUNING_EVENT_PREFIX
 from benchctl.report.results import ResultsFile
 from benchctl.report.serialize import margins_to_dict, point_to_dict
 from benchctl.sweep.criteria import settle_criteria
+from benchctl.sweep.forecast import TuningForecaster
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
@@ -45,7 +46,7 @@ from benchctl.sweep.signals import Interrupted, interrupts_deferred, interrupts_
 from benchctl.sweep.sinks import RecordingSink, ResultsSink, SinkSet, SweepSink
 from benchctl.sweep.thresholds import threshold_breach
 from benchctl.sweep.watchdog import GrowthDetector
-from benchctl.sweep.watchers import StopSweep, block_watchers
+from benchctl.sweep.watchers import OperatingPointWatch, StopSweep, block_watchers
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +160,9 @@ class Sweep:
         if sinks is None:
             sinks = [self._recording_sink(), ResultsSink(self.results)]
         self.sinks = SinkSet(sinks)
-        self._watchers = block_watchers(plan)
+        self._operating_point = OperatingPointWatch(plan.stop.operating_point)
+        self._watchers = [*block_watchers(plan), self._operating_point]
+        self._forecast = TuningForecaster(plan)
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
 
@@ -240,7 +243,15 @@ class Sweep:
             self._write(name, value)
         for ti, tuning in enumerate(plan.tunings):
             state = TuningState(ti, tuning.name)
+            forecast = self._forecast.before(ti)
+            if forecast is not None:
+                self.sinks.field("forecast_next", {"tuning": tuning.name, **forecast.to_dict()})
+                if forecast.stop_reason is not None:
+                    self.observer.note(forecast.stop_reason)
+                    raise StopSweep(forecast.stop_reason)
             self.sinks.tuning_started(ti, tuning.name, dict(tuning.calibration))
+            if forecast is not None:
+                self.sinks.tuning_field(ti, "prediction", forecast.to_dict())
             self.observer.tuning_started(ti, tuning)
             self._checkpoint(f"{TUNING_EVENT_PREFIX}{tuning.name}")
             for name, value in tuning.calibration.items():
@@ -248,10 +259,38 @@ class Sweep:
             if self._truth is not None:
                 self.sinks.tuning_field(ti, "truth", self._truth())
             for pi, fp in enumerate(points):
-                point = self._measure_point(ti, pi, fp, first=(pi == 0))
+                point = self._measure_on_operating_point(ti, pi, fp, first=(pi == 0))
                 self._point_done(state, pi, fp, point)
+            self._tuning_done(state)
             # between tunings: oscillator off while the next tuning's calibration lands
             self._write(plan.oscillator.amplitude, 0.0)
+
+    def _measure_on_operating_point(self, ti: int, pi: int, fp: FrequencyPoint, *, first: bool) -> PointEstimate:
+        """Measure a point; one measured off the operating point is measured again."""
+        op = self._operating_point
+        for attempt in range(self.plan.stop.remeasure + 1):
+            since = op.point_started()
+            point = self._measure_point(ti, pi, fp, first=first and attempt == 0)
+            drift = op.point_drift(since)
+            if not drift:
+                return point
+            d = drift[0]
+            text = (f"operating point left at T={fp.period_s:g} s: {d['signal']} = {d['value']:.4g} "
+                    f"(start {d['reference']:.4g}, tolerance {d['tolerance']:g})")
+            self._event(text)
+            self.observer.note(text)
+            self.sinks.tuning_field(ti, "operating_point_drift", op.drift)
+        raise StopSweep(f"{text}; measured {self.plan.stop.remeasure + 1} times, never on the operating point")
+
+    def _tuning_done(self, state: TuningState) -> None:
+        margins = compute_margins(state.measured) if state.measured else None
+        critical = self._forecast.tuning_measured(state.index, margins)
+        if critical is not None:
+            self.sinks.field("critical", critical.to_dict())
+            lo = f"{critical.lo:.3g}" if critical.lo is not None else "?"
+            hi = f"{critical.hi:.3g}" if critical.hi is not None else "?"
+            self.observer.note(f"critical {critical.calibration} (gain margin 0 dB) predicted at "
+                               f"{critical.value:.3g} (95% {lo} ... {hi})")
 
     def _point_done(self, state: TuningState, pi: int, fp: FrequencyPoint, point: PointEstimate) -> None:
         plan = self.plan

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 from typing import Protocol
 
+import numpy as np
+
 from benchctl.errors import SweepStopped
-from benchctl.plan.model import Plan
+from benchctl.plan.model import OperatingPointRule, Plan
 from benchctl.sweep.ports import DaqBlockLike
 from benchctl.sweep.watchdog import SignalLimit, Trip, check_finite, check_limits
 
@@ -71,4 +73,54 @@ def block_watchers(plan: Plan) -> list[BlockWatcher]:
     return [LossWatcher(), EcuGapWatcher(plan.stop.daq_timeout_s), LimitWatcher(limits)]
 
 
-__all__ = ["BlockWatcher", "EcuGapWatcher", "LimitWatcher", "LossWatcher", "StopSweep", "block_watchers"]
+
+
+class OperatingPointWatch:
+    """Whether the operating point held while a point was measured (``stop.operating_point``).
+
+    The reference of each signal is its mean over the first DAQ block of the sweep, before
+    anything is written. A DAQ block whose mean leaves the tolerance marks the point being
+    measured as off the operating point; the sweep throws such a point away and measures
+    it again (``stop.remeasure`` times at most).
+
+    Parameters
+    ----------
+    rules : sequence of OperatingPointRule
+    """
+
+    def __init__(self, rules: tuple[OperatingPointRule, ...]) -> None:
+        self.rules = rules
+        self.reference: dict[str, float] = {}
+        self.drift: list[dict[str, float | str]] = []
+        self._watching = False
+
+    def check(self, block: DaqBlockLike, t_prev_s: float | None) -> Trip | None:
+        if not self.rules:
+            return None
+        if not self.reference:
+            self.reference = {r.signal: float(np.mean(block.values[r.signal])) for r in self.rules}
+            return None
+        if not self._watching:
+            return None
+        for rule in self.rules:
+            mean = float(np.mean(block.values[rule.signal]))
+            ref = self.reference[rule.signal]
+            if abs(mean - ref) > rule.tolerance:
+                self.drift.append({"signal": rule.signal, "value": mean, "reference": ref,
+                                   "tolerance": rule.tolerance, "t_s": float(block.ecu_time_s[-1])})
+                self._watching = False  # one record per point is enough
+        return None
+
+    def point_started(self) -> int:
+        """Watch the point now being measured; returns how many drifts were recorded before."""
+        self._watching = bool(self.rules)
+        return len(self.drift)
+
+    def point_drift(self, since: int) -> list[dict[str, float | str]]:
+        """What drifted since :meth:`point_started` returned ``since`` (empty: the point is good)."""
+        self._watching = False
+        return self.drift[since:]
+
+
+__all__ = ["BlockWatcher", "EcuGapWatcher", "LimitWatcher", "LossWatcher", "OperatingPointWatch", "StopSweep",
+           "block_watchers"]
