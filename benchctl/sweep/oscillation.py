@@ -1,0 +1,147 @@
+"""Window numerics of the instability detector: what the oscillator does not explain.
+
+One short window of Ch (ECU time) is fitted by least squares with what a stable loop
+driven by the oscillator produces there: an offset, a linear drift and a sine at the
+oscillator's frequency and its first harmonics (the forced response, nonlinear
+distortion included). What is left over is what the oscillator does not explain; its
+strongest spectral line (Hann window, zero-padded FFT) gives the amplitude and the
+frequency of an unexplained oscillation. A noise-like residual spreads its energy over
+all lines, a self-oscillation puts it into one, so the line is far more sensitive than
+the residual's RMS (a sine at the noise's standard deviation stands out of 100 samples
+by about 14 dB).
+
+Pure numpy, no state: :mod:`benchctl.sweep.instability` keeps the state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class WindowAnalysis:
+    """What one window of Ch holds.
+
+    Attributes
+    ----------
+    t_end_s : float
+        ECU time of the window's last sample.
+    duration_s : float
+        Time from its first to its last sample.
+    unexplained_amplitude : float
+        Amplitude (signal units, zero to peak) of the strongest sinusoid in the residual.
+    unexplained_omega_rad_s : float
+        Its frequency; NaN when the window is too short to have a band.
+    explained_amplitude : float
+        Half the swing of the fitted forced response (0 when the oscillator is off).
+    residual_rms : float
+        RMS of the whole residual (noise plus any unexplained oscillation).
+    pp : float
+        Peak-to-peak of Ch in the window.
+    """
+
+    t_end_s: float
+    duration_s: float
+    unexplained_amplitude: float
+    unexplained_omega_rad_s: float
+    explained_amplitude: float
+    residual_rms: float
+    pp: float
+
+
+def analyse_window(
+    t_s: np.ndarray,
+    ch: np.ndarray,
+    omega_rad_s: float | None,
+    *,
+    harmonics: int = 2,
+    min_cycles: float = 1.5,
+    pad_factor: int = 4,
+) -> WindowAnalysis:
+    """Fit the oscillator's forced response to one window of Ch and analyse the rest.
+
+    Parameters
+    ----------
+    t_s : ndarray
+        ECU time of the samples, s, increasing (at least 8 samples).
+    ch : ndarray
+        Ch at those times.
+    omega_rad_s : float or None
+        The oscillator's frequency; ``None`` when it is off.
+    harmonics : int
+        Harmonics of the oscillator fitted with it (1 = the fundamental only); those at
+        or above 0.8 times the Nyquist frequency are left out.
+    min_cycles : float
+        The lowest frequency searched for a line has this many cycles in the window
+        (below it, the drift term absorbs the oscillation).
+    pad_factor : int
+        Zero padding of the FFT, for the line's frequency.
+
+    Returns
+    -------
+    WindowAnalysis
+    """
+    n = len(t_s)
+    t0 = float(t_s[0])
+    duration = float(t_s[-1]) - t0
+    tau = t_s - (t0 + 0.5 * duration)
+    dt = duration / (n - 1) if n > 1 else 1.0
+    nyquist = math.pi / dt
+    columns = [np.ones(n), tau / max(duration, 1e-12)]
+    n_drift = len(columns)
+    if omega_rad_s is not None and omega_rad_s > 0.0:
+        for k in range(1, harmonics + 1):
+            w = k * omega_rad_s
+            if k > 1 and w >= 0.8 * nyquist:
+                break
+            phase = w * t_s
+            columns += [np.sin(phase), np.cos(phase)]
+    design = np.column_stack(columns)
+    coef, *_ = np.linalg.lstsq(design, ch, rcond=None)
+    fitted = design @ coef
+    residual = ch - fitted
+    # half the swing of the fitted forced response: unlike the sine's coefficients it
+    # stays bounded when a long period makes the sine and the drift terms collinear
+    explained = 0.5 * float(np.ptp(fitted - design[:, :n_drift] @ coef[:n_drift])) if design.shape[1] > n_drift else 0.0
+    amplitude, omega = _strongest_line(residual, dt, duration, min_cycles, pad_factor)
+    return WindowAnalysis(
+        t_end_s=float(t_s[-1]),
+        duration_s=duration,
+        unexplained_amplitude=amplitude,
+        unexplained_omega_rad_s=omega,
+        explained_amplitude=float(explained),
+        residual_rms=float(np.sqrt(np.mean(residual * residual))),
+        pp=float(np.ptp(ch)),
+    )
+
+
+_HANN_CACHE: dict[int, tuple[np.ndarray, float]] = {}
+
+
+def _hann(n: int) -> tuple[np.ndarray, float]:
+    cached = _HANN_CACHE.get(n)
+    if cached is None:
+        w = np.hanning(n + 2)[1:-1]
+        cached = (w, float(w.sum()))
+        if len(_HANN_CACHE) < 64:
+            _HANN_CACHE[n] = cached
+    return cached
+
+
+def _strongest_line(
+    residual: np.ndarray, dt: float, duration: float, min_cycles: float, pad_factor: int
+) -> tuple[float, float]:
+    """Amplitude and frequency of the strongest line of ``residual`` above ``min_cycles``."""
+    n = len(residual)
+    window, gain = _hann(n)
+    nfft = 1 << max(int(math.ceil(math.log2(n * pad_factor))), 4)
+    spectrum = np.abs(np.fft.rfft(residual * window, nfft))
+    omega = 2.0 * math.pi * np.arange(len(spectrum)) / (nfft * dt)
+    lo = int(np.searchsorted(omega, 2.0 * math.pi * min_cycles / max(duration, 1e-12)))
+    if lo >= len(spectrum):
+        return 0.0, math.nan
+    k = lo + int(np.argmax(spectrum[lo:]))
+    return float(2.0 * spectrum[k] / gain), float(omega[k])
