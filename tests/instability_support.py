@@ -33,6 +33,7 @@ THROTTLE_SETUP = {
 # the shipped plans' periods (static-waves-2*.yaml, example-plan.yaml) and the issue's 4.18879 s
 PLAN_PERIODS_S = (5.0, 4.18879, 4.0, 0.5, 0.4, 0.3, 0.25, 0.23, 0.2)
 KEEP = "keep"
+LAST_PERIOD_S = 0.2  # the shipped plans end every tuning at 0.2 s
 BLOCK_TASKS = 5  # 50 ms blocks at the 10 ms loop task
 
 
@@ -164,22 +165,19 @@ def landing(
     after_s: float = 6.0,
     seed: int = 1,
 ) -> tuple[SimConfig, list[Stage]]:
-    """The stable tuning measured (quiet 2 s, then the oscillator at ``period_s``), then the
-    unstable one written with the oscillator as it was (``period_s``) or off (None: the quiet check)."""
+    """The stable tuning measured (quiet, then the oscillator at ``period_s``), then the
+    unstable one written with the oscillator running on (``period_s``), or (None) the
+    oscillator stopped after the plans' last period and the unstable tuning written at
+    once: its quiet check."""
     config = sim_config(model, stable, seed=seed)
-    stages = [Stage(3.0, period_s=None, tuning=True, commit_after=False)]
-    if period_s is None:
-        stages += [
-            Stage(8.0, period_s=0.5, amplitude=amplitude),
-            Stage(4.0, period_s=None, commit_after=True),
-            Stage(after_s, calibration=unstable, tuning=True),
-        ]
-    else:
-        stages[0] = Stage(3.0, period_s=None, tuning=True)
-        stages += [
-            Stage(max(8.0, 2.0 * period_s), period_s=period_s, amplitude=amplitude, commit_after=True),
-            Stage(after_s, calibration=unstable, tuning=True),
-        ]
+    last = LAST_PERIOD_S if period_s is None else period_s
+    stages = [
+        Stage(3.0, period_s=None, tuning=True),
+        Stage(max(8.0, 2.0 * last), period_s=last, amplitude=amplitude, commit_after=True),
+        # as the sweep does: the oscillator stops at the end of the last point and the
+        # next tuning is written (its quiet check), or the tuning lands mid-stream
+        Stage(after_s, calibration=unstable, tuning=True, period_s=None if period_s is None else KEEP),
+    ]
     return config, stages
 
 
@@ -187,7 +185,7 @@ def plan_sweep(
     tunings: Sequence[Mapping[str, float]],
     periods_s: Sequence[float],
     *,
-    amplitude: float = 1.0,
+    amplitude: float | Sequence[float] = 1.0,
     quiet_s: float = 2.0,
     min_dwell_s: float = 3.0,
     dwell_periods: float = 2.0,
@@ -199,8 +197,9 @@ def plan_sweep(
         stages.append(Stage(quiet_s, calibration=calibration, period_s=None, tuning=True))
         for i, period in enumerate(periods_s):
             last = i == len(periods_s) - 1
+            amp = amplitude if isinstance(amplitude, float | int) else amplitude[i]
             stages.append(Stage(max(min_dwell_s, dwell_periods * period), period_s=period,
-                                amplitude=amplitude, commit_after=last))
+                                amplitude=float(amp), commit_after=last))
         stages.append(Stage(0.0, period_s=None))
     return stages
 

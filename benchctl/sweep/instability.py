@@ -35,12 +35,27 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
 from benchctl.errors import InputError
+from benchctl.sweep.instability_results import (
+    InstabilityStatus,
+    InstabilityTrip,
+    QuietResult,
+    quiet_verdict,
+)
 from benchctl.sweep.oscillation import WindowAnalysis, analyse_window
+
+__all__ = [
+    "InstabilityConfig",
+    "InstabilityDetector",
+    "InstabilityStatus",
+    "InstabilityTrip",
+    "QuietResult",
+    "quiet_verdict",
+]
 
 _Excitation = tuple[float, float] | None  # (omega rad/s, amplitude) or off
 
@@ -80,8 +95,9 @@ class InstabilityConfig:
     growth_rate_per_s, growth_span_s : float
         A ratio of ``ratio_trip`` trips without waiting for ``confirm_s`` when the
         unexplained amplitude grew faster than ``growth_rate_per_s`` over the last
-        ``growth_span_s`` (0.5/s over 0.4 s), in windows that hold no excitation change
-        or tuning write (a window sliding over a step sees a rise that is no growth).
+        ``growth_span_s`` (0.5/s over 0.4 s), in windows whose first half holds no
+        excitation change or tuning write (a window sliding over a step sees a rise
+        that is no growth, until the step passes its Hann centre).
     distortion_fraction : float
         Without a baseline at this excitation, this fraction of the fitted forced
         response is allowed as unexplained (0.1).
@@ -141,99 +157,6 @@ class InstabilityConfig:
         for key, ok, text in checks:
             if not ok:
                 raise InputError(f"{text}, not {getattr(self, key)!r}", key=f"stop.instability.{key}")
-
-
-@dataclass(frozen=True)
-class InstabilityTrip:
-    """The detector tripped.
-
-    Attributes
-    ----------
-    t_s : float
-        ECU time of the window's end.
-    reason : str
-        One line for the stop reason.
-    omega_rad_s : float or None
-        Frequency of the unexplained oscillation (None if unknown).
-    ratio : float
-        Unexplained amplitude over the baseline.
-    excitation_omega_rad_s : float or None
-        The oscillator's frequency (None: off).
-    amplitude : float
-        The unexplained oscillation's amplitude (zero to peak, signal units).
-    baseline_amplitude : float
-        The baseline it was compared with.
-    ch_pp : float
-        Ch's peak-to-peak in the last window.
-    since_tuning_s : float or None
-        ECU time since the last tuning write.
-    """
-
-    t_s: float
-    reason: str
-    omega_rad_s: float | None
-    ratio: float
-    excitation_omega_rad_s: float | None
-    amplitude: float
-    baseline_amplitude: float
-    ch_pp: float
-    since_tuning_s: float | None
-
-    def to_dict(self) -> dict[str, object]:
-        """A JSON-ready mapping (results.json)."""
-        return _clean(asdict(self))
-
-
-@dataclass(frozen=True)
-class InstabilityStatus:
-    """Live figures of the detector (display, results).
-
-    Attributes
-    ----------
-    t_s : float or None
-        ECU time of the last analysed window (None before the first).
-    ratio : float
-        Unexplained amplitude over the baseline in the last window (NaN before the first).
-    amplitude, baseline_amplitude : float
-        The last window's unexplained amplitude and its baseline.
-    omega_rad_s : float or None
-        Frequency of the last window's strongest unexplained line.
-    explained_amplitude : float
-        Amplitude of the fitted forced response.
-    ch_pp : float
-        Ch's peak-to-peak in the last window.
-    excitation_omega_rad_s : float or None
-        The oscillator's frequency (None: off).
-    baseline_source : str
-        ``"tuning"`` (last stable tuning, same excitation), ``"quiet"`` (quiet
-        baseline plus distortion allowance), ``"self"`` (first window) or ``"none"``.
-    max_ratio_since_tuning, max_ch_pp_since_tuning : float
-        Largest ratio and Ch peak-to-peak since the last tuning write.
-    omega_at_max_rad_s : float or None
-        The unexplained line's frequency at that largest ratio.
-    """
-
-    t_s: float | None
-    ratio: float
-    amplitude: float
-    baseline_amplitude: float
-    omega_rad_s: float | None
-    explained_amplitude: float
-    ch_pp: float
-    excitation_omega_rad_s: float | None
-    baseline_source: str
-    max_ratio_since_tuning: float
-    max_ch_pp_since_tuning: float
-    omega_at_max_rad_s: float | None
-
-    def to_dict(self) -> dict[str, object]:
-        """A JSON-ready mapping (results.json)."""
-        return _clean(asdict(self))
-
-
-def _clean(mapping: dict[str, object]) -> dict[str, object]:
-    """NaN and infinities become None (JSON has neither)."""
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in mapping.items()}
 
 
 def _key(excitation: _Excitation) -> tuple[float, float] | None:
@@ -449,7 +372,7 @@ class InstabilityDetector:
         span = [h for h in history if h[0] >= t_end - cfg.growth_span_s - 1e-9]
         if len(span) < 3 or span[-1][0] - span[0][0] < cfg.growth_span_s - 1e-9:
             return False
-        clean_from = span[0][0] - cfg.window_s
+        clean_from = span[0][0] - 0.5 * cfg.window_s  # a step weighs most at the Hann centre
         if self._segment_start_s > clean_from or (self._tuning_t_s is not None and self._tuning_t_s > clean_from):
             return False
         return _log_slope(span) >= cfg.growth_rate_per_s

@@ -36,7 +36,8 @@ class WindowAnalysis:
     unexplained_omega_rad_s : float
         Its frequency; NaN when the window is too short to have a band.
     explained_amplitude : float
-        Half the swing of the fitted forced response (0 when the oscillator is off).
+        Half the swing of the fitted forced response and drift (0 when the oscillator
+        is off).
     residual_rms : float
         RMS of the whole residual (noise plus any unexplained oscillation).
     pp : float
@@ -73,7 +74,9 @@ def analyse_window(
         The oscillator's frequency; ``None`` when it is off.
     harmonics : int
         Harmonics of the oscillator fitted with it (1 = the fundamental only); those at
-        or above 0.8 times the Nyquist frequency are left out.
+        or above 0.8 times the Nyquist frequency are left out, and those under half a
+        cycle in the window are fitted as a cubic drift instead (a sine and a linear
+        drift are nearly collinear there).
     min_cycles : float
         The lowest frequency searched for a line has this many cycles in the window
         (below it, the drift term absorbs the oscillation).
@@ -90,22 +93,25 @@ def analyse_window(
     tau = t_s - (t0 + 0.5 * duration)
     dt = duration / (n - 1) if n > 1 else 1.0
     nyquist = math.pi / dt
-    columns = [np.ones(n), tau / max(duration, 1e-12)]
-    n_drift = len(columns)
+    x = tau / max(duration, 1e-12)
+    columns = [np.ones(n), x]
     if omega_rad_s is not None and omega_rad_s > 0.0:
         for k in range(1, harmonics + 1):
             w = k * omega_rad_s
             if k > 1 and w >= 0.8 * nyquist:
                 break
+            if w * duration < math.pi:  # under half a cycle: a cubic is the sine, well conditioned
+                if len(columns) == 2:
+                    columns += [x * x, x * x * x]
+                continue
             phase = w * t_s
             columns += [np.sin(phase), np.cos(phase)]
     design = np.column_stack(columns)
     coef, *_ = np.linalg.lstsq(design, ch, rcond=None)
     fitted = design @ coef
     residual = ch - fitted
-    # half the swing of the fitted forced response: unlike the sine's coefficients it
-    # stays bounded when a long period makes the sine and the drift terms collinear
-    explained = 0.5 * float(np.ptp(fitted - design[:, :n_drift] @ coef[:n_drift])) if design.shape[1] > n_drift else 0.0
+    # half the swing of the fit: bounded by the data, whatever the oscillator's period
+    explained = 0.5 * float(np.ptp(fitted)) if omega_rad_s is not None and omega_rad_s > 0.0 else 0.0
     amplitude, omega = _strongest_line(residual, dt, duration, min_cycles, pad_factor)
     return WindowAnalysis(
         t_end_s=float(t_s[-1]),
@@ -144,4 +150,13 @@ def _strongest_line(
     if lo >= len(spectrum):
         return 0.0, math.nan
     k = lo + int(np.argmax(spectrum[lo:]))
-    return float(2.0 * spectrum[k] / gain), float(omega[k])
+    peak, step = float(spectrum[k]), 0.0
+    if lo < k < len(spectrum) - 1 and peak > 0.0:  # parabola through the log-magnitudes
+        left, right = math.log(max(spectrum[k - 1], 1e-300)), math.log(max(spectrum[k + 1], 1e-300))
+        mid = math.log(peak)
+        curvature = left - 2.0 * mid + right
+        if curvature < 0.0:
+            step = 0.5 * (left - right) / curvature
+            peak = math.exp(mid - 0.25 * (left - right) * step)
+    d_omega = float(omega[1] - omega[0])
+    return 2.0 * peak / gain, float(omega[k]) + step * d_omega
