@@ -72,19 +72,25 @@ def test_short_plan_end_to_end(tmp_path, capsys):
     assert abs(offline["gm_db"] - doc["tunings"][1]["margins"]["gm_db"]) < 0.3
 
 
-def test_unstable_tuning_is_never_reached(tmp_path):
+@pytest.mark.parametrize("predict", [False, True])
+def test_unstable_tuning_is_never_reached(tmp_path, predict):
     # GM is 10.0 dB at K=1, 4.0 dB at K=2, 2.0 dB at K=2.5; K=4 is unstable.
     plan_path = write_plan(
         tmp_path,
         tunings=[{"name": f"K={k}", "calibration": {"loop_gain": k}} for k in (1.0, 2.0, 2.5, 4.0)],
-        stop={"min_gain_margin_db": 3.0, "min_phase_margin_deg": 20},
+        stop={"min_gain_margin_db": 3.0, "min_phase_margin_deg": 20, "predict": predict},
     )
     outcome = dry_run(load_plan(plan_path), tmp_path / "out")
     assert outcome.status == "stopped_early" and outcome.exit_status == 3
     assert outcome.safe_state_ok
     doc = json.loads(outcome.results_path.read_text())
-    assert [t["name"] for t in doc["tunings"]] == ["K=1.0", "K=2.0", "K=2.5"]
-    assert "gain margin" in doc["stop_reason"] and "K=2.5" in doc["stop_reason"]
+    if predict:  # K=2.5 is predicted at 2 dB from K=1 and K=2: never written
+        assert [t["name"] for t in doc["tunings"]] == ["K=1.0", "K=2.0"]
+        assert "tuning K=2.5 not written: its gain margin is predicted" in doc["stop_reason"]
+        assert doc["forecast_next"]["gain_margin_db"]["margin"] == pytest.approx(2.0, abs=0.3)
+    else:  # measured, and stopped by the threshold on its gain margin
+        assert [t["name"] for t in doc["tunings"]] == ["K=1.0", "K=2.0", "K=2.5"]
+        assert "gain margin" in doc["stop_reason"] and "K=2.5" in doc["stop_reason"]
     assert doc["calibration_final"] == doc["calibration_initial"]
     assert doc["calibration_final"]["loop_gain"] == 1.0
 

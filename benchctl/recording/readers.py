@@ -89,6 +89,9 @@ class TuningWindow:
 
 
 TUNING_EVENT_PREFIX = "next: tuning "
+POINT_EVENT_PREFIX = "next: point "
+"""Event texts of a benchctl sweep recording: a tuning's window starts at its first point
+(the quiet check with the oscillator at 0 between the two is no measurement)."""
 """How the sweep marks, in the recording's event group, that a tuning begins."""
 
 
@@ -469,13 +472,18 @@ def _tuning_windows(mdf) -> tuple[TuningWindow, ...]:
         sig = mdf.get("event_text")
     except Exception:  # noqa: BLE001 - not ours, or damaged: no windows
         return ()
-    starts = []
+    starts: list[tuple[float, str]] = []
+    first_point: list[float | None] = []
     for t, text in zip(sig.timestamps, sig.samples):
         text = bytes(text).rstrip(b"\0").decode("utf-8", "replace")
         if text.startswith(TUNING_EVENT_PREFIX):
             starts.append((float(t), text[len(TUNING_EVENT_PREFIX):]))
+            first_point.append(None)
+        elif text.startswith(POINT_EVENT_PREFIX) and first_point and first_point[-1] is None:
+            first_point[-1] = float(t)
     ends = [t for t, _ in starts[1:]] + [math.inf]
-    return tuple(TuningWindow(name, t0, t1) for (t0, name), t1 in zip(starts, ends))
+    return tuple(TuningWindow(name, t0 if tp is None else tp, t1)
+                 for (t0, name), tp, t1 in zip(starts, first_point, ends))
 
 
 def _resolve(mdf, name: str, file: str, *, required: bool) -> str | None:

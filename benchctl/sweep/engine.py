@@ -20,6 +20,7 @@ uses wall time, because a stalled stream has no timestamps).
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import time
 import traceback
@@ -34,11 +35,13 @@ from benchctl.errors import EXIT_FAILURE, EXIT_OK, EXIT_STOPPED_EARLY, BenchErro
 from benchctl.estimation import PointTracker, bode_order, compute_margins
 from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import FrequencyPoint, Plan
-from benchctl.recording.readers import TUNING_EVENT_PREFIX
+from benchctl.recording.readers import POINT_EVENT_PREFIX, TUNING_EVENT_PREFIX
 from benchctl.report.results import ResultsFile
 from benchctl.report.serialize import margins_to_dict, point_to_dict
 from benchctl.sweep.criteria import settle_criteria
 from benchctl.sweep.forecast import TuningForecaster
+from benchctl.sweep.instability import InstabilityDetector
+from benchctl.sweep.instability_results import quiet_verdict
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
@@ -163,6 +166,7 @@ class Sweep:
         self._operating_point = OperatingPointWatch(plan.stop.operating_point)
         self._watchers = [*block_watchers(plan), self._operating_point]
         self._forecast = TuningForecaster(plan)
+        self._instability = InstabilityDetector()
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
 
@@ -241,6 +245,10 @@ class Sweep:
         self._checkpoint("next: setup")
         for name, value in plan.setup.items():
             self._write(name, value)
+        if plan.stop.quiet_s > 0:  # the loop as it was, oscillator off: the detector's first baseline
+            self._instability.tuning_written(self._clock.now_s or 0.0)
+            self.sinks.field("quiet_check_initial", self._quiet_check().to_dict())
+            self._instability.commit_baseline()
         for ti, tuning in enumerate(plan.tunings):
             state = TuningState(ti, tuning.name)
             forecast = self._forecast.before(ti)
@@ -254,16 +262,21 @@ class Sweep:
                 self.sinks.tuning_field(ti, "prediction", forecast.to_dict())
             self.observer.tuning_started(ti, tuning)
             self._checkpoint(f"{TUNING_EVENT_PREFIX}{tuning.name}")
+            t_tuning = None
             for name, value in tuning.calibration.items():
-                self._write(name, value)
+                t_tuning = self._write(name, value)
+            self._instability.tuning_written(t_tuning if t_tuning is not None else (self._clock.now_s or 0.0))
             if self._truth is not None:
                 self.sinks.tuning_field(ti, "truth", self._truth())
+            if plan.stop.quiet_s > 0:
+                self._quiet_check(ti)
             for pi, fp in enumerate(points):
                 point = self._measure_on_operating_point(ti, pi, fp, first=(pi == 0))
                 self._point_done(state, pi, fp, point)
             self._tuning_done(state)
             # between tunings: oscillator off while the next tuning's calibration lands
-            self._write(plan.oscillator.amplitude, 0.0)
+            t_off = self._write(plan.oscillator.amplitude, 0.0)
+            self._instability.set_excitation(None, 0.0, t_off)
 
     def _measure_on_operating_point(self, ti: int, pi: int, fp: FrequencyPoint, *, first: bool) -> PointEstimate:
         """Measure a point; one measured off the operating point is measured again."""
@@ -282,7 +295,29 @@ class Sweep:
             self.sinks.tuning_field(ti, "operating_point_drift", op.drift)
         raise StopSweep(f"{text}; measured {self.plan.stop.remeasure + 1} times, never on the operating point")
 
+    def _quiet_check(self, ti: int | None = None) -> Any:
+        """Oscillator at 0 for ``stop.quiet_s`` of ECU time while the detector watches."""
+        required_s = self.plan.stop.quiet_s
+        t0 = self._clock.now_s or 0.0
+        self._instability.set_excitation(None, 0.0, t0)
+        self._event(f"quiet check: {required_s:g} s, oscillator at 0")
+        try:
+            while (self._clock.now_s or 0.0) - t0 < required_s:
+                self._next_block()
+        except StopSweep:
+            trip = self._instability.tripped
+            if trip is not None:
+                result = quiet_verdict(self._instability.status(), trip, (self._clock.now_s or t0) - t0, required_s)
+                if ti is not None:
+                    self.sinks.tuning_field(ti, "quiet_check", result.to_dict())
+            raise
+        result = quiet_verdict(self._instability.status(), None, (self._clock.now_s or t0) - t0, required_s)
+        if ti is not None:
+            self.sinks.tuning_field(ti, "quiet_check", result.to_dict())
+        return result
+
     def _tuning_done(self, state: TuningState) -> None:
+        self._instability.commit_baseline()
         margins = compute_margins(state.measured) if state.measured else None
         critical = self._forecast.tuning_measured(state.index, margins)
         if critical is not None:
@@ -313,11 +348,12 @@ class Sweep:
     def _measure_point(self, ti: int, pi: int, fp: FrequencyPoint, *, first: bool) -> PointEstimate:
         plan = self.plan
         osc = plan.oscillator
-        self._checkpoint(f"next: point T={fp.period_s:g} s")
+        self._checkpoint(f"{POINT_EVENT_PREFIX}T={fp.period_s:g} s")
         t_written = self._write(osc.period, fp.period_s)
         self._write(osc.amplitude, fp.amplitude)
         if first and osc.enable:
             self._write(osc.enable, 1)
+        self._instability.set_excitation(2.0 * math.pi / fp.period_s, fp.amplitude, t_written)
         self.observer.point_update(PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written))
         tracker = PointTracker(settle_criteria(plan.settle), estimator=plan.frequencies.estimator)
         self._growth.reset()
@@ -384,6 +420,11 @@ class Sweep:
             trip = watcher.check(block, t_prev)
             if trip is not None:
                 raise StopSweep(str(trip))
+        sig = self.plan.signals
+        unstable = self._instability.feed(block.ecu_time_s, block.values[sig.hw], block.values[sig.ch])
+        if unstable is not None:
+            self.sinks.field("instability_trip", unstable.to_dict())
+            raise StopSweep(unstable.reason)
         return block
 
     def _write(self, name: str, value: float) -> float | None:
