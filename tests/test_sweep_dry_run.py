@@ -69,7 +69,11 @@ def test_short_plan_end_to_end(tmp_path, capsys):
     assert "holds 2 tunings (K=1, K=2); choose one with --tuning" in capsys.readouterr().err
     assert main(["analyze", recording, "--tuning", "K=2", "--json", str(tmp_path / "k2.json")]) == 0
     offline = json.loads((tmp_path / "k2.json").read_text())["margins"]
-    assert abs(offline["gm_db"] - doc["tunings"][1]["margins"]["gm_db"]) < 0.3
+    online = doc["tunings"][1]["margins"]
+    # offline uses each whole segment (on a loaded machine the sweep may write the next period a few
+    # periods after the point was done): the two agree within their intervals combined
+    half = [(m["gm_db_ci"][1] - m["gm_db_ci"][0]) / 2 for m in (offline, online)]
+    assert abs(offline["gm_db"] - online["gm_db"]) < max(0.3, math.hypot(*half))
 
 
 @pytest.mark.parametrize("predict", [False, True])
