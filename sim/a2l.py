@@ -10,8 +10,9 @@ channels (``ecu.events``), so the A2L and the simulator can never disagree:
 * one RECORD_LAYOUT per calibration data type;
 * MEMORY_SEGMENTs for calibration and measurement RAM;
 * the XCP IF_DATA (protocol layer, dynamic DAQ with 4-byte 1 us timestamps, one EVENT
-  per ECU event channel, XCP_ON_CAN with the CAN ids), preceded by the A2ML that
-  declares it, so parsers (pya2ldb, INCA, CANape) can read it.
+  per ECU event channel, XCP_ON_CAN with the CAN ids - or XCP_ON_UDP_IP /
+  XCP_ON_TCP_IP with port and address for a slave on Ethernet), preceded by the A2ML
+  that declares it, so parsers (pya2ldb, INCA, CANape) can read it.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from typing import Protocol
 
 from sim.xcp import constants as c
 from sim.xcp.can_transport import CAN_EXTENDED_FLAG, CanIds
+from sim.xcp.eth_transport import EthEndpoint
 
 A2L_DATATYPES: Mapping[str, str] = MappingProxyType(
     {
@@ -105,6 +107,11 @@ _A2ML = """\
           "MAX_DLC_REQUIRED";
         };
       };
+      struct Eth_Parameters {
+        uint;
+        uint;
+        taggedunion { "HOST_NAME" char[256]; "ADDRESS" char[15]; };
+      };
       taggedstruct Common_Parameters {
         block "PROTOCOL_LAYER" struct Protocol_Layer;
         block "DAQ" struct Daq;
@@ -116,6 +123,14 @@ _A2ML = """\
           taggedstruct {
             block "XCP_ON_CAN" struct {
               struct CAN_Parameters;
+              taggedstruct Common_Parameters;
+            };
+            block "XCP_ON_UDP_IP" struct {
+              struct Eth_Parameters;
+              taggedstruct Common_Parameters;
+            };
+            block "XCP_ON_TCP_IP" struct {
+              struct Eth_Parameters;
               taggedstruct Common_Parameters;
             };
           };
@@ -239,7 +254,12 @@ def _can_id(value: int, extended: bool) -> str:
     return f"0x{(value | CAN_EXTENDED_FLAG) if extended else value:X}"
 
 
-def _if_data(events: Sequence[_EventLike], can_ids: CanIds, bitrate: int) -> str:
+def _eth_block(endpoint: EthEndpoint) -> str:
+    block = "XCP_ON_UDP_IP" if endpoint.protocol == "udp" else "XCP_ON_TCP_IP"
+    return f"      /begin {block} 0x0100 {endpoint.port} ADDRESS {_string(endpoint.host)}\n      /end {block}\n"
+
+
+def _if_data(events: Sequence[_EventLike], can_ids: CanIds, bitrate: int, eth: EthEndpoint | None = None) -> str:
     commands = " ".join(f"OPTIONAL_CMD {command.name}" for command in c.Command if command.value not in (0xFF, 0xFE, 0xFD, 0xFC))
     event_blocks = "".join(
         f"        /begin EVENT {_string(event.name)} {_string(event.name[:_SHORT_NAME_CHARS])} {event.channel} DAQ 0xFF "
@@ -261,13 +281,14 @@ def _if_data(events: Sequence[_EventLike], can_ids: CanIds, bitrate: int) -> str
         f"        /begin TIMESTAMP_SUPPORTED {c.TIMESTAMP_TICKS} SIZE_DWORD UNIT_1US\n        /end TIMESTAMP_SUPPORTED\n"
         f"{event_blocks}"
         "      /end DAQ\n"
+        + (_eth_block(eth) if eth is not None else
         f"      /begin XCP_ON_CAN 0x0100\n"
         f"        CAN_ID_MASTER {_can_id(can_ids.master, can_ids.extended)}\n"
         f"        CAN_ID_SLAVE {_can_id(can_ids.slave, can_ids.extended)}\n"
         f"        BAUDRATE {bitrate}\n"
-        "      /end XCP_ON_CAN\n"
-        "    /end IF_DATA\n"
-    )
+        "      /end XCP_ON_CAN\n")
+        + "    /end IF_DATA\n"
+    )  # fmt: skip
 
 
 def render_a2l(
@@ -277,6 +298,7 @@ def render_a2l(
     bitrate: int = 500_000,
     project_name: str = "benchctl_sim",
     module_name: str = "SIM_ECU",
+    eth: EthEndpoint | None = None,
 ) -> str:
     """Render the A2L text of an ECU.
 
@@ -290,6 +312,8 @@ def render_a2l(
         Announced CAN bit rate in bit/s.
     project_name, module_name : str
         A2L PROJECT and MODULE names.
+    eth : EthEndpoint or None
+        A slave on Ethernet: XCP_ON_UDP_IP / XCP_ON_TCP_IP instead of XCP_ON_CAN.
 
     Returns
     -------
@@ -316,7 +340,7 @@ def render_a2l(
         '    /begin MOD_COMMON ""\n      BYTE_ORDER MSB_LAST\n      ALIGNMENT_BYTE 1\n      ALIGNMENT_WORD 2\n'
         "      ALIGNMENT_LONG 4\n      ALIGNMENT_FLOAT32_IEEE 4\n      ALIGNMENT_FLOAT64_IEEE 8\n    /end MOD_COMMON\n",
         _memory_segments(memory),
-        _if_data(ecu.events, ids, bitrate),
+        _if_data(ecu.events, ids, bitrate, eth),
         *(_compu_method(s) for s in memory.symbols),
         _record_layouts(s.dtype for s in calibrations),
         *(_measurement(s, channels) for s in measurements),
@@ -335,6 +359,7 @@ def write_a2l(
     bitrate: int = 500_000,
     project_name: str = "benchctl_sim",
     module_name: str = "SIM_ECU",
+    eth: EthEndpoint | None = None,
 ) -> Path:
     """Write :func:`render_a2l` output to ``path`` (latin-1, as A2L tools expect).
 
@@ -344,7 +369,7 @@ def write_a2l(
         The ECU to describe.
     path : str or Path
         Output file.
-    can_ids, bitrate, project_name, module_name
+    can_ids, bitrate, project_name, module_name, eth
         As for :func:`render_a2l`.
 
     Returns
@@ -353,6 +378,8 @@ def write_a2l(
         The file written.
     """
     target = Path(path)
-    text = render_a2l(ecu, can_ids=can_ids, bitrate=bitrate, project_name=project_name, module_name=module_name)
+    text = render_a2l(
+        ecu, can_ids=can_ids, bitrate=bitrate, project_name=project_name, module_name=module_name, eth=eth
+    )
     target.write_text(text, encoding="latin-1", errors="replace")
     return target

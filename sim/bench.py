@@ -1,4 +1,10 @@
-"""Run the simulated ECU and its XCP-on-CAN slave in a thread: a bench for dry runs and tests.
+"""Run the simulated ECU and its XCP slave in a thread: a bench for dry runs and tests.
+
+The slave speaks XCP on CAN (a python-can bus) or on any other
+:class:`~sim.xcp.transport.SlaveTransport` given (XCP on Ethernet:
+:class:`~sim.xcp.eth_transport.EthSlaveTransport`). The ``faults:`` of the
+configuration are applied between the slave and the transport
+(:mod:`sim.fault_injector`), whatever the transport.
 
 One runner thread owns the ECU. Each base tick (1 ms simulated) it
 
@@ -35,9 +41,13 @@ import can
 from sim.a2l import write_a2l
 from sim.config import SimConfig
 from sim.ecu import SimulatedEcu
+from sim.fault_injector import FaultInjector, FaultRecord, Outgoing
+from sim.faults import Reset
 from sim.xcp.can_transport import CanIds, CanSlaveTransport
+from sim.xcp.eth_transport import EthSlaveTransport
 from sim.xcp.options import SlaveOptions
 from sim.xcp.slave import XcpSlave
+from sim.xcp.transport import SlaveTransport
 
 if TYPE_CHECKING:
     from sim.truth import Truth
@@ -70,6 +80,10 @@ class BenchStatus:
         A DAQ list is running.
     error : str or None
         Why the runner stopped, if it died.
+    faults : tuple of FaultRecord
+        The configured faults that fired, in order.
+    daq_packets_lost : int
+        DAQ packets lost by ``daq_loss`` or a silence.
     """
 
     running: bool
@@ -81,6 +95,8 @@ class BenchStatus:
     send_errors: int
     daq_running: bool
     error: str | None
+    faults: tuple[FaultRecord, ...] = ()
+    daq_packets_lost: int = 0
 
 
 class SimulatedBench:
@@ -107,6 +123,10 @@ class SimulatedBench:
     clock_offset_us : int
         Test hook: offset added to the ECU clock in DAQ timestamps and GET_DAQ_CLOCK
         (e.g. ``2**32 - 5_000_000`` to see the 4-byte timestamp wrap after 5 s).
+    transport : SlaveTransport or None
+        Serve XCP on this transport (e.g. an :class:`EthSlaveTransport`) instead of
+        CAN; ``channel``, ``interface``, ``bus`` and the CAN ids are then unused. Not
+        closed by :meth:`stop`.
 
     Raises
     ------
@@ -118,7 +138,7 @@ class SimulatedBench:
         self,
         config: SimConfig | None = None,
         *,
-        channel: str,
+        channel: str = "",
         interface: str = "virtual",
         bus: can.BusABC | None = None,
         speed: float = 20.0,
@@ -127,6 +147,7 @@ class SimulatedBench:
         extended_id: bool = False,
         seed_key_required: bool | None = None,
         clock_offset_us: int = 0,
+        transport: SlaveTransport | None = None,
     ) -> None:
         if math.isnan(speed) or speed < 0:
             raise ValueError(f"speed must be > 0 (or 0/inf for as fast as possible), not {speed}")
@@ -143,7 +164,17 @@ class SimulatedBench:
         )
         self._given_bus = bus
         self._bus: can.BusABC | None = None
-        self._transport: CanSlaveTransport | None = None
+        self._given_transport = transport
+        self._transport: SlaveTransport | None = None
+        self.faults = FaultInjector(
+            self.config.faults,
+            event_period_ticks={e.channel: max(1, round(e.period_s / self.ecu.base_tick_s)) for e in self.ecu.events},
+            tick_us=round(self.ecu.base_tick_s * 1e6),
+        )
+        memory = self.ecu.memory
+        self._boot_calibration = [
+            (s.address, memory.read(s.address, s.size)) for s in memory.symbols if s.kind == "calibration"
+        ]
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
         self._lock = threading.Lock()  # held by the runner while it touches the ECU
@@ -166,13 +197,16 @@ class SimulatedBench:
         """
         if self._thread is not None:
             raise RuntimeError("SimulatedBench already started")
-        bus = self._given_bus
-        if bus is None:
-            bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False)
-        self._bus = bus
-        self._transport = CanSlaveTransport(bus, self.ids)
+        if self._given_transport is not None:
+            self._transport = self._given_transport
+        else:
+            bus = self._given_bus
+            if bus is None:
+                bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False)
+            self._bus = bus
+            self._transport = CanSlaveTransport(bus, self.ids)
         self._stop_event.clear()
-        self._thread = threading.Thread(target=self._run, name=f"sim-bench-{self.channel}", daemon=True)
+        self._thread = threading.Thread(target=self._run, name=f"sim-bench-{self.channel or 'eth'}", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -201,6 +235,9 @@ class SimulatedBench:
         pathlib.Path
             The file written.
         """
+        transport = self._given_transport
+        if isinstance(transport, EthSlaveTransport):
+            return write_a2l(self.ecu, path, eth=transport.endpoint)
         return write_a2l(self.ecu, path, can_ids=self.ids)
 
     def truth(self) -> Truth:
@@ -233,26 +270,71 @@ class SimulatedBench:
                 send_errors=counters.send_errors if counters else 0,
                 daq_running=self.slave.daq_running,
                 error=self._error,
+                faults=tuple(self.faults.records),
+                daq_packets_lost=self.faults.daq_packets_lost,
             )
 
     # -- the runner -------------------------------------------------------------------
-    def _serve(self, transport: CanSlaveTransport, timeout_s: float = 0.0) -> None:
+    def _serve(self, transport: SlaveTransport, timeout_s: float = 0.0) -> None:
         """Answer every command waiting (waiting up to ``timeout_s`` for the first)."""
+        faults = self.faults
+        if faults.active:
+            with self._lock:
+                due = faults.due_answers(self.ecu.time_s)
+            self._send(transport, due)
         request = transport.receive(timeout_s)
         while request is not None:
             with self._lock:
-                replies = self.slave.handle(request)
-            transport.send_all(replies)
+                if faults.active:
+                    outgoing = faults.command(
+                        request, self.slave.handle, connected=self.slave.connected, now_s=self.ecu.time_s
+                    )
+                else:
+                    outgoing = Outgoing(send=self.slave.handle(request))
+            self._send(transport, outgoing)
             request = transport.receive(0.0)
 
-    def _tick(self, transport: CanSlaveTransport) -> None:
+    @staticmethod
+    def _send(transport: SlaveTransport, outgoing: Outgoing) -> None:
+        if outgoing.lost:
+            lose = getattr(transport, "lose", None)
+            if lose is not None:
+                lose(outgoing.lost)
+        if outgoing.send:
+            transport.send_all(outgoing.send)
+
+    def _tick(self, transport: SlaveTransport) -> None:
         self._serve(transport)
+        faults = self.faults
         with self._lock:
             fired = self.ecu.step()
-            frames = self.slave.sample(fired) if fired and self.slave.daq_running else ()
+            if not faults.active:
+                frames = Outgoing(send=self.slave.sample(fired) if fired and self.slave.daq_running else [])
+            else:
+                reset = faults.reset_due(self.ecu.time_s)
+                if reset is not None:
+                    self._reset_ecu(transport, reset)
+                frames = faults.sample(
+                    fired, self._sample_channel, tick=self.ecu.tick,
+                    timestamp_us=self.ecu.timestamp_us + self.slave.clock_offset_us, now_s=self.ecu.time_s,
+                )  # fmt: skip
             self._ticks += 1
-        if frames:
-            transport.send_all(frames)
+        self._send(transport, frames)
+
+    def _sample_channel(self, channel: int, timestamp_us: int) -> list[bytes]:
+        """One event channel's DAQ packets now, stamped ``timestamp_us`` (the fault injector's sampler)."""
+        if not self.slave.connected or not self.slave.daq_running:
+            return []
+        return self.slave.daq.sample(channel, timestamp_us)
+
+    def _reset_ecu(self, transport: SlaveTransport, reset: Reset) -> None:
+        """An ECU reboot (under the lock): calibrations at boot values, the session ended."""
+        for address, data in self._boot_calibration:
+            self.ecu.memory.write(address, data)
+        self.slave.reset(restart_clock=reset.restart_clock)
+        transport_reset = getattr(transport, "reset", None)
+        if transport_reset is not None:
+            transport_reset()
 
     def _run(self) -> None:
         transport = self._transport

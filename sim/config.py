@@ -21,6 +21,7 @@ Keys (see ``configs/sim-throttle.yaml`` for a commented example):
 ``gain_calibration`` name of the loop model's gain calibration (``loop_gain``)
 ``calibration``      boot values overriding the ECU's defaults, by calibration name
 ``seed_key``         CAL/PAG and DAQ locked until unlocked by seed & key (false)
+``faults``           faults to inject, a list of ``{kind: ..., ...}`` (see ``sim.faults``)
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
+
+from sim.faults import FaultSpec, FaultSpecError, parse_faults
 
 MODELS = ("throttle", "loop")
 BASE_TICK_S = 0.001
@@ -222,6 +225,7 @@ class SimConfig:
     gain_calibration: str = "loop_gain"
     calibration: Mapping[str, float] = field(default_factory=dict)
     seed_key: bool = False
+    faults: tuple[FaultSpec, ...] = field(default=(), metadata={"parse": parse_faults})
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
@@ -315,7 +319,8 @@ def _build(cls: type, mapping: Mapping[str, Any], path: str) -> Any:
             close = difflib.get_close_matches(str(key), list(fields), n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise SimConfigError(f"unknown key{hint}", key=key_path)
-        value = _convert(hints[key], raw, key_path)
+        parse = fields[key].metadata.get("parse")
+        value = _parsed(parse, raw, key_path) if parse else _convert(hints[key], raw, key_path)
         check = fields[key].metadata.get("check")
         if check is not None and not check[0](value):
             raise SimConfigError(f"{check[1]}, got {raw!r}", key=key_path)
@@ -326,6 +331,14 @@ def _build(cls: type, mapping: Mapping[str, Any], path: str) -> Any:
         if path and exc.key:
             raise SimConfigError(exc.message, key=_join(path, exc.key)) from None
         raise
+
+
+def _parsed(parse: typing.Callable[[Any], Any], raw: Any, key: str) -> Any:
+    """A field with its own parser (``faults``): its errors name the full key."""
+    try:
+        return parse(raw)
+    except FaultSpecError as exc:
+        raise SimConfigError(exc.message, key=f"{key}{exc.key}") from None
 
 
 def _convert(hint: Any, raw: Any, key: str) -> Any:

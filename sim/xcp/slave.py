@@ -103,6 +103,7 @@ class XcpSlave:
         self._block: _DownloadBlock | None = None
         self._seed_request: _SeedRequest | None = None
         self._events = {event.channel: event for event in ecu.events}
+        self.clock_offset_us = self.options.clock_offset_us  # added to the ECU clock; reset() may move it
         self.daq = DaqEngine(
             event_channels=tuple(self._events),
             is_readable=self._is_readable,
@@ -185,11 +186,25 @@ class XcpSlave:
         """DAQ frames for the event channels that fired in the last ECU step."""
         if not self.connected:
             return []
-        timestamp_us = self.ecu.timestamp_us + self.options.clock_offset_us
+        timestamp_us = self.ecu.timestamp_us + self.clock_offset_us
         frames: list[bytes] = []
         for channel in event_channels:
             frames.extend(self.daq.sample(channel, timestamp_us))
         return frames
+
+    def reset(self, *, restart_clock: bool = True) -> None:
+        """The ECU rebooted: DAQ lists freed, session ended (silent until CONNECT), protection locked again.
+
+        Parameters
+        ----------
+        restart_clock : bool
+            The XCP clock (DAQ timestamps, GET_DAQ_CLOCK) restarts from 0, as a real ECU's does.
+        """
+        self._end_session()
+        self._mta_buffer = None
+        self._mta_address = 0
+        if restart_clock:
+            self.clock_offset_us = -self.ecu.timestamp_us
 
     @property
     def daq_running(self) -> bool:
@@ -438,7 +453,7 @@ class XcpSlave:
         return [_res(c.EVENT_PROPERTY_DAQ, 0xFF, len(name), cycle_ms, c.EVENT_TIME_UNIT_1MS, 0)]
 
     def _get_daq_clock(self, request: bytes) -> list[bytes]:
-        timestamp_us = (self.ecu.timestamp_us + self.options.clock_offset_us) % c.TIMESTAMP_MODULUS
+        timestamp_us = (self.ecu.timestamp_us + self.clock_offset_us) % c.TIMESTAMP_MODULUS
         return [_res(0, 0, 0, *_U32.pack(timestamp_us))]
 
     def _free_daq(self, request: bytes) -> list[bytes]:
