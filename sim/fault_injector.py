@@ -144,11 +144,20 @@ class FaultInjector:
         return quiet
 
     # -- commands and answers --------------------------------------------------------
-    def _matches(self, index: int, spec: DelayAnswer | DropAnswer | Busy, code: int) -> bool:
-        if self._done[index] or (spec.command is not None and Command[spec.command] != code):
-            return False
-        self._counts[index] += 1
-        return self._counts[index] == spec.nth
+    def _firing(self, kinds: type | tuple[type, ...], code: int) -> int | None:
+        """Count this packet for every pending fault of ``kinds`` that it matches; the first that fires."""
+        fired: int | None = None
+        for index, spec in enumerate(self.specs):
+            if not isinstance(spec, kinds) or self._done[index]:
+                continue
+            assert isinstance(spec, (DelayAnswer, DropAnswer, Busy))
+            if spec.command is not None and Command[spec.command] != code:
+                continue
+            self._counts[index] += 1
+            if self._counts[index] == spec.nth and fired is None:
+                self._done[index] = True
+                fired = index
+        return fired
 
     def command(
         self, request: bytes, handle: Callable[[bytes], list[bytes]], *, connected: bool, now_s: float
@@ -171,27 +180,24 @@ class FaultInjector:
         code = request[0] if request else -1
         known = Command._value2member_map_.get(code)
         name = known.name if known is not None else f"0x{code:02X}"
-        answering = connected or code == _CONNECT
-        if answering:
-            for index, spec in enumerate(self.specs):
-                if isinstance(spec, Busy) and self._matches(index, spec, code):
-                    self._done[index] = True
-                    self._record(index, now_s, f"{name} #{spec.nth} answered ERR_CMD_BUSY, not executed")
-                    return Outgoing(send=[_BUSY_ANSWER])
+        if connected or code == _CONNECT:
+            busy = self._firing(Busy, code)
+            if busy is not None:
+                self._record(busy, now_s, f"{name} #{self._counts[busy]} answered ERR_CMD_BUSY, not executed")
+                return Outgoing(send=[_BUSY_ANSWER])
         replies = handle(request)
         if not replies:
             return Outgoing()
-        for index, spec in enumerate(self.specs):
-            if isinstance(spec, DropAnswer) and self._matches(index, spec, code):
-                self._done[index] = True
-                self._record(index, now_s, f"answer to {name} #{self._counts[index]} dropped")
-                return Outgoing(lost=replies)
-            if isinstance(spec, DelayAnswer) and self._matches(index, spec, code):
-                self._done[index] = True
-                self._held.append(_Held(self._clock() + spec.delay_s, replies))
-                self._record(index, now_s, f"answer to {name} #{self._counts[index]} held back {spec.delay_s:g} s")
-                return Outgoing()
-        return Outgoing(send=replies)
+        fired = self._firing((DropAnswer, DelayAnswer), code)
+        if fired is None:
+            return Outgoing(send=replies)
+        spec = self.specs[fired]
+        if isinstance(spec, DelayAnswer):
+            self._held.append(_Held(self._clock() + spec.delay_s, replies))
+            self._record(fired, now_s, f"answer to {name} #{self._counts[fired]} held back {spec.delay_s:g} s")
+            return Outgoing()
+        self._record(fired, now_s, f"answer to {name} #{self._counts[fired]} dropped")
+        return Outgoing(lost=replies)
 
     def due_answers(self, now_s: float) -> Outgoing:
         """Held answers whose delay is over (lost if the link is silent then)."""

@@ -17,6 +17,7 @@ from contextlib import contextmanager
 import numpy as np
 import pytest
 
+from sim.__main__ import main as sim_main
 from sim.ecu import SimulatedEcu
 from tests.sim_eth_support import (
     CONNECT,
@@ -24,9 +25,9 @@ from tests.sim_eth_support import (
     PID_RES,
     RawXcpEth,
     counter_samples,
+    set_mta,
     sim_command,
     sim_env,
-    set_mta,
     sim_process,
 )
 
@@ -187,10 +188,13 @@ def test_a2l_names_the_ethernet_transport(tmp_path, protocol: str) -> None:
     [(["--eth", "udp:127.0.0.1"], "udp:HOST:PORT"), (["--eth", "sctp:127.0.0.1:1"], "udp:HOST:PORT"),
      (["--eth", "udp:127.0.0.1:70000"], "out of range"), (["--eth", "udp:127.0.0.1:0", "--channel", "x"], "not allowed")],
 )  # fmt: skip
-def test_bad_eth_arguments_exit_2(args: list[str], message: str) -> None:
-    done = subprocess.run(sim_command(*args), capture_output=True, text=True, env=sim_env(), timeout=120)
-    assert done.returncode == 2
-    assert message in done.stderr
+def test_bad_eth_arguments_exit_2(args: list[str], message: str, capsys) -> None:
+    try:
+        code = sim_main(args)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    assert code == 2
+    assert message in capsys.readouterr().err
 
 
 def test_a_port_in_use_exits_1(tmp_path) -> None:
