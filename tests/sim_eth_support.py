@@ -172,6 +172,7 @@ class RawXcpEth:
         self.protocol = protocol
         kind = socket.SOCK_DGRAM if protocol == "udp" else socket.SOCK_STREAM
         self.sock = socket.socket(socket.AF_INET, kind)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
         self.sock.connect(("127.0.0.1", port))
         self.ctr = 0
         self.packets: list[Packet] = []
@@ -188,18 +189,25 @@ class RawXcpEth:
         self.ctr = (self.ctr + 1) & 0xFFFF
 
     def pump(self, timeout_s: float) -> None:
-        """Read whatever arrives within ``timeout_s``."""
+        """Read whatever arrives within ``timeout_s`` (every datagram already waiting, on UDP)."""
         ready, _, _ = select.select([self.sock], [], [], timeout_s)
         if not ready:
             return
-        try:
-            data = self.sock.recv(65536)
-        except ConnectionError:
-            data = b""
-        now = time.monotonic()
-        if not data and self.protocol == "tcp":
-            self.closed_by_peer = True
-            return
+        while True:
+            try:
+                data = self.sock.recv(65536, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            except ConnectionError:
+                data = b""
+            if not data and self.protocol == "tcp":
+                self.closed_by_peer = True
+                return
+            self._parse(data, time.monotonic())
+            if self.protocol == "tcp":
+                return
+
+    def _parse(self, data: bytes, now: float) -> None:
         buffer = self._stream if self.protocol == "tcp" else bytearray(data)
         if self.protocol == "tcp":
             buffer += data
