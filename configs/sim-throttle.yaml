@@ -60,3 +60,15 @@ sim:
     reference_time_constant_s: 0.056 # reference model forming rVcAesCt_m_CylTarDyn
 
   calibration: {}            # boot-value overrides, e.g. {tVcAesCt_fac_ThrCtrlPCmp: 0.2}
+
+  # Faults to inject (sim/faults.py; none by default), for CAN and Ethernet alike. nth counts
+  # the slave's answers (busy: its commands) from 1, only those to `command` if given; at_s and
+  # duration_s are simulated ECU time since power-on; delay_s is wall-clock time.
+  # faults:
+  #   - {kind: delay_answer, command: SHORT_UPLOAD, nth: 40, delay_s: 3.0}  # sent late
+  #   - {kind: drop_answer, nth: 60}                     # never sent
+  #   - {kind: busy, command: DOWNLOAD, nth: 5}          # ERR_CMD_BUSY, not executed
+  #   - {kind: silence, at_s: 30, duration_s: 3}         # no packet either way; the ECU runs on
+  #   - {kind: reset, at_s: 40, boot_s: 0.0, restart_clock: true}  # reboot: boot calibration, DAQ freed, disconnected
+  #   - {kind: daq_loss, rate: 0.01, seed: 1}            # each DAQ packet lost with this probability
+  #   - {kind: jitter, max_cycles: 5, seed: 1, rate: 0.05, catch_up_us: 30}  # late samples, then a catch-up burst
