@@ -311,6 +311,7 @@ class SimulatedBench:
             if not faults.active:
                 frames = Outgoing(send=self.slave.sample(fired) if fired and self.slave.daq_running else [])
             else:
+                faults.silent(self.ecu.time_s)  # records a silence beginning or ending on time
                 reset = faults.reset_due(self.ecu.time_s)
                 if reset is not None:
                     self._reset_ecu(transport, reset)

@@ -203,3 +203,21 @@ def test_a_port_in_use_exits_1(tmp_path) -> None:
                               env=sim_env(), timeout=120)  # fmt: skip
     assert done.returncode == 1
     assert f"tcp:127.0.0.1:{sim.port}" in done.stderr and done.stderr.count("\n") == 1
+
+
+def test_tcp_a_new_connection_replaces_the_old(tmp_path) -> None:
+    with sim_process(tmp_path, "tcp") as sim:
+        first = RawXcpEth("tcp", sim.port)
+        try:
+            assert first.command(CONNECT).ctr == 0
+            assert first.command(GET_STATUS).ctr == 1
+            second = RawXcpEth("tcp", sim.port)  # a master reconnecting without closing its old socket
+            try:
+                answer = second.command(CONNECT)
+            finally:
+                second.close()
+            first.collect(0.3)
+        finally:
+            first.close()
+    assert answer.data[0] == PID_RES and answer.ctr == 0  # the counter restarts per connection
+    assert first.closed_by_peer

@@ -158,9 +158,10 @@ class EthSlaveTransport:
         del buffer[:offset]
 
     def _readable(self, timeout_s: float) -> socket.socket | None:
-        sock = self._client if (not self._udp and self._client is not None) else self._sock
-        ready, _, _ = select.select([sock], [], [], max(0.0, timeout_s))
-        return sock if ready else None
+        """The socket to read from next: a TCP client first, the listener for a new connection."""
+        sockets = [self._sock] if self._client is None else [self._client, self._sock]
+        ready, _, _ = select.select(sockets, [], [], max(0.0, timeout_s))
+        return ready[0] if ready else None
 
     def _pump(self, timeout_s: float) -> None:
         """Read what arrived within ``timeout_s`` (accepting a TCP connection on the way)."""
