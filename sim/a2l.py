@@ -141,34 +141,53 @@ _A2ML = """\
 
 
 class _SymbolLike(Protocol):
-    name: str
-    address: int
-    dtype: str
-    kind: str
-    unit: str
-    lower: float
-    upper: float
-    factor: float
-    offset: float
-    description: str
-    event: str | None
+    @property
+    def name(self) -> str: ...
+    @property
+    def address(self) -> int: ...
+    @property
+    def dtype(self) -> str: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def unit(self) -> str: ...
+    @property
+    def lower(self) -> float: ...
+    @property
+    def upper(self) -> float: ...
+    @property
+    def factor(self) -> float: ...
+    @property
+    def offset(self) -> float: ...
+    @property
+    def description(self) -> str: ...
+    @property
+    def event(self) -> str | None: ...
 
 
 class _EventLike(Protocol):
-    channel: int
-    name: str
-    period_s: float
+    @property
+    def channel(self) -> int: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def period_s(self) -> float: ...
 
 
 class _MemoryLike(Protocol):
-    symbols: tuple[_SymbolLike, ...]
-    calibration_range: tuple[int, int]
-    measurement_range: tuple[int, int]
+    @property
+    def symbols(self) -> tuple[_SymbolLike, ...]: ...
+    @property
+    def calibration_range(self) -> tuple[int, int]: ...
+    @property
+    def measurement_range(self) -> tuple[int, int]: ...
 
 
 class _EcuLike(Protocol):
-    memory: _MemoryLike
-    events: tuple[_EventLike, ...]
+    @property
+    def memory(self) -> _MemoryLike: ...
+    @property
+    def events(self) -> tuple[_EventLike, ...]: ...
 
 
 def _string(text: str) -> str:

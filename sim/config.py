@@ -342,7 +342,7 @@ def _parsed(parse: typing.Callable[[Any], Any], raw: Any, key: str) -> Any:
 
 
 def _convert(hint: Any, raw: Any, key: str) -> Any:
-    if dataclasses.is_dataclass(hint):
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return _build(hint, {} if raw is None else raw, key)
     if hint is bool:
         if not isinstance(raw, bool):

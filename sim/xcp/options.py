@@ -21,17 +21,23 @@ class EcuMemoryLike(Protocol):
 class EcuEventLike(Protocol):
     """What the slave needs of :class:`sim.ecu.EcuEvent`."""
 
-    channel: int
-    name: str
-    period_s: float
+    @property
+    def channel(self) -> int: ...
+    @property
+    def name(self) -> str: ...
+    @property
+    def period_s(self) -> float: ...
 
 
 class EcuLike(Protocol):
     """What the slave needs of :class:`sim.ecu.SimulatedEcu`."""
 
-    memory: EcuMemoryLike
-    events: tuple[EcuEventLike, ...]
-    timestamp_us: int
+    @property
+    def memory(self) -> EcuMemoryLike: ...
+    @property
+    def events(self) -> tuple[EcuEventLike, ...]: ...
+    @property
+    def timestamp_us(self) -> int: ...
 
 
 @dataclass(frozen=True)
