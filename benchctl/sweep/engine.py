@@ -269,14 +269,18 @@ class Sweep:
             if self._truth is not None:
                 self.sinks.tuning_field(ti, "truth", self._truth())
             if plan.stop.quiet_s > 0:
-                self._quiet_check(ti)
+                self._quiet_check(ti, t_tuning)
             for pi, fp in enumerate(points):
                 point = self._measure_on_operating_point(ti, pi, fp, first=(pi == 0))
                 self._point_done(state, pi, fp, point)
-            self._tuning_done(state)
-            # between tunings: oscillator off while the next tuning's calibration lands
+            # between tunings: oscillator off, and a rest of stop.quiet_s on the tuning just
+            # measured (its ringing dies away and the detector learns its quiet level), so that
+            # the next tuning lands on a quiet loop and its quiet check sees only what it does
             t_off = self._write(plan.oscillator.amplitude, 0.0)
             self._instability.set_excitation(None, 0.0, t_off)
+            if plan.stop.quiet_s > 0 and ti + 1 < len(plan.tunings):
+                self._rest(plan.stop.quiet_s, t_off)
+            self._tuning_done(state)
 
     def _measure_on_operating_point(self, ti: int, pi: int, fp: FrequencyPoint, *, first: bool) -> PointEstimate:
         """Measure a point; one measured off the operating point is measured again."""
@@ -295,15 +299,25 @@ class Sweep:
             self.sinks.tuning_field(ti, "operating_point_drift", op.drift)
         raise StopSweep(f"{text}; measured {self.plan.stop.remeasure + 1} times, never on the operating point")
 
-    def _quiet_check(self, ti: int | None = None) -> Any:
-        """Oscillator at 0 for ``stop.quiet_s`` of ECU time while the detector watches."""
+    def _rest(self, duration_s: float, since_s: float | None = None) -> None:
+        """Watch every block until ``duration_s`` of ECU time has passed since ``since_s``.
+
+        ``since_s`` is the ECU time of the write that started it (the stream's blocks may
+        lag behind the ECU's clock); default the last block's time.
+        """
+        now = self._clock.now_s or 0.0
+        t0 = max(now, since_s) if since_s is not None else now
+        while (self._clock.now_s or 0.0) - t0 < duration_s:
+            self._next_block()
+
+    def _quiet_check(self, ti: int | None = None, since_s: float | None = None) -> Any:
+        """Oscillator at 0 for ``stop.quiet_s`` of ECU time (from ``since_s``) while the detector watches."""
         required_s = self.plan.stop.quiet_s
-        t0 = self._clock.now_s or 0.0
+        t0 = max(self._clock.now_s or 0.0, since_s if since_s is not None else -math.inf)
         self._instability.set_excitation(None, 0.0, t0)
         self._event(f"quiet check: {required_s:g} s, oscillator at 0")
         try:
-            while (self._clock.now_s or 0.0) - t0 < required_s:
-                self._next_block()
+            self._rest(required_s, t0)
         except StopSweep:
             trip = self._instability.tripped
             if trip is not None:
