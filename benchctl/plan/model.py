@@ -120,6 +120,108 @@ class FrequencyPoint:
 
 
 @dataclass(frozen=True)
+class AutoBand:
+    """``frequencies.auto:``: the sweep chooses the frequencies inside a band.
+
+    Attributes
+    ----------
+    lo_rad_s, hi_rad_s : float
+        The band, in rad/s (``band_rad_s: [lo, hi]``, or ``band_periods_s: [long, short]``
+        converted as ``2 pi / T``).
+    coarse_octaves : float
+        Largest step of the coarse pass over the band, in octaves (``coarse_octaves:``).
+    max_points : int
+        Most points measured per tuning (``max_points:``), coarse pass included.
+    given_as : {"band_rad_s", "band_periods_s"}
+        Which key the plan used.
+    """
+
+    lo_rad_s: float
+    hi_rad_s: float
+    coarse_octaves: float = 1.0
+    max_points: int = 20
+    given_as: Literal["band_rad_s", "band_periods_s"] = "band_rad_s"
+
+    @property
+    def periods_s(self) -> tuple[float, float]:
+        """The band as periods, longest first, in s."""
+        return (2.0 * math.pi / self.lo_rad_s, 2.0 * math.pi / self.hi_rad_s)
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """``frequencies.refine:``: points added where the measured response needs them.
+
+    A static plan's own frequencies are measured first; then a point is added wherever
+    a 0 dB or -180 deg crossing is not bracketed within ``max_bracket_octaves`` (or its
+    margin's interpolation error exceeds the critical CI target), and wherever two
+    measured points are more than ``max_gap_octaves`` apart. ``frequencies.auto`` always
+    refines, with the same settings.
+
+    Attributes
+    ----------
+    enabled : bool
+        ``refine: true`` / ``false``; default true in adaptive settle mode, false in fixed.
+    max_bracket_octaves : float
+        Widest bracket a margin is read from (``max_bracket_octaves:``, octaves).
+    max_gap_octaves : float
+        Widest gap left between measured points (``max_gap_octaves:``, octaves).
+    max_added : int
+        Most points added to a static plan per tuning (``max_added:``).
+    """
+
+    enabled: bool = False
+    max_bracket_octaves: float = 0.5
+    max_gap_octaves: float = 1.5
+    max_added: int = 10
+
+
+@dataclass(frozen=True)
+class AmplitudeRange:
+    """``frequencies.amplitude: {min:, max:, start:}``: the oscillator amplitude is chosen per point.
+
+    Attributes
+    ----------
+    min, max : float
+        Range of the oscillator amplitude, physical unit of the amplitude calibration.
+    start : float
+        Amplitude of the first point, before anything is measured (default ``min``).
+    """
+
+    min: float
+    max: float
+    start: float
+
+
+@dataclass(frozen=True)
+class ResponseLimit:
+    """``frequencies.response:``: what the chosen amplitude must keep the loop's response in.
+
+    The response to an oscillator amplitude ``a`` at ``omega`` is ``a / |1 + L|`` for Hw,
+    ``a |L| / |1 + L|`` for Ch, and ``a r(omega) / |1 + L|`` for a recorded signal, with
+    ``r`` (its amplitude per unit of Hw) learnt from the points measured.
+
+    Attributes
+    ----------
+    signal : str
+        ``hw``, ``ch``, or a recorded signal (``signals.extra``) whose excursion (half
+        its peak-to-peak around its mean) is limited.
+    max : float
+        The response's amplitude must stay below this (physical unit of the signal).
+    min : float or None
+        ... and above this where the amplitude range allows (the noise floor).
+    target_fraction : float
+        The amplitude aims at ``target_fraction * max`` (``target_fraction:``, default
+        0.5), the rest being headroom for the prediction's error.
+    """
+
+    signal: str
+    max: float
+    min: float | None = None
+    target_fraction: float = 0.5
+
+
+@dataclass(frozen=True)
 class FrequencyPlan:
     """The static frequencies, in sweep order (plan section ``frequencies:``).
 
@@ -131,14 +233,42 @@ class FrequencyPlan:
         Oscillator amplitude per period (``amplitude:`` repeated, or ``amplitudes:``).
     estimator : {"default", "thesis"}
         Sine estimator: ``default`` (benchctl's), ``thesis`` (the thesis's method).
-    given_as : {"periods_s", "omega_rad_s"}
+    given_as : {"periods_s", "omega_rad_s", "auto"}
         Which key the plan used, for showing the plan back in its own terms.
+    auto : AutoBand or None
+        ``frequencies.auto``: the sweep chooses the frequencies (``periods_s`` and
+        ``amplitudes`` are then empty).
+    refine : RefineConfig
+        ``frequencies.refine``: points added to a static plan.
+    amplitude_range : AmplitudeRange or None
+        ``amplitude: {min:, max:}``: the amplitude is chosen per point (``amplitudes``
+        then holds ``start`` for every plan frequency).
+    response : ResponseLimit or None
+        ``frequencies.response``: the limit the chosen amplitude keeps the response in;
+        given exactly when ``amplitude_range`` is.
+    default_amplitude : float or None
+        ``amplitude:`` when one number for every point (``None`` for ``amplitudes:``
+        or a range).
     """
 
     periods_s: tuple[float, ...]
     amplitudes: tuple[float, ...]
     estimator: EstimatorName = "default"
-    given_as: Literal["periods_s", "omega_rad_s"] = "periods_s"
+    given_as: Literal["periods_s", "omega_rad_s", "auto"] = "periods_s"
+    auto: AutoBand | None = None
+    refine: RefineConfig = RefineConfig()
+    amplitude_range: AmplitudeRange | None = None
+    response: ResponseLimit | None = None
+    default_amplitude: float | None = None
+
+    def amplitude_for_added(self) -> float:
+        """Oscillator amplitude of a point the plan does not list (auto, refine), without
+        amplitude control: ``amplitude:`` if one for all, else the smallest of ``amplitudes``."""
+        if self.default_amplitude is not None:
+            return self.default_amplitude
+        if self.amplitude_range is not None:
+            return self.amplitude_range.start
+        return min(self.amplitudes) if self.amplitudes else 0.0
 
     @property
     def points(self) -> tuple[FrequencyPoint, ...]:

@@ -1,0 +1,179 @@
+"""The oscillator amplitude of each point, from what the loop has answered so far.
+
+The oscillator adds ``osc`` to the controller's output, so in closed loop::
+
+    Hw = osc / (1 + L),    Ch = L osc / (1 + L)
+
+Near the -180 deg crossing ``|1 + L|`` is small (the loop's modulus margin) and a fixed
+oscillator amplitude becomes a large excursion of the loop's input and of everything
+downstream of it (the thesis's throttle at P = 2.1). Frequency-response analysers
+regulate their output level for this reason; :class:`AmplitudeController` does the
+same, a point ahead: it predicts the response per unit of oscillator amplitude at the
+next frequency and chooses the amplitude that puts the response at
+``target_fraction * response.max``, inside ``[amplitude.min, amplitude.max]`` and, when
+the range allows, above ``response.min`` (the noise floor).
+
+The prediction takes the worst case of the points of this tuning (interpolated in log
+frequency, as the margins are, or the nearest one outside their range) and of the
+previous tuning's at the same frequency. For a recorded signal (the throttle angle),
+the response is ``r(omega) / |1 + L|`` with ``r`` its amplitude per unit of Hw, learnt
+from :class:`~benchctl.sweep.planner.ResponseObservation` s (``r`` belongs to the
+plant downstream of Hw, so it carries over between tunings). With nothing to predict
+from, the amplitude is ``amplitude.start``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from benchctl.estimation.margins import frequency_response
+from benchctl.estimation.types import PointEstimate
+from benchctl.plan.model import AmplitudeRange, ResponseLimit
+from benchctl.sweep.planner import ResponseObservation
+
+_FAR_OCTAVES = 1.0
+"""A prediction from a point further away than this (octaves) is not trusted beyond
+``amplitude.start``."""
+
+
+@dataclass(frozen=True)
+class AmplitudeChoice:
+    """The amplitude chosen for one point, and why.
+
+    Attributes
+    ----------
+    amplitude : float
+        Oscillator amplitude to write.
+    response_per_amplitude : float or None
+        Predicted amplitude of the limited signal per unit of oscillator amplitude
+        (``None``: nothing to predict from).
+    predicted_response : float or None
+        ``amplitude * response_per_amplitude``.
+    limited_by : str
+        ``"start"``, ``"target"``, ``"noise floor"``, ``"amplitude.max"``,
+        ``"amplitude.min"`` (then the response may exceed its target) or
+        ``"start (far from any measured point)"``.
+    """
+
+    amplitude: float
+    response_per_amplitude: float | None
+    predicted_response: float | None
+    limited_by: str
+
+
+class AmplitudeController:
+    """Chooses each point's oscillator amplitude (see the module docstring).
+
+    Parameters
+    ----------
+    amplitude : AmplitudeRange
+        The oscillator's range and first amplitude.
+    response : ResponseLimit
+        The signal limited, its maximum (and minimum), and the target fraction.
+    """
+
+    def __init__(self, amplitude: AmplitudeRange, response: ResponseLimit) -> None:
+        self.range = amplitude
+        self.limit = response
+        self._observations: list[ResponseObservation] = []
+
+    def observe(self, observation: ResponseObservation) -> None:
+        """Record a measured excursion of the limited signal (kept across tunings)."""
+        if (observation.hw_amplitude > 0 and observation.excursion >= 0
+                and math.isfinite(observation.excursion) and observation.omega_rad_s > 0):
+            self._observations.append(observation)
+
+    def choose(self, omega_rad_s: float, measured: Sequence[PointEstimate],
+               previous: Sequence[PointEstimate] | None = None) -> AmplitudeChoice:
+        """The amplitude for a point at ``omega_rad_s``.
+
+        Parameters
+        ----------
+        omega_rad_s : float
+            The next point's frequency, in rad/s.
+        measured : sequence of PointEstimate
+            This tuning's points so far.
+        previous : sequence of PointEstimate, optional
+            The previous tuning's points.
+
+        Returns
+        -------
+        AmplitudeChoice
+        """
+        near = _prediction(omega_rad_s, measured)
+        prior = _prediction(omega_rad_s, previous or ())
+        candidates = [c for c in (near, prior) if c is not None]
+        trusted = [c for c in candidates if c.distance_octaves <= _FAR_OCTAVES]
+        per_unit = [self._response_per_unit(omega_rad_s, c.response) for c in candidates]
+        known = [s for s in per_unit if s is not None]
+        if not known:
+            return AmplitudeChoice(self.range.start, None, None, "start")
+        s = max(known)
+        target = self.limit.target_fraction * self.limit.max
+        if self.limit.min is not None:
+            target = max(target, self.limit.min)
+        wanted = target / s if s > 0 else math.inf
+        amplitude, limited_by = wanted, "target"
+        if self.limit.min is not None and target == self.limit.min and wanted > 0:
+            limited_by = "noise floor"
+        if amplitude > self.range.max:
+            amplitude, limited_by = self.range.max, "amplitude.max"
+        if amplitude < self.range.min:
+            amplitude, limited_by = self.range.min, "amplitude.min"
+        if not trusted and amplitude > self.range.start:
+            amplitude, limited_by = self.range.start, "start (far from any measured point)"
+        return AmplitudeChoice(amplitude, s, amplitude * s, limited_by)
+
+    def _response_per_unit(self, omega_rad_s: float, response: complex) -> float | None:
+        """The limited signal's amplitude per unit oscillator amplitude for loop ``L``."""
+        denominator = abs(1.0 + response)
+        if denominator <= 0.0:
+            return math.inf
+        signal = self.limit.signal
+        if signal == "hw":
+            return 1.0 / denominator
+        if signal == "ch":
+            return abs(response) / denominator
+        ratio = self._signal_per_hw(omega_rad_s)
+        return None if ratio is None else ratio / denominator
+
+    def _signal_per_hw(self, omega_rad_s: float) -> float | None:
+        """``r(omega)``: the recorded signal's amplitude per unit of Hw (log-interpolated)."""
+        rows = []
+        for obs in self._observations:
+            if obs.hw_amplitude <= 0:
+                continue
+            rows.append((math.log(obs.omega_rad_s), obs.excursion / obs.hw_amplitude))
+        if not rows:
+            return None
+        rows.sort()
+        u = np.array([r[0] for r in rows])
+        r = np.array([r[1] for r in rows])
+        return float(np.interp(math.log(omega_rad_s), u, r))
+
+
+@dataclass(frozen=True)
+class _Prediction:
+    response: complex
+    distance_octaves: float
+
+
+def _prediction(omega_rad_s: float, points: Sequence[PointEstimate]) -> _Prediction | None:
+    """``L`` at ``omega`` from ``points``: interpolated inside their range, the nearest outside."""
+    usable = [p for p in points if math.isfinite(p.gain_db) and math.isfinite(p.phase_deg)
+              and math.isfinite(p.omega_rad_s) and p.omega_rad_s > 0]
+    if not usable:
+        return None
+    fr = frequency_response(usable)
+    u = fr.log_omega
+    x = math.log(omega_rad_s)
+    gain_db = float(np.interp(x, u, fr.gain_db))
+    phase_deg = float(np.interp(x, u, fr.phase_deg))
+    distance = float(np.min(np.abs(u - x))) / math.log(2.0)
+    response = 10.0 ** (gain_db / 20.0) * complex(math.cos(math.radians(phase_deg)),
+                                                  math.sin(math.radians(phase_deg)))
+    return _Prediction(response, distance)

@@ -1,0 +1,322 @@
+"""Where the measured response says the next frequency should go (pure numerics).
+
+The planners (:mod:`benchctl.sweep.planner_auto`) read the points measured so far in a
+tuning through this module: every 0 dB and -180 deg (mod 360) crossing with the two
+measured points around it (a :class:`Bracket`), every place where the response comes
+close to a crossing without one between the points (a :class:`NearMiss`), and every
+gap wider than a given number of octaves. All of it works on ``u = ln omega``, as the
+margins do (:mod:`benchctl.estimation.margins`): the response between two points is a
+straight line in ``u``.
+
+A bracket also carries a local fit: a quadratic in ``u`` through the (up to four)
+points nearest the crossing, for the gain and for the phase. The difference between
+the margin read on the straight line and on the fit estimates the interpolation error
+of the margin; a planner refines a bracket until that estimate, and the bracket's
+width, are small enough.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from benchctl.estimation.margins import FrequencyResponse, crossings_of, frequency_response
+from benchctl.estimation.types import PointEstimate, wrap_deg
+
+CrossingKind = Literal["phase", "gain"]
+_LN2 = math.log(2.0)
+
+
+@dataclass(frozen=True)
+class Bracket:
+    """A crossing between two adjacent measured points.
+
+    Attributes
+    ----------
+    kind : {"phase", "gain"}
+        ``phase``: a -180 deg (mod 360) crossing, where the gain margin is read;
+        ``gain``: a 0 dB crossing, where the phase margin is read.
+    level : float
+        The level crossed: ``-180 + 360 k`` deg, or 0 dB.
+    omega_lo_rad_s, omega_hi_rad_s : float
+        The measured points either side, in rad/s.
+    omega_rad_s : float
+        The crossing on the straight line between them, in rad/s.
+    margin : float
+        The margin read there: ``-gain_db`` (dB) for a phase crossing, ``180 + phase``
+        wrapped (deg) for a gain crossing.
+    omega_fit_rad_s, margin_fit : float or None
+        The same from the local quadratic fit; ``None`` with fewer than three points,
+        or when the fit has no crossing inside the bracket.
+    """
+
+    kind: CrossingKind
+    level: float
+    omega_lo_rad_s: float
+    omega_hi_rad_s: float
+    omega_rad_s: float
+    margin: float
+    omega_fit_rad_s: float | None = None
+    margin_fit: float | None = None
+
+    @property
+    def octaves(self) -> float:
+        """Width of the bracket in octaves."""
+        return math.log2(self.omega_hi_rad_s / self.omega_lo_rad_s)
+
+    @property
+    def interpolation_error(self) -> float:
+        """``|margin - margin_fit|`` (infinite without a fit)."""
+        return math.inf if self.margin_fit is None else abs(self.margin - self.margin_fit)
+
+    @property
+    def predicted_omega_rad_s(self) -> float:
+        """Best guess of the crossing: the fit's if there is one, else the line's."""
+        return self.omega_rad_s if self.omega_fit_rad_s is None else self.omega_fit_rad_s
+
+    def contains(self, omega_rad_s: float) -> bool:
+        """Whether ``omega_rad_s`` lies inside the bracket (ends included)."""
+        return self.omega_lo_rad_s <= omega_rad_s <= self.omega_hi_rad_s
+
+
+@dataclass(frozen=True)
+class NearMiss:
+    """A measured local extremum close to a level with no crossing next to it.
+
+    Attributes
+    ----------
+    kind : {"phase", "gain"}
+        As for :class:`Bracket`.
+    level : float
+        The level approached (deg or dB).
+    omega_rad_s : float
+        The extremum's frequency (a measured point), in rad/s.
+    distance : float
+        How far from the level it stays (deg or dB, positive).
+    omega_left_rad_s, omega_right_rad_s : float or None
+        The adjacent measured points (``None`` at an end of the measured range).
+    """
+
+    kind: CrossingKind
+    level: float
+    omega_rad_s: float
+    distance: float
+    omega_left_rad_s: float | None
+    omega_right_rad_s: float | None
+
+
+@dataclass(frozen=True)
+class ResponseReading:
+    """Everything the planners read from a tuning's points.
+
+    Attributes
+    ----------
+    omega_rad_s : tuple of float
+        The measured frequencies, increasing (points at one frequency merged).
+    gain_db, phase_deg : tuple of float
+        The response there (phase unwrapped).
+    brackets : tuple of Bracket
+        Every crossing, in increasing frequency.
+    near_misses : tuple of NearMiss
+        Every near miss, in increasing frequency.
+    """
+
+    omega_rad_s: tuple[float, ...]
+    gain_db: tuple[float, ...]
+    phase_deg: tuple[float, ...]
+    brackets: tuple[Bracket, ...]
+    near_misses: tuple[NearMiss, ...]
+
+    def value_at(self, kind: CrossingKind, omega_rad_s: float) -> float:
+        """The phase (deg) or gain (dB) of the measured point nearest ``omega_rad_s``."""
+        i = min(range(len(self.omega_rad_s)), key=lambda k: abs(self.omega_rad_s[k] - omega_rad_s))
+        return self.phase_deg[i] if kind == "phase" else self.gain_db[i]
+
+    def brackets_of(self, kind: CrossingKind) -> tuple[Bracket, ...]:
+        """The brackets of one kind."""
+        return tuple(b for b in self.brackets if b.kind == kind)
+
+
+EMPTY_READING = ResponseReading((), (), (), (), ())
+
+
+def read_response(points: Sequence[PointEstimate], *, near_phase_deg: float = 20.0,
+                  near_gain_db: float = 1.5) -> ResponseReading:
+    """Find the crossings and near misses of a set of measured points.
+
+    Parameters
+    ----------
+    points : sequence of PointEstimate
+        One tuning's points, any order; points without a finite response are ignored.
+    near_phase_deg, near_gain_db : float
+        A local extremum of the phase (gain) that stays within this of -180 deg mod 360
+        (0 dB) without crossing is a near miss.
+
+    Returns
+    -------
+    ResponseReading
+        Empty when no point has a finite response.
+    """
+    usable = [p for p in points if math.isfinite(p.gain_db) and math.isfinite(p.phase_deg)
+              and math.isfinite(p.omega_rad_s) and p.omega_rad_s > 0]
+    if not usable:
+        return EMPTY_READING
+    fr = frequency_response(usable)
+    brackets = sorted(_phase_brackets(fr) + _gain_brackets(fr), key=lambda b: b.omega_rad_s)
+    misses = _near_misses(fr, "phase", near_phase_deg) + _near_misses(fr, "gain", near_gain_db)
+    misses.sort(key=lambda m: m.omega_rad_s)
+    return ResponseReading(tuple(float(w) for w in fr.omega_rad_s),
+                           tuple(float(g) for g in fr.gain_db), tuple(float(p) for p in fr.phase_deg),
+                           tuple(brackets), tuple(misses))
+
+
+def _phase_levels(phase: np.ndarray) -> list[float]:
+    k_lo = math.ceil((float(phase.min()) + 180.0) / 360.0)
+    k_hi = math.floor((float(phase.max()) + 180.0) / 360.0)
+    return [-180.0 + 360.0 * k for k in range(k_lo, k_hi + 1)]
+
+
+def _segment(u: np.ndarray, x: float) -> int:
+    """Index ``i`` with ``u[i] <= x <= u[i+1]``."""
+    index = int(np.searchsorted(u, x, side="right")) - 1
+    return min(max(index, 0), int(u.size) - 2)
+
+
+FIT_REACH_OCTAVES = 1.0
+"""The local fit uses only points within this many octaves of the bracket's ends."""
+
+
+def _local_fit(u: np.ndarray, values: np.ndarray, i: int) -> np.ndarray | None:
+    """Quadratic coefficients through the points nearest segment ``i`` (3 or 4 of them,
+    within :data:`FIT_REACH_OCTAVES` of it); ``None`` if there are fewer than 3."""
+    reach = FIT_REACH_OCTAVES * _LN2
+    near = [k for k in range(max(i - 1, 0), min(i + 3, u.size))
+            if u[i] - reach <= u[k] <= u[i + 1] + reach]
+    if len(near) < 3:
+        near = [k for k in range(max(i - 2, 0), min(i + 4, u.size))
+                if u[i] - reach <= u[k] <= u[i + 1] + reach]
+        if len(near) < 3:
+            return None
+        near = sorted(near, key=lambda k: min(abs(u[k] - u[i]), abs(u[k] - u[i + 1])))[:3]
+        near.sort()
+    return np.polyfit(u[near] - u[i], values[near], 2)
+
+
+def _fit_root(coeffs: np.ndarray, level: float, width: float) -> float | None:
+    """The root of ``fit(x) = level`` in ``[0, width]`` (x relative to the segment start)."""
+    roots = np.roots(coeffs - np.array([0.0, 0.0, level]))
+    real = [float(r.real) for r in roots if abs(r.imag) < 1e-12 and -1e-9 <= r.real <= width + 1e-9]
+    return min(real, key=lambda r: abs(r - 0.5 * width)) if real else None
+
+
+def _phase_brackets(fr: FrequencyResponse) -> list[Bracket]:
+    u, gain, phase = fr.log_omega, fr.gain_db, fr.phase_deg
+    out: list[Bracket] = []
+    if u.size < 2:
+        return out
+    for level in _phase_levels(phase):
+        for x in crossings_of(u, phase, level):
+            i = _segment(u, float(x))
+            margin = -float(np.interp(x, u, gain))
+            omega_fit = margin_fit = None
+            phase_fit, gain_fit = _local_fit(u, phase, i), _local_fit(u, gain, i)
+            if phase_fit is not None and gain_fit is not None:
+                root = _fit_root(phase_fit, level, float(u[i + 1] - u[i]))
+                if root is not None:
+                    omega_fit = math.exp(float(u[i]) + root)
+                    margin_fit = -float(np.polyval(gain_fit, root))
+            out.append(Bracket("phase", level, float(fr.omega_rad_s[i]), float(fr.omega_rad_s[i + 1]),
+                               math.exp(float(x)), margin, omega_fit, margin_fit))
+    return out
+
+
+def _gain_brackets(fr: FrequencyResponse) -> list[Bracket]:
+    u, gain, phase = fr.log_omega, fr.gain_db, fr.phase_deg
+    out: list[Bracket] = []
+    if u.size < 2:
+        return out
+    for x in crossings_of(u, gain, 0.0):
+        i = _segment(u, float(x))
+        margin = wrap_deg(180.0 + float(np.interp(x, u, phase)))
+        omega_fit = margin_fit = None
+        phase_fit, gain_fit = _local_fit(u, phase, i), _local_fit(u, gain, i)
+        if phase_fit is not None and gain_fit is not None:
+            root = _fit_root(gain_fit, 0.0, float(u[i + 1] - u[i]))
+            if root is not None:
+                omega_fit = math.exp(float(u[i]) + root)
+                margin_fit = wrap_deg(180.0 + float(np.polyval(phase_fit, root)))
+        out.append(Bracket("gain", 0.0, float(fr.omega_rad_s[i]), float(fr.omega_rad_s[i + 1]),
+                           math.exp(float(x)), margin, omega_fit, margin_fit))
+    return out
+
+
+def _near_misses(fr: FrequencyResponse, kind: CrossingKind, near: float) -> list[NearMiss]:
+    values = fr.phase_deg if kind == "phase" else fr.gain_db
+    omega = fr.omega_rad_s
+    n = values.size
+    out = []
+    for i in range(n):
+        left = values[i - 1] if i > 0 else None
+        right = values[i + 1] if i < n - 1 else None
+        if left is None or right is None:
+            continue  # an end of the measured range is not an extremum we can judge
+        is_min = values[i] <= left and values[i] <= right
+        is_max = values[i] >= left and values[i] >= right
+        if not (is_min or is_max):
+            continue
+        if kind == "phase":
+            # the level just below a minimum, or just above a maximum
+            k = math.floor if is_min else math.ceil
+            level = -180.0 + 360.0 * k((values[i] + 180.0) / 360.0)
+        else:
+            level = 0.0
+        distance = float(values[i] - level) if is_min else float(level - values[i])
+        if 0.0 < distance <= near:
+            out.append(NearMiss(kind, level, float(omega[i]), distance, float(omega[i - 1]),
+                                float(omega[i + 1])))
+    return out
+
+
+def octaves_between(omega_a_rad_s: float, omega_b_rad_s: float) -> float:
+    """``|log2(b / a)|``."""
+    return abs(math.log2(omega_b_rad_s / omega_a_rad_s))
+
+
+def geometric_mean(omega_a_rad_s: float, omega_b_rad_s: float) -> float:
+    """The frequency halfway between two others on a log scale."""
+    return math.sqrt(omega_a_rad_s * omega_b_rad_s)
+
+
+def log_grid(lo_rad_s: float, hi_rad_s: float, max_step_octaves: float) -> tuple[float, ...]:
+    """Log-spaced frequencies from ``lo`` to ``hi`` (both included), at most ``max_step_octaves`` apart."""
+    if hi_rad_s <= lo_rad_s:
+        return (lo_rad_s,)
+    steps = max(int(math.ceil(octaves_between(lo_rad_s, hi_rad_s) / max_step_octaves - 1e-9)), 1)
+    return tuple(float(w) for w in np.geomspace(lo_rad_s, hi_rad_s, steps + 1))
+
+
+def gaps(omega_rad_s: Sequence[float], max_octaves: float) -> list[tuple[float, float]]:
+    """Adjacent frequencies (sorted) more than ``max_octaves`` apart."""
+    ordered = sorted(omega_rad_s)
+    return [(a, b) for a, b in zip(ordered[:-1], ordered[1:]) if octaves_between(a, b) > max_octaves]
+
+
+def clip_inside(omega_rad_s: float, lo_rad_s: float, hi_rad_s: float, fraction: float) -> float:
+    """``omega`` moved at least ``fraction`` of the (log) width away from both ends."""
+    u_lo, u_hi = math.log(lo_rad_s), math.log(hi_rad_s)
+    pad = fraction * (u_hi - u_lo)
+    return math.exp(min(max(math.log(omega_rad_s), u_lo + pad), u_hi - pad))
+
+
+def too_close(omega_rad_s: float, taken: Sequence[float], min_octaves: float) -> bool:
+    """Whether ``omega`` lies within ``min_octaves`` of any frequency in ``taken``."""
+    return any(octaves_between(omega_rad_s, w) < min_octaves for w in taken if w > 0)
+
+
+def shifted_octaves(omega_rad_s: float, octaves: float) -> float:
+    """``omega * 2 ** octaves``."""
+    return omega_rad_s * math.exp(octaves * _LN2)

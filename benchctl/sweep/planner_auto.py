@@ -1,0 +1,462 @@
+"""The adaptive planner: frequencies placed where the margins are read.
+
+One planner serves ``refine: true`` (the plan's frequencies first) and
+``frequencies.auto`` (a band). Each call to :meth:`AdaptivePlanner.next_point` reads the
+tuning's points afresh (:func:`~benchctl.sweep.placement.read_response`) and answers
+the first of, in this order:
+
+1. **Seeds**, in order: the plan's own frequencies (refine); for auto, the coarse pass
+   over the band (high frequencies first, so that the gain margin, the one that
+   stops a sweep, is known early), or, from the second tuning on, two points around
+   each of the previous tuning's crossings (``bracket``), plus one extension point per
+   crossing that moved out of its pair. If a previous crossing is still not bracketed
+   after that, the coarse pass is run after all.
+2. **Refinement** of each bracket, -180 deg crossings first (smallest gain margin
+   first), then 0 dB crossings: a point at the crossing the local fit predicts
+   (kept 20 % of the bracket away from its ends) until the bracket is at most
+   ``max_bracket_octaves`` wide and the margin read on the straight line agrees with
+   the local fit within the critical CI target (``critical_ci_factor`` times
+   ``ci_gain_db`` / ``ci_phase_deg``).
+3. **Near misses**: a measured extremum within ``near_phase_deg`` of -180 deg or
+   ``near_gain_db`` of 0 dB: points either side until they are at most
+   ``near_resolution_octaves`` away.
+4. **Gaps** wider than ``max_gap_octaves`` (for auto, also to the band's ends).
+
+A point is never placed within ``min_spacing_octaves`` of one already measured in the
+tuning; a tuning ends after ``max_points`` points (auto) or ``max_added`` added points
+(refine), or when nothing is left to do. Seeds of the plan keep the plan's CI targets;
+coarse and gap points get targets ``loose_ci_factor`` times the plan's and at most
+``loose_max_periods`` periods (nothing is read there); bracket and refine points get
+the critical targets.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from benchctl.estimation.types import PointEstimate
+from benchctl.plan.model import Plan
+from benchctl.sweep.amplitude import AmplitudeController
+from benchctl.sweep.placement import (
+    Bracket,
+    ResponseReading,
+    clip_inside,
+    gaps,
+    geometric_mean,
+    log_grid,
+    octaves_between,
+    read_response,
+    shifted_octaves,
+    too_close,
+)
+from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
+
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class PlacementSettings:
+    """How the adaptive planner places and measures its points.
+
+    Attributes
+    ----------
+    band_rad_s : tuple of float or None
+        ``(lo, hi)`` of ``frequencies.auto``; ``None`` for a refined static plan.
+    plan_periods_s, plan_amplitudes : tuple of float
+        The plan's own frequencies and amplitudes (empty for auto).
+    added_amplitude : float
+        Amplitude of an added point without amplitude control.
+    max_bracket_octaves, max_gap_octaves : float
+        ``refine.max_bracket_octaves`` (0.5), ``refine.max_gap_octaves`` (1.5).
+    max_added : int
+        ``refine.max_added``: most added points per tuning (refine).
+    coarse_octaves : float
+        ``auto.coarse_octaves``: largest step of the coarse pass.
+    max_points : int
+        ``auto.max_points``: most points per tuning (auto).
+    ci_gain_db, ci_phase_deg, critical_ci_factor : float
+        The plan's ``settle`` targets.
+    loose_ci_factor : float
+        CI targets of coarse and gap points, times the plan's.
+    loose_max_periods : int
+        Most measured periods of a coarse or gap point.
+    bracket_half_octaves : float
+        Half-width of the pair placed around a previous tuning's crossing.
+    min_spacing_octaves : float
+        No two points of a tuning closer than this.
+    near_phase_deg, near_gain_db, near_resolution_octaves : float
+        Near-miss detection and how closely one is explored.
+    refine_window_db, refine_window_deg : float
+        A crossing whose margin is within this of the smallest of its kind (gain
+        margin in dB, phase margin in deg) is refined to the tolerance; the others,
+        which cannot be the reported margin, only to ``max_bracket_octaves``.
+    carry_window_db, carry_window_deg : float
+        The crossings carried to the next tuning: within this of the smallest margin.
+    watch_phase_deg, watch_gain_db : float
+        Auto, later tunings: a gap is filled only where the previous tuning came within
+        this of -180 deg or 0 dB (or measured nothing).
+    restart_octaves : float
+        Auto: a carried crossing that is lost is searched for at coarse spacing within
+        this many octaves of where it was.
+    unfitted_gain_octaves : float
+        A 0 dB crossing bracketed this narrowly is accepted without a local fit (a third
+        point there, at the sweep's longest periods, is the dearest of the tuning; the
+        phase read there is smooth). A -180 deg crossing always needs the fit: the gain
+        there often peaks (a resonance), and the straight line overstates the margin.
+    """
+
+    band_rad_s: tuple[float, float] | None = None
+    plan_periods_s: tuple[float, ...] = ()
+    plan_amplitudes: tuple[float, ...] = ()
+    added_amplitude: float = 1.0
+    max_bracket_octaves: float = 0.5
+    max_gap_octaves: float = 1.5
+    max_added: int = 10
+    coarse_octaves: float = 1.0
+    max_points: int = 20
+    ci_gain_db: float = 0.5
+    ci_phase_deg: float = 3.0
+    critical_ci_factor: float = 0.5
+    loose_ci_factor: float = 2.0
+    loose_max_periods: int = 12
+    bracket_half_octaves: float = 0.1
+    min_spacing_octaves: float = 0.03
+    near_phase_deg: float = 20.0
+    near_gain_db: float = 1.5
+    near_resolution_octaves: float = 0.25
+    refine_window_db: float = 3.0
+    refine_window_deg: float = 10.0
+    carry_window_db: float = 10.0
+    carry_window_deg: float = 30.0
+    watch_phase_deg: float = 45.0
+    watch_gain_db: float = 6.0
+    restart_octaves: float = 1.5
+    unfitted_gain_octaves: float = 0.5
+
+    @classmethod
+    def from_plan(cls, plan: Plan) -> PlacementSettings:
+        """The settings a validated plan asks for."""
+        freq, settle = plan.frequencies, plan.settle
+        band = None if freq.auto is None else (freq.auto.lo_rad_s, freq.auto.hi_rad_s)
+        return cls(
+            band_rad_s=band, plan_periods_s=freq.periods_s, plan_amplitudes=freq.amplitudes,
+            added_amplitude=freq.amplitude_for_added(),
+            max_bracket_octaves=freq.refine.max_bracket_octaves,
+            max_gap_octaves=freq.refine.max_gap_octaves, max_added=freq.refine.max_added,
+            coarse_octaves=freq.auto.coarse_octaves if freq.auto else 1.0,
+            max_points=freq.auto.max_points if freq.auto else len(freq.periods_s) + freq.refine.max_added,
+            ci_gain_db=settle.ci_gain_db, ci_phase_deg=settle.ci_phase_deg,
+            critical_ci_factor=settle.critical_ci_factor,
+        )
+
+    @property
+    def gm_tolerance_db(self) -> float:
+        """Largest interpolation error accepted on a gain margin, in dB."""
+        return self.critical_ci_factor * self.ci_gain_db
+
+    @property
+    def pm_tolerance_deg(self) -> float:
+        """Largest interpolation error accepted on a phase margin, in deg."""
+        return self.critical_ci_factor * self.ci_phase_deg
+
+
+@dataclass(frozen=True)
+class _Proposal:
+    omega_rad_s: float
+    role: PointRole
+    reason: str
+    plan_index: int | None = None
+
+
+class AdaptivePlanner:
+    """Refined static plans and ``frequencies.auto`` (see the module docstring).
+
+    Parameters
+    ----------
+    settings : PlacementSettings
+    amplitude : AmplitudeController, optional
+        Chooses each point's amplitude; without it, plan points get the plan's
+        amplitude and added points ``settings.added_amplitude``.
+    """
+
+    def __init__(self, settings: PlacementSettings, amplitude: AmplitudeController | None = None
+                 ) -> None:
+        self.settings = settings
+        self.amplitude = amplitude
+        self._previous: tuple[PointEstimate, ...] = ()
+        self._seeds: tuple[_Proposal, ...] = ()
+        self._carried: tuple[Bracket, ...] = ()
+
+    @classmethod
+    def from_plan(cls, plan: Plan) -> AdaptivePlanner:
+        """The planner of a validated plan (with amplitude control if it asks for it)."""
+        freq = plan.frequencies
+        controller = None
+        if freq.amplitude_range is not None and freq.response is not None:
+            controller = AmplitudeController(freq.amplitude_range, freq.response)
+        return cls(PlacementSettings.from_plan(plan), controller)
+
+    @property
+    def auto(self) -> bool:
+        """Whether the planner chooses every frequency (``frequencies.auto``)."""
+        return self.settings.band_rad_s is not None
+
+    def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None) -> None:
+        """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings."""
+        self._previous = tuple(previous or ())
+        s = self.settings
+        if not self.auto:
+            self._seeds = tuple(_Proposal(_TWO_PI / p, "plan", "the plan's frequency", i)
+                                for i, p in enumerate(s.plan_periods_s))
+            self._carried = ()
+            return
+        reading = read_response(self._previous) if self._previous else None
+        carried = tuple(b for b in _relevant(reading.brackets if reading else (),
+                                             s.carry_window_db, s.carry_window_deg)
+                        if self._in_band(b.predicted_omega_rad_s))
+        self._carried = carried
+        if not carried:
+            self._seeds = self._coarse_seeds()
+            return
+        seeds: list[_Proposal] = []
+        ordered = sorted(carried, key=lambda b: (b.kind != "phase", -b.omega_rad_s))
+        for b in ordered:
+            what = _what(b)
+            for shift in (s.bracket_half_octaves, -s.bracket_half_octaves):
+                omega = self._into_band(shifted_octaves(b.predicted_omega_rad_s, shift))
+                if not too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
+                    seeds.append(_Proposal(omega, "bracket",
+                                           f"bracket the previous tuning's {what}"))
+        self._seeds = tuple(seeds)
+
+    def observe(self, observation: ResponseObservation) -> None:
+        """Pass a measured excursion to the amplitude controller."""
+        if self.amplitude is not None:
+            self.amplitude.observe(observation)
+
+    def next_point(self, measured: Sequence[PointEstimate]) -> PlannedPoint | None:
+        """The next point of this tuning, or ``None`` when it is done (see the module docstring)."""
+        s = self.settings
+        n = len(measured)
+        added = n if self.auto else max(n - len(s.plan_periods_s), 0)
+        if n >= s.max_points or (not self.auto and added >= s.max_added):
+            return None
+        if n < len(self._seeds):
+            return self._planned(self._seeds[n], measured)
+        proposal = self._next_proposal(measured)
+        return None if proposal is None else self._planned(proposal, measured)
+
+    # -- what to measure ----------------------------------------------------------------
+
+    def _next_proposal(self, measured: Sequence[PointEstimate]) -> _Proposal | None:
+        s = self.settings
+        taken = [p.omega_rad_s for p in measured if math.isfinite(p.omega_rad_s)]
+        reading = read_response(measured, near_phase_deg=s.near_phase_deg, near_gain_db=s.near_gain_db)
+        for step in (self._restart, self._refinement, self._near_miss, self._gap):
+            proposal = step(reading, taken)
+            if proposal is not None:
+                return proposal
+        return None
+
+    def _restart(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
+        """Extension points and, if a previous crossing is still lost, the coarse pass."""
+        if not self.auto or not self._carried:
+            return None
+        s = self.settings
+        lost = [b for b in self._carried if not self._rebracketed(b, reading)]
+        if not lost:
+            return None
+        for b in lost:
+            extension = self._extension(b, reading, taken)
+            if extension is not None:
+                return extension
+        for b in lost:
+            for seed in self._coarse_seeds():
+                if octaves_between(seed.omega_rad_s, b.predicted_omega_rad_s) > s.restart_octaves:
+                    continue
+                if not too_close(seed.omega_rad_s, taken, 0.5 * s.coarse_octaves):
+                    return _Proposal(seed.omega_rad_s, "coarse",
+                                     f"coarse pass: the previous tuning's {_what(b)} is not bracketed")
+        return None
+
+    def _rebracketed(self, carried: Bracket, reading: ResponseReading) -> bool:
+        return any(b.kind == carried.kind
+                   and octaves_between(b.omega_rad_s, carried.predicted_omega_rad_s) <= self.settings.coarse_octaves
+                   for b in reading.brackets)
+
+    def _extension(self, carried: Bracket, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
+        """One point beyond the pair, where the line through the pair crosses the level."""
+        s = self.settings
+        centre = carried.predicted_omega_rad_s
+        pair = [w for w in reading.omega_rad_s if octaves_between(w, centre) <= 1.5 * s.bracket_half_octaves]
+        if len(pair) < 2:
+            return None
+        lo, hi = min(pair), max(pair)
+        beyond = [w for w in taken if (w < lo or w > hi) and octaves_between(w, centre) <= 1.0 + s.bracket_half_octaves]
+        if beyond:
+            return None  # one extension per crossing; then the coarse pass
+        d_lo, d_hi = self._level_distance(carried, reading, lo, hi)
+        if d_lo == d_hi:
+            return None
+        # the straight line through the pair reaches the level at x (in units of the pair)
+        x = d_lo / (d_lo - d_hi)
+        u_lo, u_hi = math.log(lo), math.log(hi)
+        u = u_lo + x * (u_hi - u_lo)
+        limit = math.log(2.0)
+        u = min(max(u, u_lo - limit), u_hi + limit)
+        if u_lo <= u <= u_hi:
+            return None
+        omega = self._into_band(math.exp(u))
+        if too_close(omega, taken, s.min_spacing_octaves):
+            return None
+        return _Proposal(omega, "bracket", f"the previous tuning's {_what(carried)} moved: extend the pair")
+
+    @staticmethod
+    def _level_distance(carried: Bracket, reading: ResponseReading, lo: float, hi: float
+                        ) -> tuple[float, float]:
+        """Value minus level at the pair's two ends (phase in deg or gain in dB)."""
+        v_lo, v_hi = reading.value_at(carried.kind, lo), reading.value_at(carried.kind, hi)
+        level = 0.0
+        if carried.kind == "phase":  # the -180 + 360 k nearest the pair (unwrapping may differ)
+            level = -180.0 + 360.0 * round((0.5 * (v_lo + v_hi) + 180.0) / 360.0)
+        return v_lo - level, v_hi - level
+
+    def _refinement(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
+        s = self.settings
+        phase = sorted(reading.brackets_of("phase"), key=lambda b: b.margin)
+        gain = sorted(reading.brackets_of("gain"), key=lambda b: abs(b.margin))
+        candidates = set(_relevant(reading.brackets, s.refine_window_db, s.refine_window_deg))
+        for b in phase + gain:
+            tolerance = s.gm_tolerance_db if b.kind == "phase" else s.pm_tolerance_deg
+            if b not in candidates:
+                tolerance = math.inf  # cannot be the reported margin: bracketing is enough
+            if b.octaves <= s.max_bracket_octaves and b.interpolation_error <= tolerance:
+                continue
+            if b.kind == "gain" and b.margin_fit is None and b.octaves <= s.unfitted_gain_octaves:
+                continue
+            omega = clip_inside(b.predicted_omega_rad_s, b.omega_lo_rad_s, b.omega_hi_rad_s, 0.2)
+            if too_close(omega, taken, s.min_spacing_octaves):
+                continue
+            if b.octaves > s.max_bracket_octaves:
+                why = f"{b.octaves:.2f} octave wide"
+            elif b.margin_fit is None:
+                why = "no local fit yet"
+            else:
+                why = f"margin {b.margin:.2f} on the line, {b.margin_fit:.2f} on the local fit"
+            role: PointRole = "refine"
+            return _Proposal(omega, role, f"refine the {_what(b)} ({why})")
+        return None
+
+    def _near_miss(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
+        s = self.settings
+        for miss in sorted(reading.near_misses, key=lambda m: m.distance):
+            sides = [w for w in (miss.omega_left_rad_s, miss.omega_right_rad_s) if w is not None]
+            sides.sort(key=lambda w: -octaves_between(w, miss.omega_rad_s))
+            for side in sides:
+                if octaves_between(side, miss.omega_rad_s) <= s.near_resolution_octaves:
+                    continue
+                omega = geometric_mean(side, miss.omega_rad_s)
+                if too_close(omega, taken, s.min_spacing_octaves):
+                    continue
+                unit = "deg" if miss.kind == "phase" else "dB"
+                level = f"{miss.level:g} deg" if miss.kind == "phase" else "0 dB"
+                return _Proposal(omega, "bracket", f"the response comes within {miss.distance:.1f} "
+                                 f"{unit} of {level} at {miss.omega_rad_s:.3g} rad/s: look either side")
+        return None
+
+    def _gap(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
+        s = self.settings
+        frequencies = list(reading.omega_rad_s)
+        if self.auto and frequencies:
+            lo, hi = s.band_rad_s  # type: ignore[misc]
+            frequencies = [lo, *frequencies, hi] if lo < frequencies[0] else [*frequencies, hi]
+            frequencies = sorted(set(frequencies))
+        widest = sorted(gaps(frequencies, s.max_gap_octaves), key=lambda g: -octaves_between(*g))
+        if self.auto and self._carried:
+            widest = [g for g in widest if self._previous_came_near(*g)]
+        for a, b in widest:
+            omega = geometric_mean(a, b)
+            if too_close(omega, taken, s.min_spacing_octaves):
+                continue
+            return _Proposal(omega, "gap", f"{a:.3g} and {b:.3g} rad/s are "
+                             f"{octaves_between(a, b):.1f} octaves apart")
+        return None
+
+    def _previous_came_near(self, lo_rad_s: float, hi_rad_s: float) -> bool:
+        """Whether the previous tuning, between ``lo`` and ``hi``, came near a crossing."""
+        s = self.settings
+        previous = read_response(self._previous)
+        margin = s.near_resolution_octaves  # the gap's ends are this tuning's points: not its inside
+        inside = [i for i, w in enumerate(previous.omega_rad_s)
+                  if octaves_between(lo_rad_s, w) > margin and octaves_between(w, hi_rad_s) > margin
+                  and lo_rad_s < w < hi_rad_s]
+        if not inside:
+            return True
+        if any(lo_rad_s < b.omega_rad_s < hi_rad_s and b not in self._carried for b in previous.brackets):
+            return True
+        for i in inside:
+            phase, gain = previous.phase_deg[i], previous.gain_db[i]
+            level = -180.0 + 360.0 * round((phase + 180.0) / 360.0)
+            if abs(phase - level) <= s.watch_phase_deg or abs(gain) <= s.watch_gain_db:
+                return True
+        return False
+
+    # -- helpers ------------------------------------------------------------------------
+
+    def _coarse_seeds(self) -> tuple[_Proposal, ...]:
+        lo, hi = self.settings.band_rad_s  # type: ignore[misc]
+        grid = log_grid(lo, hi, self.settings.coarse_octaves)
+        return tuple(_Proposal(w, "coarse", "coarse pass over the band") for w in reversed(grid))
+
+    def _in_band(self, omega_rad_s: float) -> bool:
+        lo, hi = self.settings.band_rad_s  # type: ignore[misc]
+        return lo <= omega_rad_s <= hi
+
+    def _into_band(self, omega_rad_s: float) -> float:
+        if self.settings.band_rad_s is None:
+            return omega_rad_s
+        lo, hi = self.settings.band_rad_s
+        return min(max(omega_rad_s, lo), hi)
+
+    def _planned(self, proposal: _Proposal, measured: Sequence[PointEstimate]) -> PlannedPoint:
+        s = self.settings
+        omega = proposal.omega_rad_s
+        if proposal.plan_index is not None:
+            amplitude = s.plan_amplitudes[proposal.plan_index]
+        else:
+            amplitude = s.added_amplitude
+        if self.amplitude is not None:
+            amplitude = self.amplitude.choose(omega, measured, self._previous).amplitude
+        ci_gain = ci_phase = None
+        max_periods = None
+        if proposal.role in ("coarse", "gap"):
+            ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
+            max_periods = s.loose_max_periods
+        elif proposal.role in ("bracket", "refine"):
+            ci_gain = s.critical_ci_factor * s.ci_gain_db
+            ci_phase = s.critical_ci_factor * s.ci_phase_deg
+        return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
+                            added=proposal.plan_index is None, ci_gain_db=ci_gain,
+                            ci_phase_deg=ci_phase, max_periods=max_periods, reason=proposal.reason)
+
+
+def _relevant(brackets: Sequence[Bracket], window_db: float, window_deg: float) -> list[Bracket]:
+    """The brackets whose margin is within the window of the smallest of their kind."""
+    phase = [b for b in brackets if b.kind == "phase"]
+    gain = [b for b in brackets if b.kind == "gain"]
+    out = []
+    if phase:
+        smallest = min(b.margin for b in phase)
+        out += [b for b in phase if b.margin <= smallest + window_db]
+    if gain:
+        smallest = min(abs(b.margin) for b in gain)
+        out += [b for b in gain if abs(b.margin) <= smallest + window_deg]
+    return out
+
+
+def _what(b: Bracket) -> str:
+    if b.kind == "phase":
+        return f"{b.level:g} deg crossing near {b.predicted_omega_rad_s:.3g} rad/s"
+    return f"0 dB crossing near {b.predicted_omega_rad_s:.3g} rad/s"
