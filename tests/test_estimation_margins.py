@@ -247,3 +247,53 @@ def test_wide_gaps_between_points_are_noted(omegas, gaps):
     pts = [point(w, -6.0 - i, -100.0 - 30.0 * i) for i, w in enumerate(omegas)]
     notes = [n for n in compute_margins(pts).notes if "octaves apart" in n]
     assert len(notes) == gaps
+
+
+# -- margins only from measured brackets (issue 11) -----------------------------------
+
+def _phase_ramp(omegas, gain_of, phase_of):
+    return [point(w, gain_of(w), phase_of(w)) for w in omegas]
+
+
+@pytest.mark.parametrize("omegas, measured", [
+    ([4.0, 5.0, 6.0, 7.0], True),        # the crossing at 5.5 between 5 and 6: 0.26 octave
+    ([4.0, 5.5 * 2 ** -0.25, 5.5 * 2 ** 0.25, 7.0], True),   # exactly 0.5 octave
+    ([2.0, 4.0, 8.0, 12.0], False),      # between 4 and 8: 1 octave
+    ([1.26, 1.57, 12.6, 15.7], False),   # the thesis's 4 s -> 0.5 s jump
+])
+def test_gain_margin_is_measured_only_across_a_narrow_bracket(omegas, measured):
+    """-180 deg at 5.5 rad/s; the gain margin there is 10 dB on the straight line."""
+    def phase(w):
+        return -180.0 - 30.0 * math.log2(w / 5.5)
+
+    def gain(w):
+        return -10.0 - 3.0 * math.log2(w / 5.5)
+
+    m = compute_margins(_phase_ramp(omegas, gain, phase))
+    assert m.gm_bracketed
+    assert m.gm_db_interpolated == pytest.approx(-gain(m.omega_pc_rad_s), abs=1e-6)
+    if measured:
+        assert m.gm_bracket_octaves <= 0.5 + 1e-12
+        assert m.gm_db == pytest.approx(m.gm_db_interpolated) and m.gm is not None
+    else:
+        assert m.gm_bracket_octaves > 0.5
+        assert m.gm_db is None and m.gm is None and m.gm_db_ci is None
+        assert any("gain margin not measured" in n for n in m.notes)
+
+
+def test_a_wide_smallest_margin_is_not_replaced_by_a_narrow_larger_one():
+    """Two -180 deg crossings: the one with the smaller margin is bracketed 1 octave wide;
+    the narrow one (larger margin) must not be reported in its place."""
+    pts = [point(2.0, -5.0, -170.0), point(4.0, -6.0, -190.0),          # GM ~5.5, 1 octave
+           point(10.0, -20.0, -175.0), point(11.0, -20.0, -185.0)]      # GM 20, narrow
+    m = compute_margins(pts)
+    assert m.gm_db is None
+    assert m.gm_db_interpolated == pytest.approx(5.5, abs=0.1)
+
+
+def test_phase_margin_across_a_wide_bracket_is_not_measured():
+    pts = [point(0.5, 10.0, -120.0), point(2.0, -10.0, -130.0), point(2.5, -12.0, -140.0)]
+    m = compute_margins(pts)
+    assert m.pm_bracketed and m.pm_deg is None and m.pm_deg_ci is None
+    assert m.pm_deg_interpolated == pytest.approx(55.0, abs=0.01)
+    assert m.pm_bracket_octaves == pytest.approx(2.0)

@@ -55,10 +55,12 @@ def test_limits_and_nan():
 
 
 class M:  # margins stand-in
-    def __init__(self, gm_db=None, gm_ci=None, pm_deg=None, pm_ci=None):
+    def __init__(self, gm_db=None, gm_ci=None, pm_deg=None, pm_ci=None, gm_interp=None, pm_interp=None):
         self.gm_db, self.gm_db_ci, self.pm_deg, self.pm_deg_ci = gm_db, gm_ci, pm_deg, pm_ci
-        self.omega_pc_rad_s = 20.0 if gm_db is not None else None
-        self.omega_gc_rad_s = 2.0 if pm_deg is not None else None
+        self.gm_db_interpolated = gm_db if gm_interp is None else gm_interp
+        self.pm_deg_interpolated = pm_deg if pm_interp is None else pm_interp
+        self.omega_pc_rad_s = 20.0 if self.gm_db_interpolated is not None else None
+        self.omega_gc_rad_s = 2.0 if self.pm_deg_interpolated is not None else None
 
 
 class P:  # point stand-in
@@ -76,6 +78,9 @@ class P:  # point stand-in
     (M(), [P(-2.0, 185.0)], "near -180"),           # the same point on another branch
     (M(), [P(-2.0, -140.0)], None),                 # far from -180
     (M(), [P(-6.0, -178.0)], None),                 # gain low enough
+    (M(gm_interp=2.0), [], "gain margin not measured"),   # only interpolated, but below: stop
+    (M(gm_interp=8.0, pm_interp=20.0), [], "phase margin not measured"),
+    (M(gm_interp=8.0, pm_interp=60.0), [], None),
 ])
 def test_threshold_breach(margins, points, expect):
     reason = threshold_breach(margins, points, min_gain_margin_db=3.0, min_phase_margin_deg=30.0)

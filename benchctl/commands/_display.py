@@ -47,10 +47,15 @@ def _margin_texts(margins: Any) -> tuple[str, str]:
     if margins is None:
         return "-", "-"
     gm = _fmt_ci(margins.gm_db, margins.gm_db_ci, "dB") if margins.gm_db is not None else (
-        "not bracketed" if not margins.gm_bracketed else "-")
+        "not bracketed" if not margins.gm_bracketed else _interpolated(margins.gm_db_interpolated, "dB"))
     pm = _fmt_ci(margins.pm_deg, margins.pm_deg_ci, "deg", 1) if margins.pm_deg is not None else (
-        "not bracketed" if not margins.pm_bracketed else "-")
+        "not bracketed" if not margins.pm_bracketed else _interpolated(margins.pm_deg_interpolated, "deg"))
     return gm, pm
+
+
+def _interpolated(value: Any, unit: str) -> str:
+    """A margin read across too wide a bracket: shown as not measured, with its value."""
+    return "-" if value is None else f"not measured (~{value:.1f} {unit})"
 
 
 def _against_thresholds(margins: Any, stop: Any) -> str:
@@ -61,6 +66,11 @@ def _against_thresholds(margins: Any, stop: Any) -> str:
     for value, ci, limit, label in (
         (margins.gm_db, margins.gm_db_ci, stop.min_gain_margin_db, "GM"),
         (margins.pm_deg, margins.pm_deg_ci, stop.min_phase_margin_deg, "PM"),
+        # a margin not measured is still compared through its interpolated value
+        (None if margins.gm_db is not None else getattr(margins, "gm_db_interpolated", None),
+         None, stop.min_gain_margin_db, "GM (interpolated)"),
+        (None if margins.pm_deg is not None else getattr(margins, "pm_deg_interpolated", None),
+         None, stop.min_phase_margin_deg, "PM (interpolated)"),
     ):
         if value is None or limit is None:
             continue

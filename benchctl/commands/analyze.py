@@ -176,12 +176,18 @@ def _margin_lines(m: Margins) -> str:
             f", 95% bounds [{m.gm_db_ci.lo:.2f}, {m.gm_db_ci.hi:.2f}] dB")
         lines.append(f"gain margin   {m.gm_db:.2f} dB (x{m.gm:.3g}) at "
                      f"{m.omega_pc_rad_s:.4g} rad/s{bounds}")
+    elif m.gm_db_interpolated is not None:
+        lines.append(f"gain margin   not measured: interpolated {m.gm_db_interpolated:.2f} dB across "
+                     f"{m.gm_bracket_octaves:.2f} octave near {m.omega_pc_rad_s:.4g} rad/s")
     else:
         lines.append("gain margin   not bracketed by the measured frequencies")
     if m.pm_deg is not None:
         bounds = "" if m.pm_deg_ci is None else (
             f", 95% bounds [{m.pm_deg_ci.lo:.1f}, {m.pm_deg_ci.hi:.1f}] deg")
         lines.append(f"phase margin  {m.pm_deg:.1f} deg at {m.omega_gc_rad_s:.4g} rad/s{bounds}")
+    elif m.pm_deg_interpolated is not None:
+        lines.append(f"phase margin  not measured: interpolated {m.pm_deg_interpolated:.1f} deg across "
+                     f"{m.pm_bracket_octaves:.2f} octave near {m.omega_gc_rad_s:.4g} rad/s")
     else:
         lines.append("phase margin  not bracketed by the measured frequencies")
     lines.append(f"modulus margin {_fmt(m.modulus_margin)} at {_fmt(m.omega_mm_rad_s, '.4g')} "

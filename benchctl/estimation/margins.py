@@ -12,6 +12,14 @@ crossing gives a gain margin ``-gain_db``, every 0 dB crossing a phase margin
 ``180 + phase`` (wrapped into (-180, 180]); the one with the smallest magnitude is
 reported. The modulus margin is ``min |1 + L|`` over the interpolated response.
 
+A margin is only *measured* where its crossing is bracketed by two points at most
+:data:`MAX_BRACKET_OCTAVES` apart. Across a wider bracket the straight line can miss the
+response by several dB (the throttle loop's -180 deg crossing at P = 0.2 lies in a
+3-octave gap of the thesis's periods): the margin is then ``None`` and the value read
+on the line is kept beside it (``gm_db_interpolated``), with a note, never as a margin.
+The reported crossing is still the one with the smallest margin, so a closely
+bracketed crossing with a larger margin does not stand in for a wide one.
+
 Margin bounds (``gm_db_ci``, ``pm_deg_ci``) come from the points' 95 % CI band, itself
 interpolated like the response. For the gain margin: the frequencies where the phase
 band contains the crossing's level form an interval around the nominal crossing; over
@@ -232,6 +240,10 @@ def crossings_of(u: np.ndarray, values: np.ndarray, level: float) -> np.ndarray:
     return np.unique(np.array(out, dtype=float))
 
 
+MAX_BRACKET_OCTAVES = 0.5
+"""Widest bracket (octaves between the two points around a crossing) a margin is
+measured from; across a wider one it is only interpolated."""
+
 GAP_OCTAVES = 1.5
 """Adjacent points further apart than this (octaves) get a note: between them the
 response is interpolated, and a crossing there may be missed or misplaced."""
@@ -285,30 +297,42 @@ def compute_margins(points: Sequence[PointEstimate]) -> Margins:
     gain_x = [Crossing(math.exp(x), 0.0, float(np.interp(x, u, phase)))
               for x in crossings_of(u, gain, 0.0)]
 
-    gm = gm_db = omega_pc = None
+    gm = gm_db = omega_pc = gm_interp = gm_octaves = None
     gm_ci = None
     if phase_x:
         best = min(phase_x, key=lambda c: abs(c.gm_db))
-        gm_db, omega_pc = best.gm_db, best.omega_rad_s
-        gm = 10.0 ** (gm_db / 20.0)
-        if fr.has_band:
-            bounds = _band_bounds(u, fr.phase_deg_lo, fr.phase_deg_hi, best.phase_deg,
-                                  math.log(omega_pc), fr.gain_db_lo, fr.gain_db_hi)
-            gm_ci = None if bounds is None else Interval(-bounds[1], -bounds[0])
+        gm_interp, omega_pc = best.gm_db, best.omega_rad_s
+        gm_octaves = _bracket_octaves(fr.omega_rad_s, omega_pc)
+        if gm_octaves <= MAX_BRACKET_OCTAVES + 1e-9:
+            gm_db = gm_interp
+            gm = 10.0 ** (gm_db / 20.0)
+            if fr.has_band:
+                bounds = _band_bounds(u, fr.phase_deg_lo, fr.phase_deg_hi, best.phase_deg,
+                                      math.log(omega_pc), fr.gain_db_lo, fr.gain_db_hi)
+                gm_ci = None if bounds is None else Interval(-bounds[1], -bounds[0])
+        else:
+            notes.append(_not_measured("gain margin", f"{gm_interp:.2f} dB", omega_pc,
+                                       gm_octaves, fr.omega_rad_s))
     else:
         notes.append(f"no -180 deg crossing in {span} (phase {phase.min():.1f} to "
                      f"{phase.max():.1f} deg): gain margin not bracketed")
 
-    pm = omega_gc = None
+    pm = omega_gc = pm_interp = pm_octaves = None
     pm_ci = None
     if gain_x:
         best = min(gain_x, key=lambda c: abs(c.pm_deg))
-        pm, omega_gc = best.pm_deg, best.omega_rad_s
-        if fr.has_band:
-            bounds = _band_bounds(u, fr.gain_db_lo, fr.gain_db_hi, 0.0, math.log(omega_gc),
-                                  fr.phase_deg_lo, fr.phase_deg_hi)
-            offset = pm - best.phase_deg
-            pm_ci = None if bounds is None else Interval(bounds[0] + offset, bounds[1] + offset)
+        pm_interp, omega_gc = best.pm_deg, best.omega_rad_s
+        pm_octaves = _bracket_octaves(fr.omega_rad_s, omega_gc)
+        if pm_octaves <= MAX_BRACKET_OCTAVES + 1e-9:
+            pm = pm_interp
+            if fr.has_band:
+                bounds = _band_bounds(u, fr.gain_db_lo, fr.gain_db_hi, 0.0, math.log(omega_gc),
+                                      fr.phase_deg_lo, fr.phase_deg_hi)
+                offset = pm - best.phase_deg
+                pm_ci = None if bounds is None else Interval(bounds[0] + offset, bounds[1] + offset)
+        else:
+            notes.append(_not_measured("phase margin", f"{pm_interp:.1f} deg", omega_gc,
+                                       pm_octaves, fr.omega_rad_s))
     else:
         notes.append(f"no 0 dB crossing in {span} (gain {gain.min():.2f} to "
                      f"{gain.max():.2f} dB): phase margin not bracketed")
@@ -320,7 +344,25 @@ def compute_margins(points: Sequence[PointEstimate]) -> Margins:
                    gm_db_ci=gm_ci, pm_deg_ci=pm_ci, gm_bracketed=bool(phase_x),
                    pm_bracketed=bool(gain_x), phase_crossings=tuple(phase_x),
                    gain_crossings=tuple(gain_x), omega_range_rad_s=omega_range,
-                   notes=tuple(notes))
+                   notes=tuple(notes), gm_db_interpolated=gm_interp, pm_deg_interpolated=pm_interp,
+                   gm_bracket_octaves=gm_octaves, pm_bracket_octaves=pm_octaves)
+
+
+def _bracket_octaves(omega_rad_s: np.ndarray, omega_x: float) -> float:
+    """Octaves between the measured points either side of ``omega_x`` (0 on a point)."""
+    if np.any(np.abs(omega_rad_s - omega_x) <= _SAME_OMEGA_REL * omega_x):
+        return 0.0
+    i = int(np.searchsorted(omega_rad_s, omega_x))
+    i = min(max(i, 1), omega_rad_s.size - 1)
+    return math.log2(float(omega_rad_s[i] / omega_rad_s[i - 1]))
+
+
+def _not_measured(what: str, value: str, omega_x: float, octaves: float,
+                  omega_rad_s: np.ndarray) -> str:
+    i = min(max(int(np.searchsorted(omega_rad_s, omega_x)), 1), omega_rad_s.size - 1)
+    return (f"{what} not measured: its crossing near {omega_x:.3g} rad/s lies between "
+            f"{omega_rad_s[i - 1]:.3g} and {omega_rad_s[i]:.3g} rad/s, a bracket of {octaves:.2f} octave "
+            f"(a margin needs at most {MAX_BRACKET_OCTAVES:g}); interpolated {value}, not a margin")
 
 
 def _phase_levels(phase: np.ndarray) -> list[float]:

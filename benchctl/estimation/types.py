@@ -162,12 +162,14 @@ class Margins:
         ``-20 log10 |L(j omega_pc)|`` in dB. The reported crossing is the one whose
         ``|gm_db|`` is smallest (python-control's choice).
     omega_pc_rad_s : float or None
-        Phase crossover frequency (phase = -180 deg mod 360) in rad/s.
+        Phase crossover frequency (phase = -180 deg mod 360) in rad/s: where the reported
+        crossing lies, also when its margin is not measured (``gm_db`` ``None``).
     pm_deg : float or None
         Phase margin ``180 + phase(omega_gc)`` in (-180, 180] degrees; the crossing
         with the smallest ``|pm_deg|`` is reported.
     omega_gc_rad_s : float or None
-        Gain crossover frequency (gain = 0 dB) in rad/s.
+        Gain crossover frequency (gain = 0 dB) in rad/s, also when the phase margin is
+        not measured.
     modulus_margin : float or None
         ``min |1 + L|`` over the interpolated response within the measured range (an
         upper bound of the true modulus margin).
@@ -180,6 +182,15 @@ class Margins:
         Whether a -180 deg / 0 dB crossing was found inside the measured frequency
         range. ``False`` means the margin is ``None``: it lies outside the range (or
         does not exist) and is never extrapolated.
+    gm_db_interpolated, pm_deg_interpolated : float or None
+        The margin read at the reported crossing on the interpolated response, whether
+        or not it is measured: equal to ``gm_db`` / ``pm_deg`` when the crossing's two
+        points are at most :data:`~benchctl.estimation.margins.MAX_BRACKET_OCTAVES`
+        apart; otherwise ``gm_db`` / ``pm_deg`` (and ``gm``, the CIs) are ``None``
+        (not measured) and this is the interpolated value, never a margin.
+    gm_bracket_octaves, pm_bracket_octaves : float or None
+        How far apart (octaves) the two measured points around the reported crossing
+        are; ``None`` without a crossing.
     phase_crossings, gain_crossings : tuple of Crossing
         Every crossing found, in increasing frequency.
     omega_range_rad_s : Interval or None
@@ -203,6 +214,20 @@ class Margins:
     gain_crossings: tuple[Crossing, ...] = ()
     omega_range_rad_s: Interval | None = None
     notes: tuple[str, ...] = ()
+    gm_db_interpolated: float | None = None
+    pm_deg_interpolated: float | None = None
+    gm_bracket_octaves: float | None = None
+    pm_bracket_octaves: float | None = None
+
+    @property
+    def gm_measured(self) -> bool:
+        """Whether the gain margin is measured (bracketed closely enough)."""
+        return self.gm_db is not None
+
+    @property
+    def pm_measured(self) -> bool:
+        """Whether the phase margin is measured (bracketed closely enough)."""
+        return self.pm_deg is not None
 
 
 def wrap_deg(angle_deg: float) -> float:

@@ -166,7 +166,8 @@ def render_bode(
 
 
 def margins_text(margins: Mapping[str, Any] | None) -> str:
-    """Return ``"GM x.x dB / PM yy deg"`` for a margins dict, ``n/a`` for unknown values.
+    """Return ``"GM x.x dB / PM yy deg"`` for a margins dict, ``n/a`` for unknown values
+    and ``not measured (~x.x dB)`` for a margin only interpolated across a wide bracket.
 
     Parameters
     ----------
@@ -180,8 +181,12 @@ def margins_text(margins: Mapping[str, Any] | None) -> str:
     """
     margins = margins or {}
     gm_db, pm_deg = _number(margins.get("gm_db")), _number(margins.get("pm_deg"))
-    gm = f"{gm_db:.1f} dB" if math.isfinite(gm_db) else "n/a"
-    pm = f"{pm_deg:.0f} deg" if math.isfinite(pm_deg) else "n/a"
+    gm_guess = _number(margins.get("gm_db_interpolated"))
+    pm_guess = _number(margins.get("pm_deg_interpolated"))
+    gm = (f"{gm_db:.1f} dB" if math.isfinite(gm_db) else
+          f"not measured (~{gm_guess:.1f} dB)" if math.isfinite(gm_guess) else "n/a")
+    pm = (f"{pm_deg:.0f} deg" if math.isfinite(pm_deg) else
+          f"not measured (~{pm_guess:.0f} deg)" if math.isfinite(pm_guess) else "n/a")
     return f"GM {gm} / PM {pm}"
 
 

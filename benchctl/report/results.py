@@ -472,11 +472,14 @@ _POINT_FIELDS = {
     **dict.fromkeys(("period_s", "omega_rad_s", "gain", "gain_db", "phase_deg", "periods_used",
                      "samples_used", "t_start_s", "t_end_s"), "number"),
     "gain_db_ci": "interval", "phase_deg_ci": "interval", "settled": "boolean",
+    "amplitude": "number", "role": "string", "added": "boolean",
 }
 _MARGIN_FIELDS = {
     **dict.fromkeys(("gm", "gm_db", "omega_pc_rad_s", "pm_deg", "omega_gc_rad_s",
                      "modulus_margin"), "number"),
     "gm_db_ci": "interval", "pm_deg_ci": "interval",
+    **dict.fromkeys(("gm_db_interpolated", "pm_deg_interpolated", "gm_bracket_octaves",
+                     "pm_bracket_octaves"), "number"),
 }
 
 

@@ -12,9 +12,17 @@ Margins::
     {"gm", "gm_db", "omega_pc_rad_s", "pm_deg", "omega_gc_rad_s", "modulus_margin",
      "gm_db_ci": [lo, hi], "pm_deg_ci": [lo, hi],
      "omega_mm_rad_s", "gm_bracketed", "pm_bracketed", "omega_range_rad_s": [lo, hi],
+     "gm_db_interpolated", "pm_deg_interpolated", "gm_bracket_octaves", "pm_bracket_octaves",
      "phase_crossings": [{"omega_rad_s", "gain_db", "phase_deg", "gm_db"}],
      "gain_crossings": [{"omega_rad_s", "gain_db", "phase_deg", "pm_deg"}],
      "notes": [str]}
+
+A margin whose crossing is bracketed more than 0.5 octave wide is not measured:
+``gm_db`` (``pm_deg``) is ``null`` and ``gm_db_interpolated`` (``pm_deg_interpolated``)
+holds the value read across the bracket, ``gm_bracket_octaves`` its width.
+
+A point may also carry what the planner asked for (``amplitude``, ``role``, ``added``,
+``plan_reason``), passed by the sweep as ``planned=``.
 
 What cannot be determined is ``null`` (an unknown interval is ``[null, null]``); NaN
 and infinities never reach the JSON.
@@ -43,8 +51,20 @@ def _interval(ci: Interval | None) -> list[float | None]:
     return [_num(ci.lo), _num(ci.hi)]
 
 
-def point_to_dict(point: PointEstimate) -> dict[str, Any]:
-    """The JSON fields of one point (see the module docstring)."""
+def planned_to_dict(planned: Any) -> dict[str, Any]:
+    """The planner's fields of a point (a :class:`~benchctl.sweep.planner.PlannedPoint`)."""
+    return {"amplitude": _num(planned.amplitude), "role": planned.role,
+            "added": bool(planned.added), "plan_reason": planned.reason}
+
+
+def point_to_dict(point: PointEstimate, planned: Any = None) -> dict[str, Any]:
+    """The JSON fields of one point (see the module docstring), with the planner's
+    (``amplitude``, ``role``, ``added``, ``plan_reason``) when ``planned`` is given."""
+    extra = {} if planned is None else planned_to_dict(planned)
+    return {**_point_fields(point), **extra}
+
+
+def _point_fields(point: PointEstimate) -> dict[str, Any]:
     return {
         "period_s": _num(point.period_s),
         "omega_rad_s": _num(point.omega_rad_s),
@@ -88,6 +108,10 @@ def margins_to_dict(margins: Margins) -> dict[str, Any]:
         "gm_bracketed": bool(margins.gm_bracketed),
         "pm_bracketed": bool(margins.pm_bracketed),
         "omega_range_rad_s": _interval(margins.omega_range_rad_s),
+        "gm_db_interpolated": _num(margins.gm_db_interpolated),
+        "pm_deg_interpolated": _num(margins.pm_deg_interpolated),
+        "gm_bracket_octaves": _num(margins.gm_bracket_octaves),
+        "pm_bracket_octaves": _num(margins.pm_bracket_octaves),
         "phase_crossings": [_crossing(c, "gm_db") for c in margins.phase_crossings],
         "gain_crossings": [_crossing(c, "pm_deg") for c in margins.gain_crossings],
         "notes": list(margins.notes),

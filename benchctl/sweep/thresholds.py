@@ -5,6 +5,10 @@ Checked after every point with the tuning's points measured so far:
 1. the gain margin's lower 95 % confidence bound (or the margin itself when it has no
    bound) is below ``min_gain_margin_db``;
 2. the phase margin's lower bound is below ``min_phase_margin_deg``;
+A margin that is not measured (its crossing bracketed too widely, ``gm_db`` ``None``)
+is checked through its interpolated value (``gm_db_interpolated``): a stop on it errs
+on the safe side.
+
 3. a single point near -180 degrees already implies a gain margin below the threshold:
    its phase confidence interval, widened by ``PHASE_NEAR_DEG``, contains -180 (mod
    360) and its gain's upper bound is above ``-min_gain_margin_db``. This catches a
@@ -59,6 +63,11 @@ def threshold_breach(
     """
     if min_gain_margin_db is not None and margins is not None:
         gm_lo = _lower(margins.gm_db, margins.gm_db_ci)
+        interpolated = getattr(margins, "gm_db_interpolated", None)
+        if margins.gm_db is None and interpolated is not None and interpolated < min_gain_margin_db:
+            return (f"gain margin not measured, interpolated {interpolated:.2f} dB near "
+                    f"{margins.omega_pc_rad_s:.3g} rad/s is below the threshold "
+                    f"{min_gain_margin_db:g} dB")
         if gm_lo is not None and gm_lo < min_gain_margin_db:
             return (
                 f"gain margin {margins.gm_db:.2f} dB (95% lower bound {gm_lo:.2f} dB) at "
@@ -67,6 +76,11 @@ def threshold_breach(
             )
     if min_phase_margin_deg is not None and margins is not None:
         pm_lo = _lower(margins.pm_deg, margins.pm_deg_ci)
+        interpolated = getattr(margins, "pm_deg_interpolated", None)
+        if margins.pm_deg is None and interpolated is not None and interpolated < min_phase_margin_deg:
+            return (f"phase margin not measured, interpolated {interpolated:.1f} deg near "
+                    f"{margins.omega_gc_rad_s:.3g} rad/s is below the threshold "
+                    f"{min_phase_margin_deg:g} deg")
         if pm_lo is not None and pm_lo < min_phase_margin_deg:
             return (
                 f"phase margin {margins.pm_deg:.1f} deg (95% lower bound {pm_lo:.1f} deg) at "
