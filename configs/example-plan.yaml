@@ -111,6 +111,24 @@ frequencies:
   # omega_rad_s: [1.26, 12.6, ...]          # ... or angular frequencies (exactly one of the two)
   amplitudes: [2.0, 2.0, 1.5, 1.5, 1.0, 1.0] # one per frequency, >= 0, unit of Hw ...
   # amplitude: 1.0                          # ... or one for all (exactly one of the two)
+  # auto:                        # ... or, instead of periods_s/omega_rad_s: the sweep chooses
+  #   band_rad_s: [1.0, 35.0]    #   the frequencies in this band (or band_periods_s: [6.3, 0.18]):
+  #                              #   a coarse pass, then points bracketing every 0 dB and -180 deg
+  #                              #   crossing, refined until the margin meets its CI target;
+  #                              #   later tunings start from the previous tuning's crossings
+  #   coarse_octaves: 1.0        #   largest step of the coarse pass (default 1.0)
+  #   max_points: 20             #   most points per tuning (default 20)
+  # refine: true                 # static plans: add points where a crossing is not bracketed
+  #                              # within 0.5 octave or a gap over 1.5 octaves is left (default:
+  #                              # true in adaptive mode, false in fixed); or its settings:
+  # refine: {max_bracket_octaves: 0.5, max_gap_octaves: 1.5, max_added: 10}
+  # amplitude: {min: 0.25, max: 2.0, start: 1.0}   # the amplitude chosen per point in this
+  #                              # range (start: the first point's, default min), so that the
+  # response:                    # response stays inside this limit:
+  #   signal: hw                 #   hw | ch | a recorded signal (signals.extra)
+  #   max: 3.0                   #   its amplitude at most this (physical unit of the signal)
+  #   min: 0.2                   #   optional: and at least this where the range allows (noise)
+  #   target_fraction: 0.5       #   aim at this fraction of max (headroom; default 0.5)
   estimator: default             # default (benchctl's) | thesis (the thesis's method)
   settle:                        # optional; these are the defaults
     mode: adaptive               # adaptive: measure until the confidence targets are met

@@ -24,7 +24,9 @@ def test_valid_plan_prints_the_summary(capsys):
     assert status == 0 and err == ""
     assert "valid plan 'static-waves-2'" in out
     assert "9 tunings x 8 frequencies = 72 points" in out
-    assert "Bench time in total:   min 11m25s" in out
+    # refine (the default in adaptive mode) adds a point in the 3-octave gap: 1.41 s
+    assert "Refined: up to 10 points per tuning may be added" in out and "1.414 s" in out
+    assert "Bench time in total:   min 12m55s" in out
     for name in ("cVcAesCt_B_ThrCtrlFbSel", "tVcAesCt_fac_ThrCtrlPCmp", "cVcAesCo_t_OscrPerd"):
         assert name in out
     assert "0.2, 0.4, 0.6, 0.8, 1, 1.2, 1.4, 2, 2.1" in out
@@ -96,3 +98,13 @@ def test_validate_warns_about_wide_frequency_gaps(capsys):
     assert main(["validate", str(plan)]) == 0
     out = capsys.readouterr().out
     assert "warning: 1.57 and 12.6 rad/s are 3.0 octaves apart" in " ".join(out.split())
+
+
+def test_auto_plan_shows_the_band_the_coarse_pass_and_the_amplitude_range(capsys):
+    status = main(["validate", str(CONFIGS / "static-waves-2-auto.yaml")])
+    out, err = capsys.readouterr()
+    assert status == 0 and err == ""
+    assert "9 tunings x frequencies chosen by the sweep" in out
+    assert "Frequencies chosen by the sweep in 1-35 rad/s" in out
+    assert "First tuning's coarse pass, periods s: 0.17952" in out and "6.28319" in out
+    assert "Amplitude chosen per point in [0.25, 2] (first 1)" in out and "below 3" in out

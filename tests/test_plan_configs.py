@@ -25,13 +25,14 @@ def _plan_files() -> list[Path]:
 
 def test_the_three_example_plans_are_found():
     names = {path.name for path in _plan_files()}
-    assert {"example-plan.yaml", "static-waves-2.yaml", "static-waves-2-fixed.yaml"} <= names
+    assert {"example-plan.yaml", "static-waves-2.yaml", "static-waves-2-fixed.yaml",
+            "static-waves-2-auto.yaml"} <= names
 
 
 @pytest.mark.parametrize("path", _plan_files(), ids=lambda p: p.name)
 def test_every_plan_in_configs_is_valid(path):
     plan = load_plan(path)
-    assert plan.tunings and plan.frequencies.points
+    assert plan.tunings and (plan.frequencies.points or plan.frequencies.auto is not None)
 
 
 THESIS_TABLE_4 = {
@@ -63,6 +64,17 @@ def test_static_waves_2_is_the_thesis_experiment(name, mode, estimator):
                                        "rVcAesCo_t_OscrPerd", "Scm_EfThrAngl", "nEng")
     if mode == "fixed":
         assert (plan.settle.settle_periods, plan.settle.measure_periods) == (3, 20)
+
+
+def test_static_waves_2_auto_is_the_thesis_experiment_given_only_a_band():
+    auto, static = load_plan(CONFIGS / "static-waves-2-auto.yaml"), load_plan(CONFIGS / "static-waves-2.yaml")
+    assert auto.frequencies.periods_s == () and auto.frequencies.auto is not None
+    band = auto.frequencies.auto
+    assert band.lo_rad_s <= 2 * 3.14159265 / max(THESIS_PERIODS_S)
+    assert band.hi_rad_s >= 2 * 3.14159265 / min(THESIS_PERIODS_S)
+    for field in ("setup", "tunings", "stop", "signals", "oscillator", "settle"):
+        assert getattr(auto, field) == getattr(static, field), field
+    assert auto.frequencies.amplitude_range is not None and auto.frequencies.response.signal == "hw"
 
 
 def test_example_plan_uses_every_section_and_validates_without_a2l():

@@ -10,6 +10,7 @@ import pytest
 from benchctl.ecu.config import CanTransport, EthTransport
 from benchctl.errors import EXIT_BAD_INPUT, PlanError
 from benchctl.plan import PlanErrors, SimSectionError, load_plan
+from benchctl.plan.model import AmplitudeRange, AutoBand, RefineConfig, ResponseLimit
 from plan_fixtures import BASE_PLAN, SIM_ONLY_PLAN, edit, line_of, write
 
 
@@ -66,6 +67,24 @@ BROKEN = [
     ("periods-scalar", "[2, 0.5]", "2", "frequencies.periods_s", "write [2]", "periods_s"),
     ("periods-and-omega", "  amplitude: 1.0", "  amplitude: 1.0\n  omega_rad_s: [1]", "frequencies", "not both", "frequencies:"),
     ("no-periods", "  periods_s: [2, 0.5]\n", "", "frequencies", "'periods_s' (or 'omega_rad_s')", "frequencies:"),
+    ("auto-and-periods", "  amplitude: 1.0", "  amplitude: 1.0\n  auto: {band_rad_s: [1, 30]}", "frequencies", "give periods_s or auto, not both", "frequencies:"),
+    ("auto-no-band", "periods_s: [2, 0.5]", "auto: {coarse_octaves: 1}", "frequencies.auto", "missing required key 'band_rad_s'", "auto:"),
+    ("auto-band-length", "periods_s: [2, 0.5]", "auto: {band_rad_s: [1, 5, 30]}", "frequencies.auto.band_rad_s", "needs two values", "auto:"),
+    ("auto-band-narrow", "periods_s: [2, 0.5]", "auto: {band_rad_s: [10, 12]}", "frequencies.auto.band_rad_s", "narrower than half an octave", "auto:"),
+    ("auto-band-infeasible", "periods_s: [2, 0.5]", "auto: {band_periods_s: [30, 1]}", "frequencies.auto.band_periods_s", "raise max_time_s", "auto:"),
+    ("auto-period-under-symbol", "periods_s: [2, 0.5]", "auto: {band_rad_s: [1, 1000]}", "frequencies.auto.band_rad_s", "for Per is outside", "auto:"),
+    ("auto-amplitudes", "periods_s: [2, 0.5]\n  amplitude: 1.0", "auto: {band_rad_s: [1, 30]}\n  amplitudes: [1, 1]", "frequencies.amplitudes", "with auto give amplitude", "amplitudes:"),
+    ("auto-no-refine", "periods_s: [2, 0.5]", "auto: {band_rad_s: [1, 30]}\n  refine: false", "frequencies.refine", "auto always refines", "refine:"),
+    ("refine-key", "  amplitude: 1.0", "  amplitude: 1.0\n  refine: {max_gap_octave: 1}", "frequencies.refine.max_gap_octave", "did you mean 'max_gap_octaves'?", "refine:"),
+    ("refine-bracket", "  amplitude: 1.0", "  amplitude: 1.0\n  refine: {max_bracket_octaves: 0}", "frequencies.refine.max_bracket_octaves", "must be > 0", "refine:"),
+    ("amplitude-range-order", "amplitude: 1.0", "amplitude: {min: 2, max: 1}\n  response: {signal: hw, max: 3}", "frequencies.amplitude.max", "must be >= min (2)", "amplitude: {"),
+    ("amplitude-range-start", "amplitude: 1.0", "amplitude: {min: 0.5, max: 1, start: 2}\n  response: {signal: hw, max: 3}", "frequencies.amplitude.start", "must lie in [min, max]", "amplitude: {"),
+    ("amplitude-range-over-symbol", "amplitude: 1.0", "amplitude: {min: 0.5, max: 12}\n  response: {signal: hw, max: 3}", "frequencies.amplitude.max", "12 for Amp is outside the bounds of its symbol", "amplitude: {"),
+    ("amplitude-range-no-response", "amplitude: 1.0", "amplitude: {min: 0.5, max: 2}", "frequencies.amplitude", "needs frequencies.response", "amplitude: {"),
+    ("response-no-range", "  amplitude: 1.0", "  amplitude: 1.0\n  response: {signal: hw, max: 3}", "frequencies.response", "needs an amplitude range", "response:"),
+    ("response-signal", "amplitude: 1.0", "amplitude: {min: 0.5, max: 2}\n  response: {signal: Angel, max: 3}", "frequencies.response.signal", "(did you mean 'Angle'?)", "response:"),
+    ("response-min-max", "amplitude: 1.0", "amplitude: {min: 0.5, max: 2}\n  response: {signal: hw, max: 3, min: 4}", "frequencies.response.min", "must be < max (3)", "response:"),
+    ("response-no-max", "amplitude: 1.0", "amplitude: {min: 0.5, max: 2}\n  response: {signal: ch}", "frequencies.response", "missing required key 'max'", "response:"),
     ("omega-negative", "periods_s: [2, 0.5]", "omega_rad_s: [3, -1]", "frequencies.omega_rad_s[1]", "must be > 0", "omega_rad_s"),
     ("amplitude-negative", "amplitude: 1.0", "amplitudes: [1, -1]", "frequencies.amplitudes[1]", "must be >= 0", "amplitudes"),
     ("amplitudes-length", "amplitude: 1.0", "amplitudes: [1, 1, 1]", "frequencies.amplitudes", "3 values for 2 frequencies", "amplitudes"),
@@ -184,6 +203,19 @@ VALID_VARIANTS = [
     ("omega", [("periods_s: [2, 0.5]", "omega_rad_s: [3.14159265, 12.5663706]")],
      lambda p: p.frequencies.periods_s == pytest.approx((2.0, 0.5)) and p.frequencies.given_as == "omega_rad_s"),
     ("amplitudes", [("amplitude: 1.0", "amplitudes: [2, 0.5]")], lambda p: p.frequencies.amplitudes == (2.0, 0.5)),
+    ("refine-default-adaptive", [], lambda p: p.frequencies.refine.enabled and p.frequencies.auto is None),
+    ("refine-default-fixed", [("mode: adaptive", "mode: fixed")], lambda p: not p.frequencies.refine.enabled),
+    ("refine-off", [("amplitude: 1.0", "amplitude: 1.0\n  refine: false")], lambda p: not p.frequencies.refine.enabled),
+    ("refine-settings", [("amplitude: 1.0", "amplitude: 1.0\n  refine: {max_gap_octaves: 1.0, max_added: 3}")],
+     lambda p: p.frequencies.refine == RefineConfig(True, 0.5, 1.0, 3)),
+    ("auto", [("periods_s: [2, 0.5]", "auto: {band_rad_s: [1, 30], max_points: 12}")],
+     lambda p: p.frequencies.auto == AutoBand(1.0, 30.0, 1.0, 12) and p.frequencies.periods_s == ()
+     and p.frequencies.refine.enabled and p.frequencies.amplitude_for_added() == 1.0),
+    ("auto-periods", [("periods_s: [2, 0.5]", "auto: {band_periods_s: [6, 0.2]}")],
+     lambda p: (p.frequencies.auto.lo_rad_s, p.frequencies.auto.hi_rad_s) == pytest.approx((math.pi / 3, 10 * math.pi))),
+    ("amplitude-range", [("amplitude: 1.0", "amplitude: {min: 0.5, max: 2}\n  response: {signal: Angle, max: 8, min: 1}")],
+     lambda p: p.frequencies.amplitude_range == AmplitudeRange(0.5, 2.0, 0.5)
+     and p.frequencies.response == ResponseLimit("Angle", 8.0, 1.0, 0.5) and p.frequencies.amplitudes == (0.5, 0.5)),
     ("bool-calibration", [("  Sel: 1", "  Sel: true")], lambda p: p.setup == {"Sel": 1.0}),
     ("seed-function", [("connect_retries: 1", "connect_retries: 1\n  seed_key: sim.seedkey:compute_key")],
      lambda p: p.ecu.seed_key == "sim.seedkey:compute_key"),

@@ -88,6 +88,36 @@ def _settle_text(settle: SettleConfig, estimator: str) -> str:
     return f"{how}; estimator {estimator}"
 
 
+def _excitation_lines(summary: PlanSummary) -> list[str]:
+    """What the sweep may choose: added points, the auto band, the amplitude range."""
+    ex = summary.excitation
+    lines = []
+    if ex.mode == "auto" and ex.band_rad_s is not None:
+        lo, hi = ex.band_rad_s
+        lines.append(f"Frequencies chosen by the sweep in {lo:.3g}-{hi:.3g} rad/s "
+                     f"({2 * 3.141592653589793 / hi:.3g}-{2 * 3.141592653589793 / lo:.3g} s), "
+                     f"at most {ex.max_points_per_tuning} points per tuning")
+        lines.append("First tuning's coarse pass, periods s: " + _format_values(ex.coarse_periods_s)
+                     + f" ({_range_text(ex.first_tuning)})")
+        lines.append("Later tunings start from the previous tuning's crossings: "
+                     f"{_range_text(ex.added_per_tuning)} each")
+    elif ex.mode == "refined":
+        added = summary.excitation.max_points_per_tuning - len(summary.points)
+        certain = ("; certain, for the gaps: " + _format_values([round(p, 3) for p in ex.certain_added_periods_s])
+                   + " s") if ex.certain_added_periods_s else ""
+        lines.append(f"Refined: up to {added} points per tuning may be added where a crossing is not "
+                     f"bracketed within {ex.max_bracket_octaves:g} octave or a gap over {ex.max_gap_octaves:g} "
+                     f"octaves is left{certain}; they may cost "
+                     f"{_range_text(ex.added_per_tuning)} per tuning (included below)")
+    if ex.amplitude_range is not None and ex.response is not None:
+        r, limit = ex.amplitude_range, ex.response
+        floor = f", above {limit.min:g} where the range allows" if limit.min is not None else ""
+        lines.append(f"Amplitude chosen per point in [{r.min:g}, {r.max:g}] (first {r.start:g}) so that "
+                     f"the {limit.signal} amplitude stays below {limit.max:g} (aiming at "
+                     f"{limit.target_fraction * limit.max:g}){floor}")
+    return lines
+
+
 def _stop_lines(stop: StopConfig) -> list[str]:
     lines = []
     for value, what, unit in ((stop.min_gain_margin_db, "gain margin", "dB"),
@@ -108,9 +138,12 @@ def _print_summary(out: Console, summary: PlanSummary, path: str) -> None:
     if summary.description:
         out.print(summary.description, markup=False)
     out.print(f"Target: {summary.target}", markup=False)
-    out.print(f"Sweep: {len(summary.tunings)} tunings x {len(summary.points)} frequencies = "
-              f"{summary.measurements} points; {_settle_text(summary.settle, summary.estimator)}",
-              markup=False)
+    if summary.excitation.mode == "auto":
+        sweep = f"{len(summary.tunings)} tunings x frequencies chosen by the sweep"
+    else:
+        sweep = (f"{len(summary.tunings)} tunings x {len(summary.points)} frequencies = "
+                 f"{summary.measurements} points")
+    out.print(f"Sweep: {sweep}; {_settle_text(summary.settle, summary.estimator)}", markup=False)
     out.print("Tunings, in order: " + ", ".join(summary.tunings), markup=False)
 
     points = Table(title="Frequencies, in order (time per tuning)", title_justify="left")
@@ -122,9 +155,12 @@ def _print_summary(out: Console, summary: PlanSummary, path: str) -> None:
                        f"{point.frequency_hz:.3g}", f"{point.amplitude:g}",
                        format_duration(total.min_s), format_duration(total.typical_s),
                        format_duration(total.max_s))
-    out.print(points)
+    if summary.points:
+        out.print(points)
     for note in frequency_gap_notes([p.omega_rad_s for p in summary.points]):
         out.print(f"warning: {note}", style="yellow", markup=False)
+    for line in _excitation_lines(summary):
+        out.print(line, markup=False)
     out.print(f"Bench time per tuning: {_range_text(summary.per_tuning)}", markup=False)
     out.print(f"Bench time in total:   {_range_text(summary.total)}", style="bold", markup=False)
 

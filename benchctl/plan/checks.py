@@ -6,7 +6,10 @@
 - every value written lies inside the plan's ``limits`` and the explicit symbols' bounds,
   and every limit names a calibration the plan writes (a misspelt limit protects nothing);
 - with an explicit symbol table and no A2L, every name is in it, with the right kind;
-- every watchdog watches a recorded signal.
+- every watchdog watches a recorded signal, and ``frequencies.response`` limits hw, ch
+  or a recorded signal;
+- with ``frequencies.auto`` every period of the band, and with an amplitude range both
+  its ends, are writes the limits must allow.
 """
 
 from __future__ import annotations
@@ -52,6 +55,11 @@ def check_plan(log: ProblemLog, parts: PlanParts) -> None:
         _check_limits(log, parts, parts.ecu)
         _check_symbols(log, parts, parts.ecu)
     recorded = parts.signals.recorded()
+    response = parts.frequencies.response
+    if response is not None and response.signal not in ("hw", "ch") and response.signal not in recorded:
+        log.add(("frequencies", "response", "signal"),
+                f"{response.signal!r} is neither hw, ch nor a recorded signal: add it to signals.extra"
+                f"{did_you_mean(response.signal, (*recorded, 'hw', 'ch'))}")
     for index, watchdog in enumerate(parts.stop.watchdogs):
         if watchdog.signal not in recorded:
             log.add(("stop", "watchdogs", index, "signal"),
@@ -107,12 +115,23 @@ def _writes(log: ProblemLog, parts: PlanParts) -> Iterator[_Write]:
     for index, tuning in enumerate(parts.tunings):
         for name, value in tuning.calibration.items():
             yield _Write(name, value, ("tunings", index, "calibration", name))
+    freq = parts.frequencies
     per_point = ("frequencies", "amplitudes") in log.document.lines
-    for index, point in enumerate(parts.frequencies.points):
+    for index, point in enumerate(freq.points):
         yield _Write(parts.oscillator.period, point.period_s,
-                     ("frequencies", parts.frequencies.given_as, index))
-        path: KeyPath = ("frequencies", "amplitudes", index) if per_point else ("frequencies", "amplitude")
-        yield _Write(parts.oscillator.amplitude, point.amplitude, path)
+                     ("frequencies", freq.given_as, index))
+        if freq.amplitude_range is None:
+            path: KeyPath = ("frequencies", "amplitudes", index) if per_point else ("frequencies", "amplitude")
+            yield _Write(parts.oscillator.amplitude, point.amplitude, path)
+    if freq.auto is not None:  # every period of the band may be written
+        for period_s in sorted(freq.auto.periods_s):
+            yield _Write(parts.oscillator.period, period_s, ("frequencies", "auto", freq.auto.given_as))
+        if freq.amplitude_range is None:
+            yield _Write(parts.oscillator.amplitude, freq.amplitude_for_added(), ("frequencies", "amplitude"))
+    if freq.amplitude_range is not None:  # every amplitude of the range may be written
+        for key in ("min", "max"):
+            yield _Write(parts.oscillator.amplitude, getattr(freq.amplitude_range, key),
+                         ("frequencies", "amplitude", key))
 
 
 def _check_limits(log: ProblemLog, parts: PlanParts, ecu: EcuConfig) -> None:

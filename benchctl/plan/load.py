@@ -16,7 +16,7 @@ from typing import Any
 
 from benchctl.plan.checks import PlanParts, check_plan
 from benchctl.plan.ecu_section import EcuSection, read_ecu
-from benchctl.plan.model import Plan, SettleConfig
+from benchctl.plan.model import FrequencyPlan, Plan, SettleConfig
 from benchctl.plan.problems import PlanErrors, PlanProblem, ProblemLog
 from benchctl.plan.reader import Section, describe
 from benchctl.plan.sections import (
@@ -169,8 +169,9 @@ def _build(log: ProblemLog, data: dict[str, Any], source: Path, sim_validator: S
         setup = {}
     tunings = read_tunings(root)
     frequencies_section = root.section("frequencies", required=True)
-    frequencies = read_frequencies(frequencies_section) if frequencies_section else None
     settle = read_settle(frequencies_section.section("settle")) if frequencies_section else None
+    settle_mode = settle.mode if settle is not None else "adaptive"
+    frequencies = read_frequencies(frequencies_section, settle_mode) if frequencies_section else None
     stop_section = root.section("stop", required=True)
     stop = read_stop(stop_section) if stop_section else None
     output_section = root.section("output")
@@ -184,6 +185,7 @@ def _build(log: ProblemLog, data: dict[str, Any], source: Path, sim_validator: S
         return None
     if settle.mode == "adaptive":  # type: ignore[union-attr]
         _check_adaptive_feasible(log, frequencies.periods_s, settle, frequencies.given_as)  # type: ignore[union-attr]
+        _check_auto_feasible(log, frequencies, settle)  # type: ignore[arg-type]
     check_plan(log, PlanParts(ecu=ecu.config, sim_a2l=ecu.sim_a2l, signals=signals, oscillator=oscillator,
                               setup=setup, tunings=tunings, frequencies=frequencies, stop=stop))  # type: ignore[arg-type]
     if len(log):
@@ -237,3 +239,16 @@ def _check_adaptive_feasible(log: ProblemLog, periods_s: tuple[float, ...], sett
                     f"at a period of {period_s:g} s, {settle.settle_periods} settling + "
                     f"{settle.min_periods} measured periods take {needed * period_s:g} s, more than "
                     f"settle.max_time_s = {settle.max_time_s:g} s: the point can never finish")
+
+
+def _check_auto_feasible(log: ProblemLog, frequencies: FrequencyPlan, settle: SettleConfig) -> None:
+    """The longest period of an auto band must fit in ``settle.max_time_s`` as a point must."""
+    if frequencies.auto is None:
+        return
+    needed = settle.settle_periods + settle.min_periods
+    longest_s = frequencies.auto.periods_s[0]
+    if needed * longest_s > settle.max_time_s:
+        log.add(("frequencies", "auto", frequencies.auto.given_as),
+                f"at the band's longest period, {longest_s:.3g} s, {settle.settle_periods} settling + "
+                f"{settle.min_periods} measured periods take {needed * longest_s:.3g} s, more than "
+                f"settle.max_time_s = {settle.max_time_s:g} s: raise max_time_s or the band's low end")

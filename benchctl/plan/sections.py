@@ -8,15 +8,20 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from benchctl.plan.model import (
     ESTIMATORS,
     SETTLE_MODES,
+    AmplitudeRange,
+    AutoBand,
     FrequencyPlan,
     OscillatorConfig,
     OutputConfig,
+    RefineConfig,
+    ResponseLimit,
     SettleConfig,
     SignalsConfig,
     StopConfig,
@@ -148,31 +153,137 @@ def read_tunings(root: Section) -> tuple[Tuning, ...] | None:
     return tuple(tunings) if ok else None
 
 
-def read_frequencies(section: Section) -> FrequencyPlan | None:
-    """Validate ``frequencies:`` (without ``settle:``, see :func:`read_settle`)."""
-    given = [key for key in ("periods_s", "omega_rad_s") if section.has(key)]
+def read_frequencies(section: Section, settle_mode: str = "adaptive") -> FrequencyPlan | None:
+    """Validate ``frequencies:`` (without ``settle:``, see :func:`read_settle`).
+
+    ``settle_mode`` (the plan's ``settle.mode``) gives ``refine``'s default: on in
+    adaptive mode, off in fixed mode.
+    """
+    given = [key for key in ("periods_s", "omega_rad_s", "auto") if section.has(key)]
     periods: tuple[float, ...] | None = None
-    if len(given) == 2:
-        section.log.add(section.path, "give periods_s or omega_rad_s, not both")
+    auto: AutoBand | None = None
+    if len(given) >= 2:
+        section.log.add(section.path, f"give {' or '.join(given)}, not "
+                        f"{'both' if len(given) == 2 else 'all three'}")
     elif not given:
-        section.missing("periods_s", "missing required key 'periods_s' (or 'omega_rad_s')")
+        section.missing("periods_s", "missing required key 'periods_s' (or 'omega_rad_s'), or auto: "
+                        "with a band")
+    elif given[0] == "auto":
+        auto_section = section.section("auto")
+        auto = _auto_band(auto_section) if auto_section is not None else None
+        periods = () if auto is not None else None
     else:
         values = section.number_list(given[0], gt=0)
         if values is not None:
             periods = values if given[0] == "periods_s" else tuple(2.0 * math.pi / w for w in values)
             periods = _unique_periods(section, given[0], values, periods)
-    raw = section.mapping.get(given[0]) if len(given) == 1 else None
-    count = len(raw) if isinstance(raw, list) and raw else None
-    amplitudes = _amplitudes(section, count)
+    raw = section.mapping.get(given[0]) if len(given) == 1 and given[0] != "auto" else None
+    count = len(raw) if isinstance(raw, list) and raw else (0 if auto is not None else None)
+    amplitude = _amplitudes(section, count, auto=auto is not None)
+    refine = _refine(section, settle_mode, auto=auto is not None)
+    response = _response(section)
     if periods is None:
-        amplitudes = None
+        amplitude = None
     estimator = section.string("estimator", default="default", choices=ESTIMATORS)
     section.has("settle")  # read by read_settle
     section.finish()
-    if periods is None or amplitudes is None or estimator is None:
+    if amplitude is not None:
+        ranged = amplitude.range is not None
+        if ranged and response is None and "response" not in section.mapping:
+            section.log.add(section.where("amplitude"), "an amplitude range needs frequencies.response: "
+                            "the limit the chosen amplitude keeps the response in")
+            return None
+        if not ranged and response is not None:
+            section.log.add(section.where("response"), "needs an amplitude range "
+                            "(amplitude: {min: ..., max: ...}) to choose the amplitude from")
+            return None
+    if periods is None or amplitude is None or estimator is None or refine is None:
         return None
-    return FrequencyPlan(periods_s=periods, amplitudes=amplitudes, estimator=estimator,  # type: ignore[arg-type]
-                         given_as=given[0])  # type: ignore[arg-type]
+    if "response" in section.mapping and response is None:
+        return None
+    return FrequencyPlan(periods_s=periods, amplitudes=amplitude.values, estimator=estimator,  # type: ignore[arg-type]
+                         given_as=given[0], auto=auto, refine=refine,  # type: ignore[arg-type]
+                         amplitude_range=amplitude.range, response=response,
+                         default_amplitude=amplitude.single)
+
+
+def _auto_band(section: Section) -> AutoBand | None:
+    """``frequencies.auto:``: ``band_rad_s: [lo, hi]`` or ``band_periods_s: [long, short]``."""
+    given = [key for key in ("band_rad_s", "band_periods_s") if section.has(key)]
+    d = AutoBand(1.0, 2.0)
+    coarse = section.number("coarse_octaves", default=d.coarse_octaves, gt=0, le=3)
+    max_points = section.integer("max_points", default=d.max_points, ge=2, le=200)
+    section.finish()
+    if len(given) != 1:
+        message = ("give band_rad_s or band_periods_s, not both" if given else
+                   "missing required key 'band_rad_s' (or 'band_periods_s'): the band to choose "
+                   "the frequencies in")
+        section.log.add(section.path, message)
+        return None
+    key = given[0]
+    values = section.number_list(key, gt=0)
+    if values is None or coarse is None or max_points is None:
+        return None
+    if len(values) != 2:
+        section.log.add(section.where(key), f"needs two values [{'lo, hi' if key == 'band_rad_s' else 'longest, shortest'}], "
+                        f"got {len(values)}")
+        return None
+    omegas = values if key == "band_rad_s" else tuple(2.0 * math.pi / p for p in values)
+    lo, hi = min(omegas), max(omegas)
+    if hi / lo < 2.0 ** 0.5:
+        section.log.add(section.where(key), f"the band {lo:.3g}-{hi:.3g} rad/s is narrower than half an "
+                        "octave: give a wider band, or the periods themselves (periods_s)")
+        return None
+    return AutoBand(lo_rad_s=lo, hi_rad_s=hi, coarse_octaves=coarse, max_points=max_points,
+                    given_as=key)  # type: ignore[arg-type]
+
+
+def _refine(section: Section, settle_mode: str, *, auto: bool) -> RefineConfig | None:
+    """``frequencies.refine:``: ``true``/``false`` or a mapping of settings."""
+    default = settle_mode == "adaptive"
+    d = RefineConfig()
+    if not section.has("refine"):
+        return RefineConfig(enabled=default or auto)
+    raw = section.mapping["refine"]
+    if isinstance(raw, bool):
+        if auto and not raw:
+            section.log.add(section.where("refine"), "frequencies.auto always refines: leave "
+                            "refine out, or give its settings")
+            return None
+        return RefineConfig(enabled=raw or auto)
+    sub = Section.of(section.log, section.where("refine"), {} if raw is None else raw)
+    if sub is None:
+        return None
+    enabled = sub.boolean("enabled", default=default or auto)
+    bracket = sub.number("max_bracket_octaves", default=d.max_bracket_octaves, gt=0, le=2)
+    gap = sub.number("max_gap_octaves", default=d.max_gap_octaves, gt=0, le=6)
+    max_added = sub.integer("max_added", default=d.max_added, ge=0, le=100)
+    sub.finish()
+    if None in (enabled, bracket, gap, max_added):
+        return None
+    if auto and not enabled:
+        sub.log.add(sub.where("enabled"), "frequencies.auto always refines")
+        return None
+    return RefineConfig(enabled=enabled, max_bracket_octaves=bracket, max_gap_octaves=gap,  # type: ignore[arg-type]
+                        max_added=max_added)  # type: ignore[arg-type]
+
+
+def _response(section: Section) -> ResponseLimit | None:
+    """``frequencies.response:``: ``{signal: hw | ch | <recorded>, max: ..., min: ...}``."""
+    sub = section.section("response")
+    if sub is None:
+        return None
+    signal = sub.name("signal", required=True)
+    upper = sub.number("max", required=True, gt=0)
+    lower = sub.number("min", gt=0)
+    fraction = sub.number("target_fraction", default=0.5, gt=0, le=1)
+    sub.finish()
+    if signal is None or upper is None or fraction is None or ("min" in sub.mapping and lower is None):
+        return None
+    if lower is not None and lower >= upper:
+        sub.log.add(sub.where("min"), f"must be < max ({upper:g}), got {lower:g}")
+        return None
+    return ResponseLimit(signal=signal, max=upper, min=lower, target_fraction=fraction)
 
 
 def _unique_periods(section: Section, key: str, values: tuple[float, ...],
@@ -189,8 +300,18 @@ def _unique_periods(section: Section, key: str, values: tuple[float, ...],
     return periods if ok else None
 
 
-def _amplitudes(section: Section, count: int | None) -> tuple[float, ...] | None:
-    """``amplitude`` (repeated ``count`` times) or ``amplitudes`` (``count`` of them)."""
+@dataclass(frozen=True)
+class _Amplitude:
+    """What ``amplitude:`` / ``amplitudes:`` said."""
+
+    values: tuple[float, ...]
+    single: float | None = None
+    range: AmplitudeRange | None = None
+
+
+def _amplitudes(section: Section, count: int | None, *, auto: bool = False) -> _Amplitude | None:
+    """``amplitude`` (a number repeated ``count`` times, or a range ``{min:, max:, start:}``)
+    or ``amplitudes`` (``count`` numbers; not with ``auto``)."""
     given = [key for key in ("amplitude", "amplitudes") if section.has(key)]
     if len(given) == 2:
         section.log.add(section.path, "give amplitude (one for all) or amplitudes (one per frequency), not both")
@@ -199,10 +320,16 @@ def _amplitudes(section: Section, count: int | None) -> tuple[float, ...] | None
         section.missing("amplitude", "missing required key 'amplitude' (or 'amplitudes', one per frequency)")
         return None
     if given[0] == "amplitude":
+        if isinstance(section.mapping["amplitude"], dict):
+            return _amplitude_range(section, count)
         amplitude = section.number("amplitude", ge=0)
         if amplitude is None or count is None:
             return None
-        return (amplitude,) * count
+        return _Amplitude((amplitude,) * count, single=amplitude)
+    if auto:
+        section.log.add(section.where("amplitudes"), "one amplitude per frequency needs the frequencies: "
+                        "with auto give amplitude (a number or {min: ..., max: ...})")
+        return None
     amplitudes = section.number_list("amplitudes", ge=0)
     raw = section.mapping["amplitudes"]
     if count is not None and isinstance(raw, list) and raw and len(raw) != count:
@@ -211,7 +338,27 @@ def _amplitudes(section: Section, count: int | None) -> tuple[float, ...] | None
         return None
     if amplitudes is None or count is None:
         return None
-    return amplitudes
+    return _Amplitude(amplitudes)
+
+
+def _amplitude_range(section: Section, count: int | None) -> _Amplitude | None:
+    sub = Section(section.log, section.where("amplitude"), section.mapping["amplitude"])
+    lower = sub.number("min", required=True, gt=0)
+    upper = sub.number("max", required=True, gt=0)
+    start = sub.number("start", gt=0)
+    sub.finish()
+    if lower is None or upper is None or ("start" in sub.mapping and start is None):
+        return None
+    if upper < lower:
+        sub.log.add(sub.where("max"), f"must be >= min ({lower:g}), got {upper:g}")
+        return None
+    start = lower if start is None else start
+    if not lower <= start <= upper:
+        sub.log.add(sub.where("start"), f"must lie in [min, max] = [{lower:g}, {upper:g}], got {start:g}")
+        return None
+    if count is None:
+        return None
+    return _Amplitude((start,) * count, range=AmplitudeRange(min=lower, max=upper, start=start))
 
 
 def read_settle(section: Section | None) -> SettleConfig | None:

@@ -11,15 +11,28 @@ settling periods:
   ``period_timeout_s``.
 
 A plan's total is that sum over the frequencies, times the number of tunings.
+
+Frequencies the sweep chooses (``refine``, ``auto``) are estimated per tuning, as an
+:class:`ExcitationSummary`:
+
+- refine: the gap points that are certain (the plan's own gaps wider than
+  ``max_gap_octaves``, halved in log frequency until none is left) are counted in the
+  typical time; up to ``max_added`` points at the longest period added points can
+  have (the plan's longest) in the maximum;
+- auto: the first tuning's coarse pass is known; a later tuning measures at least two
+  points per crossing, counted as four points at the band's geometric centre
+  (min and typical); the maximum is ``max_points`` at the band's longest period, per
+  tuning.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from benchctl.ecu.config import CanTransport
-from benchctl.plan.model import Plan, SettleConfig, StopConfig
+from benchctl.plan.model import AmplitudeRange, Plan, ResponseLimit, SettleConfig, StopConfig
 
 SWITCH_TYPICAL_S = 0.5
 """Typical time to write a new period and amplitude, read them back and see the period
@@ -70,6 +83,49 @@ class PointSummary:
     def total(self) -> DurationRange:
         """Switch plus measure."""
         return self.measure + self.switch
+
+
+@dataclass(frozen=True)
+class ExcitationSummary:
+    """What the sweep may choose beyond the plan's own frequencies and amplitudes.
+
+    Attributes
+    ----------
+    mode : {"static", "refined", "auto"}
+        ``static``: the plan's frequencies only; ``refined``: points may be added;
+        ``auto``: the sweep chooses every frequency in ``band_rad_s``.
+    band_rad_s : tuple of float or None
+        Auto: the band, in rad/s.
+    coarse_periods_s : tuple of float
+        Auto: the first tuning's coarse pass, in measurement order.
+    certain_added_periods_s : tuple of float
+        Refined: the points a gap in the plan makes certain, per tuning.
+    max_points_per_tuning : int
+        Most points a tuning may measure (plan points included).
+    added_per_tuning : DurationRange
+        Bench time the chosen points may cost per tuning (auto: every point; refined:
+        the added ones), switches included.
+    first_tuning : DurationRange
+        Auto: bench time of the first tuning (its coarse pass, min/typical; max as any).
+    amplitude_range : AmplitudeRange or None
+        The range the amplitude is chosen from (``None``: the plan's amplitudes).
+    response : ResponseLimit or None
+        The limit it keeps the response in.
+    max_bracket_octaves, max_gap_octaves : float
+        The refinement's settings.
+    """
+
+    mode: str = "static"
+    band_rad_s: tuple[float, float] | None = None
+    coarse_periods_s: tuple[float, ...] = ()
+    certain_added_periods_s: tuple[float, ...] = ()
+    max_points_per_tuning: int = 0
+    added_per_tuning: DurationRange = field(default_factory=lambda: DurationRange(0.0, 0.0, 0.0))
+    first_tuning: DurationRange = field(default_factory=lambda: DurationRange(0.0, 0.0, 0.0))
+    amplitude_range: AmplitudeRange | None = None
+    response: ResponseLimit | None = None
+    max_bracket_octaves: float = 0.5
+    max_gap_octaves: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -142,10 +198,11 @@ class PlanSummary:
     settle: SettleConfig
     stop: StopConfig
     output_dir: Path
+    excitation: ExcitationSummary = field(default_factory=ExcitationSummary)
 
     @property
     def measurements(self) -> int:
-        """Number of (tuning, frequency) points the sweep measures."""
+        """Number of (tuning, frequency) points the sweep measures (the plan's own)."""
         return len(self.tunings) * len(self.points)
 
 
@@ -200,14 +257,79 @@ def summarize(plan: Plan) -> PlanSummary:
     per_tuning = DurationRange(0.0, 0.0, 0.0)
     for point in points:
         per_tuning = per_tuning + point.total
+    excitation = _excitation(plan)
+    per_tuning = per_tuning + excitation.added_per_tuning
+    total = per_tuning.scaled(len(plan.tunings))
+    if plan.frequencies.auto is not None:
+        later = excitation.added_per_tuning.scaled(len(plan.tunings) - 1)
+        total = DurationRange(excitation.first_tuning.min_s + later.min_s,
+                              excitation.first_tuning.typical_s + later.typical_s,
+                              excitation.added_per_tuning.max_s * len(plan.tunings))
     return PlanSummary(
         name=plan.name, description=plan.description, source=plan.source, target=_target(plan),
         dry_run_only=plan.dry_run_only, tunings=tuple(t.name for t in plan.tunings), points=points,
-        per_tuning=per_tuning, total=per_tuning.scaled(len(plan.tunings)),
+        per_tuning=per_tuning, total=total, excitation=excitation,
         calibrations=_calibrations(plan), signals=plan.signals.recorded(), event=plan.signals.event,
         estimator=plan.frequencies.estimator, settle=plan.settle, stop=plan.stop,
         output_dir=plan.output.directory,
     )
+
+
+def _excitation(plan: Plan) -> ExcitationSummary:
+    freq, settle = plan.frequencies, plan.settle
+    switch = switch_duration(settle)
+
+    def points_at(period_s: float, count: int) -> DurationRange:
+        return (point_duration(period_s, settle) + switch).scaled(count)
+
+    common = {"amplitude_range": freq.amplitude_range, "response": freq.response,
+              "max_bracket_octaves": freq.refine.max_bracket_octaves,
+              "max_gap_octaves": freq.refine.max_gap_octaves}
+    if freq.auto is not None:
+        band = (freq.auto.lo_rad_s, freq.auto.hi_rad_s)
+        coarse = tuple(2.0 * math.pi / w for w in reversed(_log_grid(*band, freq.auto.coarse_octaves)))
+        first = DurationRange(0.0, 0.0, 0.0)
+        for period_s in coarse:
+            first = first + point_duration(period_s, settle) + switch
+        centre_s = 2.0 * math.pi / math.sqrt(band[0] * band[1])
+        later = points_at(centre_s, 4)
+        most = points_at(freq.auto.periods_s[0], freq.auto.max_points)
+        return ExcitationSummary(
+            mode="auto", band_rad_s=band, coarse_periods_s=coarse,
+            max_points_per_tuning=freq.auto.max_points,
+            added_per_tuning=DurationRange(later.min_s, later.typical_s, most.max_s),
+            first_tuning=DurationRange(first.min_s, first.typical_s, most.max_s), **common)
+    if not freq.refine.enabled:
+        return ExcitationSummary(max_points_per_tuning=len(freq.periods_s), **common)
+    certain = _gap_fill(sorted(2.0 * math.pi / p for p in freq.periods_s), freq.refine.max_gap_octaves)
+    certain = certain[:freq.refine.max_added]
+    typical = DurationRange(0.0, 0.0, 0.0)
+    for omega in certain:
+        typical = typical + point_duration(2.0 * math.pi / omega, settle) + switch
+    most = points_at(max(freq.periods_s), freq.refine.max_added)
+    return ExcitationSummary(
+        mode="refined", certain_added_periods_s=tuple(2.0 * math.pi / w for w in certain),
+        max_points_per_tuning=len(freq.periods_s) + freq.refine.max_added,
+        added_per_tuning=DurationRange(typical.min_s, typical.typical_s, most.max_s), **common)
+
+
+def _log_grid(lo: float, hi: float, step_octaves: float) -> list[float]:
+    steps = max(int(math.ceil(math.log2(hi / lo) / step_octaves - 1e-9)), 1)
+    return [lo * (hi / lo) ** (i / steps) for i in range(steps + 1)]
+
+
+def _gap_fill(omegas: list[float], max_gap_octaves: float) -> list[float]:
+    """Geometric midpoints, recursively, until no two adjacent frequencies are further apart."""
+    added: list[float] = []
+    for a, b in zip(omegas[:-1], omegas[1:]):
+        stack = [(a, b)]
+        while stack:
+            lo, hi = stack.pop()
+            if math.log2(hi / lo) > max_gap_octaves:
+                mid = math.sqrt(lo * hi)
+                added.append(mid)
+                stack += [(lo, mid), (mid, hi)]
+    return sorted(added)
 
 
 def _target(plan: Plan) -> str:
