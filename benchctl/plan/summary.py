@@ -28,7 +28,7 @@ Frequencies the sweep chooses (``refine``, ``auto``) are estimated per tuning, a
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from benchctl.ecu.config import CanTransport
@@ -282,9 +282,9 @@ def _excitation(plan: Plan) -> ExcitationSummary:
     def points_at(period_s: float, count: int) -> DurationRange:
         return (point_duration(period_s, settle) + switch).scaled(count)
 
-    common = {"amplitude_range": freq.amplitude_range, "response": freq.response,
-              "max_bracket_octaves": freq.refine.max_bracket_octaves,
-              "max_gap_octaves": freq.refine.max_gap_octaves}
+    common = ExcitationSummary(amplitude_range=freq.amplitude_range, response=freq.response,
+                               max_bracket_octaves=freq.refine.max_bracket_octaves,
+                               max_gap_octaves=freq.refine.max_gap_octaves)
     if freq.auto is not None:
         band = (freq.auto.lo_rad_s, freq.auto.hi_rad_s)
         coarse = tuple(2.0 * math.pi / w for w in reversed(_log_grid(*band, freq.auto.coarse_octaves)))
@@ -294,23 +294,23 @@ def _excitation(plan: Plan) -> ExcitationSummary:
         centre_s = 2.0 * math.pi / math.sqrt(band[0] * band[1])
         later = points_at(centre_s, 4)
         most = points_at(freq.auto.periods_s[0], freq.auto.max_points)
-        return ExcitationSummary(
-            mode="auto", band_rad_s=band, coarse_periods_s=coarse,
+        return replace(
+            common, mode="auto", band_rad_s=band, coarse_periods_s=coarse,
             max_points_per_tuning=freq.auto.max_points,
             added_per_tuning=DurationRange(later.min_s, later.typical_s, most.max_s),
-            first_tuning=DurationRange(first.min_s, first.typical_s, most.max_s), **common)
+            first_tuning=DurationRange(first.min_s, first.typical_s, most.max_s))
     if not freq.refine.enabled:
-        return ExcitationSummary(max_points_per_tuning=len(freq.periods_s), **common)
+        return replace(common, max_points_per_tuning=len(freq.periods_s))
     certain = _gap_fill(sorted(2.0 * math.pi / p for p in freq.periods_s), freq.refine.max_gap_octaves)
     certain = certain[:freq.refine.max_added]
     typical = DurationRange(0.0, 0.0, 0.0)
     for omega in certain:
         typical = typical + point_duration(2.0 * math.pi / omega, settle) + switch
     most = points_at(max(freq.periods_s), freq.refine.max_added)
-    return ExcitationSummary(
-        mode="refined", certain_added_periods_s=tuple(2.0 * math.pi / w for w in certain),
+    return replace(
+        common, mode="refined", certain_added_periods_s=tuple(2.0 * math.pi / w for w in certain),
         max_points_per_tuning=len(freq.periods_s) + freq.refine.max_added,
-        added_per_tuning=DurationRange(typical.min_s, typical.typical_s, most.max_s), **common)
+        added_per_tuning=DurationRange(typical.min_s, typical.typical_s, most.max_s))
 
 
 def _log_grid(lo: float, hi: float, step_octaves: float) -> list[float]:
