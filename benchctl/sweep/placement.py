@@ -131,6 +131,11 @@ class ResponseReading:
     brackets: tuple[Bracket, ...]
     near_misses: tuple[NearMiss, ...]
 
+    def phase_steps(self, max_step_deg: float) -> list[tuple[float, float]]:
+        """Adjacent frequencies whose (unwrapped) phases differ by more than ``max_step_deg``."""
+        return [(self.omega_rad_s[i], self.omega_rad_s[i + 1]) for i in range(len(self.omega_rad_s) - 1)
+                if abs(self.phase_deg[i + 1] - self.phase_deg[i]) > max_step_deg]
+
     def value_at(self, kind: CrossingKind, omega_rad_s: float) -> float:
         """The phase (deg) or gain (dB) of the measured point nearest ``omega_rad_s``."""
         i = min(range(len(self.omega_rad_s)), key=lambda k: abs(self.omega_rad_s[k] - omega_rad_s))

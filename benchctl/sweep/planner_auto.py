@@ -75,7 +75,8 @@ class PlacementSettings:
     coarse_octaves : float
         ``auto.coarse_octaves``: largest step of the coarse pass.
     max_points : int
-        ``auto.max_points``: most points per tuning (auto).
+        ``auto.max_points``: most points per tuning (auto; a refined plan's limit is its
+        own frequencies plus ``max_added``).
     ci_gain_db, ci_phase_deg, critical_ci_factor : float
         The plan's ``settle`` targets.
     loose_ci_factor : float
@@ -134,6 +135,7 @@ class PlacementSettings:
     watch_gain_db: float = 6.0
     restart_octaves: float = 1.5
     unfitted_gain_octaves: float = 0.5
+    max_phase_step_deg: float = 90.0
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PlacementSettings:
@@ -240,8 +242,9 @@ class AdaptivePlanner:
         """The next point of this tuning, or ``None`` when it is done (see the module docstring)."""
         s = self.settings
         n = len(measured)
-        added = n if self.auto else max(n - len(s.plan_periods_s), 0)
-        if n >= s.max_points or (not self.auto and added >= s.max_added):
+        if self.auto and n >= s.max_points:
+            return None
+        if not self.auto and n >= len(s.plan_periods_s) + s.max_added:
             return None
         if n < len(self._seeds):
             return self._planned(self._seeds[n], measured)
@@ -376,6 +379,12 @@ class AdaptivePlanner:
         widest = sorted(gaps(frequencies, s.max_gap_octaves), key=lambda g: -octaves_between(*g))
         if self.auto and self._carried:
             widest = [g for g in widest if self._previous_came_near(*g)]
+        steps = reading.phase_steps(s.max_phase_step_deg)
+        for a, b in steps:
+            omega = geometric_mean(a, b)
+            if octaves_between(a, b) > 2 * s.min_spacing_octaves and not too_close(omega, taken, s.min_spacing_octaves):
+                return _Proposal(omega, "gap", f"the phase changes by more than {s.max_phase_step_deg:g} deg "
+                                 f"between {a:.3g} and {b:.3g} rad/s")
         for a, b in widest:
             omega = geometric_mean(a, b)
             if too_close(omega, taken, s.min_spacing_octaves):

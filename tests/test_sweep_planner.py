@@ -1,0 +1,205 @@
+"""Planners against synthetic loops: the simulated throttle loop's exact response (and a
+python-control loop) measured with seeded noise by :mod:`benchctl.sweep.rehearsal`."""
+
+from __future__ import annotations
+
+import math
+
+import control as ct
+import numpy as np
+import pytest
+from throttle_loops import THESIS_P, THESIS_PERIODS_S, loop_of, throttle_truth
+
+from benchctl.plan import load_plan
+from benchctl.plan.model import FrequencyPlan, SettleConfig
+from benchctl.sweep.planner import ROLES, PlannedPoint, StaticPlanner, make_planner
+from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
+from benchctl.sweep.rehearsal import MeasurementModel, measure, rehearse
+
+MODEL = MeasurementModel(SettleConfig(min_periods=4))
+FIXED = MeasurementModel(SettleConfig(mode="fixed", settle_periods=3, measure_periods=20))
+BAND = (1.0, 35.0)
+LOOPS = [loop_of(p) for p in THESIS_P]
+SEEDS = (0, 1, 2)
+
+
+def _auto(**changes) -> AdaptivePlanner:
+    return AdaptivePlanner(PlacementSettings(band_rad_s=BAND, **changes))
+
+
+def _refined(periods=THESIS_PERIODS_S, **changes) -> AdaptivePlanner:
+    return AdaptivePlanner(PlacementSettings(plan_periods_s=periods, plan_amplitudes=(1.0,) * len(periods),
+                                             **changes))
+
+
+def _static(periods=THESIS_PERIODS_S) -> StaticPlanner:
+    return StaticPlanner(FrequencyPlan(periods_s=periods, amplitudes=(1.0,) * len(periods)))
+
+
+def _bracket_octaves(omegas, omega_x):
+    """Octaves between the measured frequencies either side of a true crossing."""
+    below = [w for w in omegas if w <= omega_x]
+    above = [w for w in omegas if w >= omega_x]
+    if not below or not above:
+        return math.inf
+    return math.log2(min(above) / max(below))
+
+
+def test_static_planner_gives_the_plans_points_in_order():
+    planner = _static()
+    planner.start_tuning(0, None)
+    measured = []
+    seen = []
+    while (point := planner.next_point(measured)) is not None:
+        assert planner.next_point(measured) == point          # asking twice changes nothing
+        seen.append(point)
+        measured.append(measure(point, LOOPS[0](point.omega_rad_s), MODEL, np.random.default_rng(0))[0])
+    assert [p.period_s for p in seen] == list(THESIS_PERIODS_S)
+    assert all(p.role == "plan" and not p.added and p.amplitude == 1.0 and p.ci_gain_db is None for p in seen)
+
+
+def test_make_planner_picks_the_planner_the_plan_asks_for():
+    static = load_plan("configs/static-waves-2-fixed.yaml")  # fixed mode: refine off by default
+    assert isinstance(make_planner(static), StaticPlanner)
+    refined = make_planner(load_plan("configs/static-waves-2.yaml"))
+    assert isinstance(refined, AdaptivePlanner) and not refined.auto
+    auto = make_planner(load_plan("configs/static-waves-2-auto.yaml"))
+    assert isinstance(auto, AdaptivePlanner) and auto.auto and auto.amplitude is not None
+    assert auto.settings.band_rad_s == (1.0, 35.0)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_auto_reads_every_tunings_margins_within_targets(seed):
+    """Every tuning of static-waves-2, P = 0.2 included (its -180 deg crossing at 5.5 rad/s
+    lies in the thesis's 3-octave gap): GM within 0.5 dB, PM within 2 deg of the truth, each
+    reported crossing bracketed within 0.5 octave."""
+    runs = rehearse(_auto(), LOOPS, MODEL, seed=seed)
+    for p_gain, run in zip(THESIS_P, runs):
+        truth = throttle_truth(p_gain)
+        m = run.margins
+        assert m.gm_db is not None and m.pm_deg is not None, (p_gain, m.notes)
+        assert abs(m.gm_db - truth.gm_db) <= 0.5, (p_gain, m.gm_db, truth.gm_db)
+        assert abs(m.pm_deg - truth.pm_deg) <= 2.0, (p_gain, m.pm_deg, truth.pm_deg)
+        omegas = [p.omega_rad_s for p in run.points]
+        assert _bracket_octaves(omegas, truth.omega_pc_rad_s) <= 0.5
+        assert _bracket_octaves(omegas, truth.omega_gc_rad_s) <= 0.5
+        assert all(BAND[0] - 1e-9 <= w <= BAND[1] + 1e-9 for w in omegas)
+        assert len(run.points) <= 20 and all(p.role in ROLES and p.added for p in run.planned)
+
+
+def test_auto_brackets_every_crossing_in_the_band_at_p_0_2():
+    run = rehearse(_auto(), LOOPS[:1], MODEL, seed=0)[0]
+    omegas = [p.omega_rad_s for p in run.points]
+    truth = throttle_truth(0.2)
+    in_band = [w for w in truth.phase_crossings_rad_s + truth.gain_crossings_rad_s if BAND[0] <= w <= BAND[1]]
+    assert len(in_band) == 4  # 0 dB at 1.45; -180 deg at 5.52, 9.08 and 20.4 rad/s
+    for omega_x in in_band:
+        assert _bracket_octaves(omegas, omega_x) <= 0.5, omega_x
+
+
+def test_auto_costs_less_bench_time_than_the_fixed_protocol_and_later_tunings_skip_the_coarse_pass():
+    auto = rehearse(_auto(), LOOPS, MODEL, seed=0)
+    fixed = rehearse(_static(), LOOPS, FIXED, seed=0)
+    auto_s, fixed_s = sum(r.bench_time_s for r in auto), sum(r.bench_time_s for r in fixed)
+    assert auto_s <= 0.5 * fixed_s, (auto_s, fixed_s)
+    assert [p.role for p in auto[0].planned][:7] == ["coarse"] * 7
+    for run in auto[2:]:  # P = 0.4 re-searched the crossing P = 0.2 had and P = 0.4 has not
+        assert "coarse" not in {p.role for p in run.planned}
+        assert len(run.planned) <= 8 and run.bench_time_s < auto[0].bench_time_s
+
+
+def test_a_crossing_lost_between_tunings_is_searched_for():
+    """The -180 deg crossing of P = 0.2 at 5.5 rad/s does not exist at P = 0.4: after its
+    bracket pair shows nothing, the planner extends the pair, then searches coarsely."""
+    runs = rehearse(_auto(), LOOPS[:2], MODEL, seed=0)
+    roles = [(p.role, p.reason) for p in runs[1].planned]
+    assert any("moved: extend the pair" in reason for _, reason in roles)
+    assert any(role == "coarse" for role, _ in roles)
+    assert abs(runs[1].margins.gm_db - throttle_truth(0.4).gm_db) <= 0.5
+
+
+def test_static_thesis_plan_misses_the_p_0_2_crossing_and_refine_finds_it():
+    truth = throttle_truth(0.2)
+    static = rehearse(_static(), LOOPS[:1], MODEL, seed=0)[0].margins
+    assert static.gm_db - truth.gm_db > 5.0  # 25.3 dB against 19.2: the crossing at 5.5 is unseen
+    assert any("octaves apart" in note for note in static.notes)
+    run = rehearse(_refined(), LOOPS[:1], MODEL, seed=0)[0]
+    assert [p.period_s for p in run.planned[:8]] == list(THESIS_PERIODS_S)
+    assert all(p.role == "plan" and not p.added for p in run.planned[:8])
+    added = run.planned[8:]
+    assert added and all(p.added for p in added)
+    assert any(p.role == "gap" for p in added)
+    assert abs(run.margins.gm_db - truth.gm_db) <= 0.5
+    assert _bracket_octaves([p.omega_rad_s for p in run.points], truth.omega_pc_rad_s) <= 0.5
+
+
+def test_refine_adds_a_point_inside_a_wide_bracket():
+    """0.4 s and 0.25 s bracket the -180 deg crossing at 20.3 rad/s 0.68 octave wide."""
+    periods = (5.0, 4.0, 0.5, 0.4, 0.25, 0.2)
+    run = rehearse(_refined(periods), [loop_of(1.0)], MODEL, seed=0)[0]
+    refine = [p for p in run.planned if p.role == "refine"]
+    assert refine and 15.7 < refine[0].omega_rad_s < 25.1
+    assert "0.68 octave wide" in refine[0].reason
+    assert refine[0].ci_gain_db == pytest.approx(0.25)  # the critical CI target
+    assert abs(run.margins.gm_db - throttle_truth(1.0).gm_db) <= 0.5
+
+
+def test_refine_resolves_a_phase_step_the_unwrapping_cannot():
+    """From 12.6 to 31.4 rad/s the phase falls by 208 deg: unwrapped between two points
+    it looks like a rise of 152 deg and the -180 deg crossing at 20.3 rad/s is unseen."""
+    periods = (5.0, 4.0, 0.5, 0.2)
+    static = rehearse(_static(periods), [loop_of(1.0)], MODEL, seed=0)[0].margins
+    assert static.gm_db is None or abs(static.gm_db - throttle_truth(1.0).gm_db) > 1.0
+    run = rehearse(_refined(periods), [loop_of(1.0)], MODEL, seed=0)[0]
+    steps = [p for p in run.planned if "phase changes by more than 90 deg" in p.reason]
+    assert steps and 12.6 < steps[0].omega_rad_s < 31.4
+    assert abs(run.margins.gm_db - throttle_truth(1.0).gm_db) <= 0.5
+
+
+def test_refine_adds_nothing_where_the_plan_already_brackets_and_respects_max_added():
+    dense = tuple(2 * math.pi / w for w in np.geomspace(1.0, 35.0, 40))
+    run = rehearse(_refined(dense), [loop_of(1.0)], MODEL, seed=0)[0]
+    assert len(run.planned) == len(dense)
+    capped = rehearse(_refined(max_added=1), LOOPS[:1], MODEL, seed=0)[0]
+    assert len(capped.planned) == len(THESIS_PERIODS_S) + 1
+
+
+def test_coarse_and_gap_points_are_measured_loosely():
+    run = rehearse(_auto(), LOOPS[:1], MODEL, seed=0)[0]
+    coarse = [p for p in run.planned if p.role == "coarse"]
+    assert coarse and all(p.ci_gain_db == 1.0 and p.ci_phase_deg == 6.0 and p.max_periods == 12 for p in coarse)
+    refine = [p for p in run.planned if p.role == "refine"]
+    assert refine and all(p.ci_gain_db == 0.25 and p.ci_phase_deg == 1.5 for p in refine)
+
+
+def test_next_point_is_a_pure_function_of_what_was_measured():
+    planner = _auto()
+    planner.start_tuning(0, None)
+    rng = np.random.default_rng(3)
+    measured = []
+    for _ in range(10):
+        point = planner.next_point(measured)
+        assert isinstance(point, PlannedPoint)
+        assert planner.next_point(list(measured)) == point
+        measured.append(measure(point, LOOPS[0](point.omega_rad_s), MODEL, rng)[0])
+
+
+S = ct.tf("s")
+TF_LOOPS = {  # name: (loop, band in rad/s)
+    "integrator, stable": (0.8 / (S * (S + 1) * (0.5 * S + 1)), (0.1, 10.0)),
+    "lag with delay": (ct.tf(*ct.pade(0.1, 4)) * 4 / ((S + 1) * (0.2 * S + 1)), (0.5, 30.0)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(TF_LOOPS))
+def test_auto_on_python_control_loops(name):
+    sys, band = TF_LOOPS[name]
+    gm, pm, _, _ = ct.margin(sys)
+
+    def loop(omega):
+        return complex(sys(1j * omega))
+
+    planner = AdaptivePlanner(PlacementSettings(band_rad_s=band))
+    run = rehearse(planner, [loop], MODEL, seed=0)[0]
+    assert run.margins.gm_db == pytest.approx(20 * math.log10(gm), abs=0.5)
+    assert run.margins.pm_deg == pytest.approx(pm, abs=2.0)
