@@ -15,7 +15,10 @@ the range allows, above ``response.min`` (the noise floor).
 
 The prediction takes the worst case of the points of this tuning (interpolated in log
 frequency, as the margins are, or the nearest one outside their range) and of the
-previous tuning's at the same frequency. For a recorded signal (the throttle angle),
+previous tuning's at the same frequency, the latter times :data:`PRIOR_FACTOR`. Only a
+prediction from within :data:`TRUST_OCTAVES` of a measured point may raise the
+amplitude above ``amplitude.start``; without one, a prediction from further away can
+only lower it. For a recorded signal (the throttle angle),
 the response is ``r(omega) / |1 + L|`` with ``r`` its amplitude per unit of Hw, learnt
 from :class:`~benchctl.sweep.planner.ResponseObservation` s (``r`` belongs to the
 plant downstream of Hw, so it carries over between tunings). With nothing to predict
@@ -35,9 +38,13 @@ from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import AmplitudeRange, ResponseLimit
 from benchctl.sweep.planner import ResponseObservation
 
-_FAR_OCTAVES = 1.0
-"""A prediction from a point further away than this (octaves) is not trusted beyond
-``amplitude.start``."""
+TRUST_OCTAVES = 0.5
+"""A prediction from points further away than this (octaves) may lower the amplitude
+below ``amplitude.start`` (when no nearer one exists), never raise it above."""
+
+PRIOR_FACTOR = 2.0
+"""The previous tuning's response at a frequency, times this, stands for this tuning's
+until this tuning has measured near it (a new tuning is often the more aggressive one)."""
 
 
 @dataclass(frozen=True)
@@ -55,8 +62,9 @@ class AmplitudeChoice:
         ``amplitude * response_per_amplitude``.
     limited_by : str
         ``"start"``, ``"target"``, ``"noise floor"``, ``"amplitude.max"``,
-        ``"amplitude.min"`` (then the response may exceed its target) or
-        ``"start (far from any measured point)"``.
+        ``"amplitude.min"``, ``"amplitude.min: the response is predicted over its
+        limit"`` (the range does not allow keeping it), ``"start (far from any measured
+        point)"`` or ``"target (far from any measured point)"``.
     """
 
     amplitude: float
@@ -104,29 +112,38 @@ class AmplitudeController:
         -------
         AmplitudeChoice
         """
-        near = _prediction(omega_rad_s, measured)
-        prior = _prediction(omega_rad_s, previous or ())
-        candidates = [c for c in (near, prior) if c is not None]
-        trusted = [c for c in candidates if c.distance_octaves <= _FAR_OCTAVES]
-        per_unit = [self._response_per_unit(omega_rad_s, c.response) for c in candidates]
-        known = [s for s in per_unit if s is not None]
-        if not known:
+        predictions = []  # (response per unit amplitude, trusted)
+        for points, factor in ((measured, 1.0), (previous or (), PRIOR_FACTOR)):
+            pred = _prediction(omega_rad_s, points)
+            if pred is None:
+                continue
+            per_unit = self._response_per_unit(omega_rad_s, pred.response)
+            if per_unit is not None:
+                predictions.append((factor * per_unit, pred.distance_octaves <= TRUST_OCTAVES))
+            if predictions and predictions[0][1]:
+                break  # this tuning has measured near: the previous one is not needed
+        if not predictions:
             return AmplitudeChoice(self.range.start, None, None, "start")
-        s = max(known)
         target = self.limit.target_fraction * self.limit.max
-        if self.limit.min is not None:
-            target = max(target, self.limit.min)
-        wanted = target / s if s > 0 else math.inf
-        amplitude, limited_by = wanted, "target"
-        if self.limit.min is not None and target == self.limit.min and wanted > 0:
-            limited_by = "noise floor"
+        if self.limit.min is not None and self.limit.min > target:
+            target = self.limit.min
+        trusted = [s for s, ok in predictions if ok]
+        distant = [s for s, ok in predictions if not ok]
+        s_all = max(s for s, _ in predictions)
+        amplitude, limited_by = self.range.start, "start (far from any measured point)"
+        if trusted:
+            amplitude, limited_by = _ratio(target, max(trusted)), "target"
+            if self.limit.min is not None and target == self.limit.min:
+                limited_by = "noise floor"
+        if distant and not trusted and _ratio(target, max(distant)) < amplitude:
+            amplitude, limited_by = _ratio(target, max(distant)), "target (far from any measured point)"
         if amplitude > self.range.max:
             amplitude, limited_by = self.range.max, "amplitude.max"
         if amplitude < self.range.min:
-            amplitude, limited_by = self.range.min, "amplitude.min"
-        if not trusted and amplitude > self.range.start:
-            amplitude, limited_by = self.range.start, "start (far from any measured point)"
-        return AmplitudeChoice(amplitude, s, amplitude * s, limited_by)
+            amplitude = self.range.min
+            limited_by = ("amplitude.min: the response is predicted over its limit"
+                          if amplitude * s_all > self.limit.max else "amplitude.min")
+        return AmplitudeChoice(amplitude, s_all, amplitude * s_all, limited_by)
 
     def _response_per_unit(self, omega_rad_s: float, response: complex) -> float | None:
         """The limited signal's amplitude per unit oscillator amplitude for loop ``L``."""
@@ -154,6 +171,10 @@ class AmplitudeController:
         u = np.array([r[0] for r in rows])
         r = np.array([r[1] for r in rows])
         return float(np.interp(math.log(omega_rad_s), u, r))
+
+
+def _ratio(target: float, per_unit: float) -> float:
+    return target / per_unit if per_unit > 0 else math.inf
 
 
 @dataclass(frozen=True)

@@ -436,8 +436,12 @@ class AdaptivePlanner:
             amplitude = s.plan_amplitudes[proposal.plan_index]
         else:
             amplitude = s.added_amplitude
+        reason = proposal.reason
         if self.amplitude is not None:
-            amplitude = self.amplitude.choose(omega, measured, self._previous).amplitude
+            choice = self.amplitude.choose(omega, measured, self._previous)
+            amplitude = choice.amplitude
+            if choice.limited_by.startswith("amplitude.min:"):
+                reason += f"; {choice.limited_by} ({choice.predicted_response:.3g})"
         ci_gain = ci_phase = None
         max_periods = None
         if proposal.role in ("coarse", "gap"):
@@ -448,7 +452,7 @@ class AdaptivePlanner:
             ci_phase = s.critical_ci_factor * s.ci_phase_deg
         return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
-                            ci_phase_deg=ci_phase, max_periods=max_periods, reason=proposal.reason)
+                            ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason)
 
 
 def _relevant(brackets: Sequence[Bracket], window_db: float, window_deg: float) -> list[Bracket]:

@@ -1,0 +1,102 @@
+"""AmplitudeController: the oscillator amplitude per point keeps the response inside its limit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from throttle_loops import loop_of, throttle_truth
+
+from benchctl.estimation.types import Interval, PointEstimate
+from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
+from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
+from benchctl.sweep.planner import ResponseObservation
+from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
+from benchctl.sweep.rehearsal import MeasurementModel, rehearse
+
+MODEL = MeasurementModel(SettleConfig(min_periods=4))
+
+
+def point_of(omega: float, response: complex) -> PointEstimate:
+    gain_db = 20 * math.log10(abs(response))
+    phase = math.degrees(np.angle(response))
+    return PointEstimate(period_s=2 * math.pi / omega, omega_rad_s=omega, gain=abs(response), gain_db=gain_db,
+                         phase_deg=phase, gain_db_ci=Interval(gain_db - 0.1, gain_db + 0.1),
+                         phase_deg_ci=Interval(phase - 1, phase + 1), periods_used=5, samples_used=500,
+                         settled=True, t_start_s=0.0, t_end_s=1.0)
+
+
+def controller(signal="hw", lo=0.1, hi=2.0, start=0.5, limit=3.0, floor=None) -> AmplitudeController:
+    return AmplitudeController(AmplitudeRange(lo, hi, start), ResponseLimit(signal, limit, floor))
+
+
+def test_nothing_measured_gives_the_start_amplitude():
+    choice = controller().choose(10.0, [])
+    assert (choice.amplitude, choice.limited_by) == (0.5, "start")
+
+
+@pytest.mark.parametrize("signal, response, expected", [
+    ("hw", -0.8 + 0j, 1.5 * 0.2),               # |1 + L| = 0.2: Hw = 5 osc, aim at 1.5
+    ("hw", 2.0 + 0j, 2.0),                       # |1 + L| = 3: 4.5 wanted, range max 2
+    ("ch", -0.5 + 0j, 1.5 * 0.5 / 0.5),          # Ch = |L| / |1 + L| osc
+    ("hw", -0.99 + 0j, 0.1),                     # range min, response over its limit
+])
+def test_amplitude_puts_the_response_at_its_target(signal, response, expected):
+    points = [point_of(w, response) for w in (9.0, 10.0, 11.0)]
+    choice = controller(signal).choose(10.0, points)
+    assert choice.amplitude == pytest.approx(expected)
+    if expected == 0.1:
+        assert "predicted over its limit" in choice.limited_by
+
+
+def test_noise_floor_raises_the_target():
+    points = [point_of(w, 0.5 + 0j) for w in (9.0, 11.0)]
+    choice = controller(limit=3.0, floor=2.0, hi=5.0).choose(10.0, points)
+    assert choice.limited_by == "noise floor" and choice.predicted_response == pytest.approx(2.0)
+
+
+def test_a_distant_prediction_never_raises_the_amplitude_above_start():
+    points = [point_of(1.0, 5.0 + 0j)]  # 3.3 octaves away: Hw = osc / 6 there
+    assert controller().choose(10.0, points).amplitude == 0.5
+    risky = [point_of(1.0, -0.9 + 0j)]  # but it may lower it
+    assert controller().choose(10.0, risky).amplitude == pytest.approx(0.15)
+
+
+def test_the_previous_tuning_is_taken_pessimistically_until_this_one_measures_near():
+    previous = [point_of(w, -0.6 + 0j) for w in (9.0, 11.0)]  # |1 + L| = 0.4
+    first = controller().choose(10.0, [], previous)
+    assert first.amplitude == pytest.approx(1.5 * 0.4 / PRIOR_FACTOR)
+    here = [point_of(w, -0.6 + 0j) for w in (9.5, 10.5)]
+    assert controller().choose(10.0, here, previous).amplitude == pytest.approx(1.5 * 0.4)
+    far = [point_of(2.0, -0.6 + 0j)]  # this tuning's nearest point is 2.3 octaves away
+    assert controller().choose(10.0, far, previous).amplitude == pytest.approx(1.5 * 0.4 / PRIOR_FACTOR)
+
+
+def test_a_recorded_signal_is_limited_through_its_observed_ratio_to_hw():
+    ctl = controller(signal="Angle", limit=8.0)
+    points = [point_of(w, -0.5 + 0j) for w in (9.0, 11.0)]   # |1 + L| = 0.5
+    assert ctl.choose(10.0, points).limited_by == "start"  # r unknown yet
+    ctl.observe(ResponseObservation(omega_rad_s=10.0, amplitude=0.5, excursion=3.0, hw_amplitude=1.0))
+    # the angle moves 3 per unit of Hw; Hw = 2 osc: aim at 4 -> osc = 4 / 6
+    assert ctl.choose(10.0, points).amplitude == pytest.approx(4.0 / 6.0)
+
+
+def test_hw_stays_under_its_limit_near_the_edge_on_the_throttle_loop():
+    """P = 2.6 after P = 2.1 (gain margins 0.58 and 2.47 dB, modulus margins 0.064 and
+    0.25): Hw = osc / |1 + L| reaches 15.6 osc near 20 rad/s. With the controller every
+    point's true |Hw| stays under 3 % and the gain margin is read within 0.3 dB; a fixed
+    amplitude of 1 % would drive Hw to 15 %."""
+    truth = throttle_truth(2.6)
+    assert 1.0 / truth.modulus_margin > 15.0
+    ctl = controller(lo=0.05, hi=2.0, start=0.5, limit=3.0)
+    planner = AdaptivePlanner(PlacementSettings(band_rad_s=(1.0, 35.0)), ctl)
+    runs = rehearse(planner, [loop_of(2.1), loop_of(2.6)], MODEL, seed=0)
+    edge = runs[1]
+    assert max(edge.hw_amplitudes) <= 3.0, edge.hw_amplitudes
+    assert abs(edge.margins.gm_db - truth.gm_db) <= 0.3
+    amplitudes = {round(p.omega_rad_s): p.amplitude for p in edge.planned}
+    assert min(amplitudes.values()) < 0.25 < max(amplitudes.values())  # it drops near the edge only
+    fixed = AdaptivePlanner(PlacementSettings(band_rad_s=(1.0, 35.0), added_amplitude=1.0))
+    unregulated = rehearse(fixed, [loop_of(2.1), loop_of(2.6)], MODEL, seed=0)[1]
+    assert max(unregulated.hw_amplitudes) > 5.0
