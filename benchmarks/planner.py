@@ -8,7 +8,8 @@ have after the periods the plan's settle criteria need (measurement noise 0.02 %
 Ch, the simulator's default, 10 ms samples). Bench time is the sum over points of
 ``switch + (settle_periods + measured periods) * T``: the settling the plan allows is
 counted in full, as today's engine spends it. ``--settle-periods 0`` shows what the
-shorter settling of issue 11 part 4 would make of each plan.
+shorter settling of issue 11 part 4 would make of each adaptive plan (the fixed protocol
+keeps its 3 + 20 periods: it is the reference).
 
     python benchmarks/planner.py                    # 5 seeds, the four plans of static-waves-2
     python benchmarks/planner.py --seeds 20 --settle-periods 0
@@ -76,7 +77,9 @@ class LoopTruths:
 
 
 def run_variant(plan: Plan, truths: LoopTruths, seeds: int, settle_periods: int | None) -> dict:
-    settle = plan.settle if settle_periods is None else dataclasses.replace(plan.settle, settle_periods=settle_periods)
+    settle = plan.settle
+    if settle_periods is not None and settle.mode == "adaptive":  # the fixed protocol stays the thesis's
+        settle = dataclasses.replace(settle, settle_periods=settle_periods)
     model = MeasurementModel(settle=settle)
     tunings = [truths.truth(plan.setup, t) for t in plan.tunings]
     loops = [(lambda w, t=t: complex(t.at(w)[0])) for t in tunings]

@@ -95,8 +95,8 @@ def test_hw_stays_under_its_limit_near_the_edge_on_the_throttle_loop():
     edge = runs[1]
     assert max(edge.hw_amplitudes) <= 3.0, edge.hw_amplitudes
     assert abs(edge.margins.gm_db - truth.gm_db) <= 0.3
-    amplitudes = {round(p.omega_rad_s): p.amplitude for p in edge.planned}
-    assert min(amplitudes.values()) < 0.25 < max(amplitudes.values())  # it drops near the edge only
-    fixed = AdaptivePlanner(PlacementSettings(band_rad_s=(1.0, 35.0), added_amplitude=1.0))
-    unregulated = rehearse(fixed, [loop_of(2.1), loop_of(2.6)], MODEL, seed=0)[1]
-    assert max(unregulated.hw_amplitudes) > 5.0
+    sensitivity = [h / p.amplitude for p, h in zip(edge.planned, edge.hw_amplitudes)]  # 1 / |1 + L|
+    near = [p.amplitude for p, k in zip(edge.planned, sensitivity) if k > 2.0]
+    away = [p.amplitude for p, k in zip(edge.planned, sensitivity) if k < 1.0]
+    assert near and away and max(near) < 0.6 * min(away)  # it drops near the edge only
+    assert max(sensitivity) > 3.0  # at a fixed amplitude of 1 % these points would break the limit

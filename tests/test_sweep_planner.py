@@ -137,11 +137,13 @@ def test_refine_adds_a_point_inside_a_wide_bracket():
     """0.4 s and 0.25 s bracket the -180 deg crossing at 20.3 rad/s 0.68 octave wide."""
     periods = (5.0, 4.0, 0.5, 0.4, 0.25, 0.2)
     run = rehearse(_refined(periods), [loop_of(1.0)], MODEL, seed=0)[0]
-    refine = [p for p in run.planned if p.role == "refine"]
-    assert refine and 15.7 < refine[0].omega_rad_s < 25.1
-    assert "0.68 octave wide" in refine[0].reason
-    assert refine[0].ci_gain_db == pytest.approx(0.25)  # the critical CI target
-    assert abs(run.margins.gm_db - throttle_truth(1.0).gm_db) <= 0.5
+    added = run.planned[len(periods):]
+    assert added and 15.7 < added[0].omega_rad_s < 25.1
+    refine = [p for p in added if p.role == "refine"]
+    assert refine and all(p.ci_gain_db <= 0.25 for p in refine)  # the critical CI target
+    truth = throttle_truth(1.0)
+    assert _bracket_octaves([p.omega_rad_s for p in run.points], truth.omega_pc_rad_s) <= 0.5
+    assert abs(run.margins.gm_db - truth.gm_db) <= 0.5
 
 
 def test_refine_resolves_a_phase_step_the_unwrapping_cannot():
@@ -169,7 +171,9 @@ def test_coarse_and_gap_points_are_measured_loosely():
     coarse = [p for p in run.planned if p.role == "coarse"]
     assert coarse and all(p.ci_gain_db == 1.0 and p.ci_phase_deg == 6.0 and p.max_periods == 12 for p in coarse)
     refine = [p for p in run.planned if p.role == "refine"]
-    assert refine and all(p.ci_gain_db == 0.25 and p.ci_phase_deg == 1.5 for p in refine)
+    assert refine and all(p.ci_gain_db <= 0.25 and p.ci_phase_deg <= 1.5 for p in refine)
+    closer = [p for p in refine if "closer" in p.reason]  # the margin's CI asked for more
+    assert all(p.ci_gain_db < 0.25 or p.ci_phase_deg < 1.5 for p in closer)
 
 
 def test_next_point_is_a_pure_function_of_what_was_measured():

@@ -3,7 +3,9 @@
 One planner serves ``refine: true`` (the plan's frequencies first) and
 ``frequencies.auto`` (a band). Each call to :meth:`AdaptivePlanner.next_point` reads the
 tuning's points afresh (:func:`~benchctl.sweep.placement.read_response`) and answers
-the first of, in this order:
+the first of, in this order (crossings are found before any is refined: the reported
+margin is the smallest, so a refined crossing may turn out not to be the one that
+matters):
 
 1. **Seeds**, in order: the plan's own frequencies (refine); for auto, the coarse pass
    over the band (high frequencies first, so that the gain margin, the one that
@@ -11,16 +13,23 @@ the first of, in this order:
    each of the previous tuning's crossings (``bracket``), plus one extension point per
    crossing that moved out of its pair. If a previous crossing is still not bracketed
    after that, the coarse pass is run after all.
-2. **Refinement** of each bracket, -180 deg crossings first (smallest gain margin
+2. **Gaps** wider than ``max_gap_octaves`` (for auto, also to the band's ends; in later
+   auto tunings only where the previous tuning came near a crossing or measured
+   nothing), and adjacent points whose phases differ by more than
+   ``max_phase_step_deg`` (the unwrapping between them is ambiguous).
+3. **Near misses**: a measured extremum within ``near_phase_deg`` of -180 deg or
+   ``near_gain_db`` of 0 dB: points either side until they are at most
+   ``near_resolution_octaves`` away.
+4. **Refinement** of each bracket, -180 deg crossings first (smallest gain margin
    first), then 0 dB crossings: a point at the crossing the local fit predicts
    (kept 20 % of the bracket away from its ends) until the bracket is at most
    ``max_bracket_octaves`` wide and the margin read on the straight line agrees with
    the local fit within the critical CI target (``critical_ci_factor`` times
-   ``ci_gain_db`` / ``ci_phase_deg``).
-3. **Near misses**: a measured extremum within ``near_phase_deg`` of -180 deg or
-   ``near_gain_db`` of 0 dB: points either side until they are at most
-   ``near_resolution_octaves`` away.
-4. **Gaps** wider than ``max_gap_octaves`` (for auto, also to the band's ends).
+   ``ci_gain_db`` / ``ci_phase_deg``); then, if the points' CIs leave the margin more
+   uncertain than that target (a steep gain over a shallow phase), one or two points at
+   the crossing with CI targets tightened to match. Crossings whose margin cannot be the
+   reported one (more than ``refine_window_db`` / ``refine_window_deg`` above the
+   smallest) are only bracketed.
 
 A point is never placed within ``min_spacing_octaves`` of one already measured in the
 tuning; a tuning ends after ``max_points`` points (auto) or ``max_added`` added points
@@ -170,6 +179,8 @@ class _Proposal:
     role: PointRole
     reason: str
     plan_index: int | None = None
+    ci_gain_db: float | None = None
+    ci_phase_deg: float | None = None
 
 
 class AdaptivePlanner:
@@ -190,6 +201,7 @@ class AdaptivePlanner:
         self._previous: tuple[PointEstimate, ...] = ()
         self._seeds: tuple[_Proposal, ...] = ()
         self._carried: tuple[Bracket, ...] = ()
+        self._measured_phase_ci: list[tuple[float, float]] = []
 
     @classmethod
     def from_plan(cls, plan: Plan) -> AdaptivePlanner:
@@ -256,8 +268,10 @@ class AdaptivePlanner:
     def _next_proposal(self, measured: Sequence[PointEstimate]) -> _Proposal | None:
         s = self.settings
         taken = [p.omega_rad_s for p in measured if math.isfinite(p.omega_rad_s)]
+        self._measured_phase_ci = [(p.omega_rad_s, p.phase_ci_half_width_deg) for p in measured
+                                   if math.isfinite(p.omega_rad_s)]
         reading = read_response(measured, near_phase_deg=s.near_phase_deg, near_gain_db=s.near_gain_db)
-        for step in (self._restart, self._refinement, self._near_miss, self._gap):
+        for step in (self._restart, self._gap, self._near_miss, self._refinement):
             proposal = step(reading, taken)
             if proposal is not None:
                 return proposal
@@ -326,8 +340,29 @@ class AdaptivePlanner:
             level = -180.0 + 360.0 * round((0.5 * (v_lo + v_hi) + 180.0) / 360.0)
         return v_lo - level, v_hi - level
 
+    def _tighter(self, b: Bracket, tolerance: float, reading: ResponseReading,
+                 measured_ci: list[tuple[float, float]]) -> _Proposal | None:
+        """Re-measure at the crossing with tighter CIs when the points' CIs leave the margin
+        more uncertain than ``tolerance`` (steep gain over a shallow phase, say)."""
+        if b.margin_half_width <= tolerance or not math.isfinite(b.margin_half_width):
+            return None
+        factor = tolerance / b.margin_half_width
+        level_ci = max(factor * b.level_half_width, 1e-3)
+        value_ci = max(factor * b.value_half_width, 1e-3)
+        ci_gain, ci_phase = (value_ci, level_ci) if b.kind == "phase" else (level_ci, value_ci)
+        omega = b.predicted_omega_rad_s
+        near = [ci for w, ci in measured_ci
+                if octaves_between(w, omega) < self.settings.min_spacing_octaves]
+        # a point there as tight as wanted, or already re-measured once (the settle limits,
+        # max_periods and max_time_s, may not allow more): nothing more to gain
+        if len(near) >= 2 or any(ci <= 1.01 * ci_phase for ci in near):
+            return None
+        return _Proposal(omega, "refine", f"read the {_what(b)} closer: margin +/-{b.margin_half_width:.2f} "
+                         f"from the points' CIs, {tolerance:g} wanted", ci_gain_db=ci_gain, ci_phase_deg=ci_phase)
+
     def _refinement(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
         s = self.settings
+        measured_ci = self._measured_phase_ci
         phase = sorted(reading.brackets_of("phase"), key=lambda b: b.margin)
         gain = sorted(reading.brackets_of("gain"), key=lambda b: abs(b.margin))
         candidates = set(_relevant(reading.brackets, s.refine_window_db, s.refine_window_deg))
@@ -336,6 +371,10 @@ class AdaptivePlanner:
             if b not in candidates:
                 tolerance = math.inf  # cannot be the reported margin: bracketing is enough
             if b.octaves <= s.max_bracket_octaves and b.interpolation_error <= tolerance:
+                if math.isfinite(tolerance):
+                    tighter = self._tighter(b, tolerance, reading, measured_ci)
+                    if tighter is not None:
+                        return tighter
                 continue
             if b.kind == "gain" and b.margin_fit is None and b.octaves <= s.unfitted_gain_octaves:
                 continue
@@ -450,6 +489,10 @@ class AdaptivePlanner:
         elif proposal.role in ("bracket", "refine"):
             ci_gain = s.critical_ci_factor * s.ci_gain_db
             ci_phase = s.critical_ci_factor * s.ci_phase_deg
+        if proposal.ci_gain_db is not None and ci_gain is not None:
+            ci_gain = min(ci_gain, proposal.ci_gain_db)
+        if proposal.ci_phase_deg is not None and ci_phase is not None:
+            ci_phase = min(ci_phase, proposal.ci_phase_deg)
         return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason)
