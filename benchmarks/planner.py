@@ -119,7 +119,8 @@ def edge_case(truths: LoopTruths, seeds: int) -> list[tuple[str, float, float]]:
     for name, frequencies in plans.items():
         plan = dataclasses.replace(auto, tunings=edge, frequencies=frequencies)
         model = MeasurementModel(settle=plan.settle)
-        loops = [(lambda w, t=truths.truth(plan.setup, tu): complex(t.at(w)[0])) for tu in edge]
+        edge_truths = [truths.truth(plan.setup, tu) for tu in edge]
+        loops = [(lambda w, t=t: complex(t.at(w)[0])) for t in edge_truths]
         truth = truths.truth(plan.setup, edge[1])
         hw, err = 0.0, 0.0
         for seed in range(seeds):
