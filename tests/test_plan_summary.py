@@ -60,3 +60,32 @@ def test_calibrations_written_with_values_in_order(tmp_path):
 def test_sim_only_target(tmp_path):
     summary = summarize(load_plan(write(tmp_path, SIM_ONLY_PLAN)))
     assert summary.dry_run_only and "simulator only" in summary.target
+
+
+def test_refined_plan_counts_the_points_its_gaps_make_certain(tmp_path):
+    """BASE_PLAN's 2 s and 0.5 s are 2 octaves apart: refine (on in adaptive mode) adds
+    their geometric mean, 1 s, for sure; up to max_added points at 2 s at most."""
+    plan = load_plan(write(tmp_path, BASE_PLAN))
+    summary = summarize(plan)
+    ex = summary.excitation
+    assert ex.mode == "refined" and ex.certain_added_periods_s == pytest.approx((1.0,))
+    certain = point_duration(1.0, plan.settle) + switch_duration(plan.settle)
+    assert ex.added_per_tuning.typical_s == pytest.approx(certain.typical_s)
+    most = (point_duration(2.0, plan.settle) + switch_duration(plan.settle)).scaled(plan.frequencies.refine.max_added)
+    assert ex.added_per_tuning.max_s == pytest.approx(most.max_s)
+    plain = sum((p.total for p in summary.points), DurationRange(0.0, 0.0, 0.0))
+    assert summary.per_tuning.typical_s == pytest.approx(plain.typical_s + certain.typical_s)
+    off = summarize(load_plan(write(tmp_path, edit(BASE_PLAN, "amplitude: 1.0", "amplitude: 1.0\n  refine: false"))))
+    assert off.excitation.mode == "static" and off.excitation.added_per_tuning.max_s == 0.0
+
+
+def test_auto_plan_estimates_its_coarse_pass_and_later_tunings(tmp_path):
+    plan = load_plan(write(tmp_path, edit(BASE_PLAN, "periods_s: [2, 0.5]", "auto: {band_rad_s: [1, 16]}")))
+    summary = summarize(plan)
+    ex = summary.excitation
+    assert ex.mode == "auto" and ex.band_rad_s == (1.0, 16.0) and not summary.points
+    assert [round(p, 4) for p in ex.coarse_periods_s] == [round(2 * 3.14159265 / w, 4) for w in (16, 8, 4, 2, 1)]
+    first = sum((point_duration(p, plan.settle) + switch_duration(plan.settle) for p in ex.coarse_periods_s),
+                DurationRange(0.0, 0.0, 0.0))
+    assert ex.first_tuning.min_s == pytest.approx(first.min_s)
+    assert summary.total.min_s == pytest.approx(first.min_s + ex.added_per_tuning.min_s * (len(plan.tunings) - 1))
