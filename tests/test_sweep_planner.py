@@ -207,3 +207,15 @@ def test_auto_on_python_control_loops(name):
     run = rehearse(planner, [loop], MODEL, seed=0)[0]
     assert run.margins.gm_db == pytest.approx(20 * math.log10(gm), abs=0.5)
     assert run.margins.pm_deg == pytest.approx(pm, abs=2.0)
+
+
+def test_a_static_plan_with_an_amplitude_range_but_no_refine_measures_only_its_own_frequencies(tmp_path):
+    from plan_fixtures import BASE_PLAN, edit, write
+
+    text = edit(BASE_PLAN, "amplitude: 1.0", "amplitude: {min: 0.2, max: 2}\n  response: {signal: hw, max: 3}\n"
+                "  refine: false")
+    planner = make_planner(load_plan(write(tmp_path, text)))
+    assert isinstance(planner, AdaptivePlanner) and planner.amplitude is not None
+    run = rehearse(planner, [loop_of(1.0)], MODEL, seed=0)[0]
+    assert [p.period_s for p in run.planned] == [2.0, 0.5]
+    assert run.planned[0].amplitude == 0.2  # the start: nothing measured yet

@@ -72,7 +72,10 @@ class PlacementSettings:
     Attributes
     ----------
     band_rad_s : tuple of float or None
-        ``(lo, hi)`` of ``frequencies.auto``; ``None`` for a refined static plan.
+        ``(lo, hi)`` of ``frequencies.auto``; ``None`` for a static plan.
+    refine : bool
+        A static plan: add points after its own (``refine.enabled``); without, only the
+        amplitudes are chosen. Auto always refines.
     plan_periods_s, plan_amplitudes : tuple of float
         The plan's own frequencies and amplitudes (empty for auto).
     added_amplitude : float
@@ -118,6 +121,7 @@ class PlacementSettings:
     """
 
     band_rad_s: tuple[float, float] | None = None
+    refine: bool = True
     plan_periods_s: tuple[float, ...] = ()
     plan_amplitudes: tuple[float, ...] = ()
     added_amplitude: float = 1.0
@@ -152,7 +156,8 @@ class PlacementSettings:
         freq, settle = plan.frequencies, plan.settle
         band = None if freq.auto is None else (freq.auto.lo_rad_s, freq.auto.hi_rad_s)
         return cls(
-            band_rad_s=band, plan_periods_s=freq.periods_s, plan_amplitudes=freq.amplitudes,
+            band_rad_s=band, refine=freq.refine.enabled or freq.auto is not None,
+            plan_periods_s=freq.periods_s, plan_amplitudes=freq.amplitudes,
             added_amplitude=freq.amplitude_for_added(),
             max_bracket_octaves=freq.refine.max_bracket_octaves,
             max_gap_octaves=freq.refine.max_gap_octaves, max_added=freq.refine.max_added,
@@ -260,6 +265,8 @@ class AdaptivePlanner:
             return None
         if n < len(self._seeds):
             return self._planned(self._seeds[n], measured)
+        if not self.auto and not s.refine:
+            return None
         proposal = self._next_proposal(measured)
         return None if proposal is None else self._planned(proposal, measured)
 
