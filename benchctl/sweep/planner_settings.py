@@ -1,0 +1,126 @@
+"""How the adaptive planner places and measures its points (``PlacementSettings``).
+
+The defaults are the issue's: a margin is read from a bracket at most 0.5 octave wide,
+no gap over 1.5 octaves is left, and the margin's interpolation error and CI meet the
+plan's critical CI target (``critical_ci_factor`` times ``ci_gain_db`` / ``ci_phase_deg``).
+:meth:`PlacementSettings.from_plan` takes what a plan sets; the rest are fixed here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from benchctl.plan.model import Plan
+
+
+@dataclass(frozen=True)
+class PlacementSettings:
+    """How the adaptive planner places and measures its points.
+
+    Attributes
+    ----------
+    band_rad_s : tuple of float or None
+        ``(lo, hi)`` of ``frequencies.auto``; ``None`` for a static plan.
+    refine : bool
+        A static plan: add points after its own (``refine.enabled``); without, only the
+        amplitudes are chosen. Auto always refines.
+    plan_periods_s, plan_amplitudes : tuple of float
+        The plan's own frequencies and amplitudes (empty for auto).
+    added_amplitude : float
+        Amplitude of an added point without amplitude control.
+    max_bracket_octaves, max_gap_octaves : float
+        ``refine.max_bracket_octaves`` (0.5), ``refine.max_gap_octaves`` (1.5).
+    max_added : int
+        ``refine.max_added``: most added points per tuning (refine).
+    coarse_octaves : float
+        ``auto.coarse_octaves``: largest step of the coarse pass.
+    max_points : int
+        ``auto.max_points``: most points per tuning (auto; a refined plan's limit is its
+        own frequencies plus ``max_added``).
+    ci_gain_db, ci_phase_deg, critical_ci_factor : float
+        The plan's ``settle`` targets.
+    loose_ci_factor : float
+        CI targets of coarse and gap points, times the plan's.
+    loose_max_periods : int
+        Most measured periods of a coarse or gap point.
+    bracket_half_octaves : float
+        Half-width of the pair placed around a previous tuning's crossing.
+    min_spacing_octaves : float
+        No two points of a tuning closer than this.
+    near_phase_deg, near_gain_db, near_resolution_octaves : float
+        Near-miss detection and how closely one is explored.
+    refine_window_db, refine_window_deg : float
+        A crossing whose margin is within this of the smallest of its kind (gain
+        margin in dB, phase margin in deg) is refined to the tolerance; the others,
+        which cannot be the reported margin, only to ``max_bracket_octaves``.
+    carry_window_db, carry_window_deg : float
+        The crossings carried to the next tuning: within this of the smallest margin.
+    watch_phase_deg, watch_gain_db : float
+        Auto, later tunings: a gap is filled only where the previous tuning came within
+        this of -180 deg or 0 dB (or measured nothing).
+    restart_octaves : float
+        Auto: a carried crossing that is lost is searched for at coarse spacing within
+        this many octaves of where it was.
+    unfitted_gain_octaves : float
+        A 0 dB crossing bracketed this narrowly is accepted without a local fit (a third
+        point there, at the sweep's longest periods, is the dearest of the tuning; the
+        phase read there is smooth). A -180 deg crossing always needs the fit: the gain
+        there often peaks (a resonance), and the straight line overstates the margin.
+    """
+
+    band_rad_s: tuple[float, float] | None = None
+    refine: bool = True
+    plan_periods_s: tuple[float, ...] = ()
+    plan_amplitudes: tuple[float, ...] = ()
+    added_amplitude: float = 1.0
+    max_bracket_octaves: float = 0.5
+    max_gap_octaves: float = 1.5
+    max_added: int = 10
+    coarse_octaves: float = 1.0
+    max_points: int = 20
+    ci_gain_db: float = 0.5
+    ci_phase_deg: float = 3.0
+    critical_ci_factor: float = 0.5
+    loose_ci_factor: float = 2.0
+    loose_max_periods: int = 12
+    bracket_half_octaves: float = 0.1
+    min_spacing_octaves: float = 0.03
+    near_phase_deg: float = 20.0
+    near_gain_db: float = 1.5
+    near_resolution_octaves: float = 0.25
+    refine_window_db: float = 3.0
+    refine_window_deg: float = 10.0
+    carry_window_db: float = 10.0
+    carry_window_deg: float = 30.0
+    watch_phase_deg: float = 45.0
+    watch_gain_db: float = 6.0
+    restart_octaves: float = 1.5
+    unfitted_gain_octaves: float = 0.5
+    max_phase_step_deg: float = 90.0
+
+    @classmethod
+    def from_plan(cls, plan: Plan) -> PlacementSettings:
+        """The settings a validated plan asks for."""
+        freq, settle = plan.frequencies, plan.settle
+        band = None if freq.auto is None else (freq.auto.lo_rad_s, freq.auto.hi_rad_s)
+        return cls(
+            band_rad_s=band, refine=freq.refine.enabled or freq.auto is not None,
+            plan_periods_s=freq.periods_s, plan_amplitudes=freq.amplitudes,
+            added_amplitude=freq.amplitude_for_added(),
+            max_bracket_octaves=freq.refine.max_bracket_octaves,
+            max_gap_octaves=freq.refine.max_gap_octaves, max_added=freq.refine.max_added,
+            coarse_octaves=freq.auto.coarse_octaves if freq.auto else 1.0,
+            max_points=freq.auto.max_points if freq.auto else len(freq.periods_s) + freq.refine.max_added,
+            ci_gain_db=settle.ci_gain_db, ci_phase_deg=settle.ci_phase_deg,
+            critical_ci_factor=settle.critical_ci_factor,
+        )
+
+    @property
+    def gm_tolerance_db(self) -> float:
+        """Largest interpolation error accepted on a gain margin, in dB."""
+        return self.critical_ci_factor * self.ci_gain_db
+
+    @property
+    def pm_tolerance_deg(self) -> float:
+        """Largest interpolation error accepted on a phase margin, in deg."""
+        return self.critical_ci_factor * self.ci_phase_deg
