@@ -50,7 +50,7 @@ class FakeEcu:
     restore_failures: int = 0
     write_fails_after: int | None = None
     on_write: Callable[[Any], None] | None = None
-    extra: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
+    extra: dict[str, Callable[[np.ndarray, FakeEcu], np.ndarray]] = field(default_factory=dict)
     writes: list[tuple[str, float]] = field(default_factory=list)
     restores: int = 0
 
@@ -100,6 +100,10 @@ class FakeEcu:
         return stream
 
     # -- the loop ------------------------------------------------------------------
+    def period_writes(self) -> int:
+        """How often the oscillator period was written so far."""
+        return sum(1 for name, _ in self.writes if name == PERIOD)
+
     def loop(self, omega: float) -> complex:
         s = 1j * omega
         return complex(self.values[GAIN] * np.exp(-s * self.delay_s) / (s * (1 + s * self.tau_s)))
@@ -124,7 +128,7 @@ class FakeEcu:
             OSC: amp * np.sin(w * t),
             PER_NOW: np.full(n, period_s),
         }
-        values.update({name: f(t) for name, f in self.extra.items()})
+        values.update({name: f(t, self) for name, f in self.extra.items()})
         return Block(t, values)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from benchctl.errors import EXIT_FAILURE, EXIT_OK
@@ -182,17 +183,18 @@ def test_point_off_the_operating_point_is_measured_again(tmp_path):
     text = text.replace("  min_phase_margin_deg: null\n",
                         "  min_phase_margin_deg: null\n  operating_point: [{signal: nEng, tolerance: 50}]\n")
     plan = plan_with(tmp_path, text)
-    # engine speed dips by 200 rpm from t = 3 s to t = 5 s of ECU time: the point then is measured again
-    ecu = FakeEcu(extra={"nEng": lambda t: 2000.0 - 200.0 * ((t > 3.0) & (t < 5.0))})
+    # engine speed is 200 rpm low while the first point is measured the first time: it is measured again
+    ecu = FakeEcu(extra={"nEng": lambda t, e: np.full(t.shape, 1800.0 if e.period_writes() == 1 else 2000.0)})
     _, outcome = run(plan, ecu, tmp_path)
     assert outcome.status == "completed" and outcome.safe_state_ok
     doc = load_results(outcome.results_path)
     drift = doc["tunings"][0]["operating_point_drift"]
-    assert drift[0]["signal"] == "nEng" and drift[0]["reference"] == 2000.0 and 3.0 < drift[0]["t_s"] < 5.1
-    assert all(not (3.0 < p["t_start_s"] < 5.0 or 3.0 < p["t_end_s"] < 5.0)
-               for t in doc["tunings"] for p in t["points"])
+    assert [(d["signal"], d["value"], d["reference"]) for d in drift] == [("nEng", 1800.0, 2000.0)]
+    assert "operating_point_drift" not in doc["tunings"][1]
+    points = sum(len(t["points"]) for t in doc["tunings"])
+    assert ecu.period_writes() == points + 1 + 1  # one point measured twice, and the restore
     # a point that never holds the operating point stops the sweep after stop.remeasure + 1 tries
-    ecu = FakeEcu(extra={"nEng": lambda t: 2000.0 - 200.0 * (t > 1.0)})
+    ecu = FakeEcu(extra={"nEng": lambda t, e: np.full(t.shape, 1800.0 if e.period_writes() else 2000.0)})
     _, outcome = run(plan, ecu, tmp_path / "2")
     assert outcome.status == "stopped_early" and "never on the operating point" in outcome.stop_reason
     assert outcome.safe_state_ok and ecu.values == ORIGINAL

@@ -34,15 +34,16 @@ import numpy as np
 from benchctl.errors import EXIT_FAILURE, EXIT_OK, EXIT_STOPPED_EARLY, BenchError
 from benchctl.estimation import PointTracker, bode_order, compute_margins
 from benchctl.estimation.types import PointEstimate
-from benchctl.plan.model import FrequencyPoint, Plan
+from benchctl.plan.model import Plan
 from benchctl.recording.readers import POINT_EVENT_PREFIX, TUNING_EVENT_PREFIX
 from benchctl.report.results import ResultsFile
 from benchctl.report.serialize import margins_to_dict, point_to_dict
-from benchctl.sweep.criteria import settle_criteria
 from benchctl.sweep.forecast import TuningForecaster
 from benchctl.sweep.instability import InstabilityDetector
 from benchctl.sweep.instability_results import quiet_verdict
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
+from benchctl.sweep.planner import PlannedPoint, make_planner
+from benchctl.sweep.point import ResponseFit, point_criteria
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
 from benchctl.sweep.signals import Interrupted, interrupts_deferred, interrupts_raise
@@ -58,6 +59,11 @@ PERIOD_MATCH_REL = 1e-5
 
 WALL_STALL_MIN_S = 2.0
 """Shortest wall-clock wait for a DAQ block before the stall watchdog trips (host hiccups)."""
+
+AMPLITUDE_RAMP_STEPS = 4
+"""An amplitude change is written in this many steps over one oscillator period."""
+AMPLITUDE_STEP_REL = 0.1
+"""A relative amplitude change up to this is written at once."""
 
 DEFAULT_SAFE_STATE_TIMEOUT_S = 60.0
 """How long the safe state keeps trying when the plan's ECU section does not say."""
@@ -114,6 +120,7 @@ class TuningState:
     index: int
     name: str
     measured: list[PointEstimate] = field(default_factory=list)
+    planned: list[PlannedPoint] = field(default_factory=list)
 
 
 class Sweep:
@@ -166,6 +173,9 @@ class Sweep:
         self._operating_point = OperatingPointWatch(plan.stop.operating_point)
         self._watchers = [*block_watchers(plan), self._operating_point]
         self._forecast = TuningForecaster(plan)
+        self._planner = make_planner(plan)
+        self._amplitude_now = 0.0
+        self._period_now_s = 1.0
         self._instability = InstabilityDetector()
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
@@ -238,8 +248,7 @@ class Sweep:
 
     def _run_sweep(self) -> None:
         plan = self.plan
-        points = plan.frequencies.points
-        self.observer.sweep_started(plan, len(plan.tunings), len(points))
+        self.observer.sweep_started(plan, len(plan.tunings), max(len(plan.frequencies.points), 1))
         self._stream = self.ecu.start_daq(plan.signals.recorded(), plan.signals.event, self._blocks.put)
         self._next_block()  # DAQ runs: time is known before anything is written
         self._checkpoint("next: setup")
@@ -249,6 +258,7 @@ class Sweep:
             self._instability.tuning_written(self._clock.now_s or 0.0)
             self.sinks.field("quiet_check_initial", self._quiet_check().to_dict())
             self._instability.commit_baseline()
+        previous: list[PointEstimate] | None = None
         for ti, tuning in enumerate(plan.tunings):
             state = TuningState(ti, tuning.name)
             forecast = self._forecast.before(ti)
@@ -270,19 +280,24 @@ class Sweep:
                 self.sinks.tuning_field(ti, "truth", self._truth())
             if plan.stop.quiet_s > 0:
                 self._quiet_check(ti, t_tuning)
-            for pi, fp in enumerate(points):
+            self._planner.start_tuning(ti, previous)
+            while (fp := self._planner.next_point(state.measured)) is not None:
+                pi = len(state.measured)
                 point = self._measure_on_operating_point(ti, pi, fp, first=(pi == 0))
+                state.planned.append(fp)
                 self._point_done(state, pi, fp, point)
+            previous = list(state.measured)
             # between tunings: oscillator off, and a rest of stop.quiet_s on the tuning just
             # measured (its ringing dies away and the detector learns its quiet level), so that
             # the next tuning lands on a quiet loop and its quiet check sees only what it does
             t_off = self._write(plan.oscillator.amplitude, 0.0)
+            self._amplitude_now = 0.0
             self._instability.set_excitation(None, 0.0, t_off)
             if plan.stop.quiet_s > 0 and ti + 1 < len(plan.tunings):
                 self._rest(plan.stop.quiet_s, t_off)
             self._tuning_done(state)
 
-    def _measure_on_operating_point(self, ti: int, pi: int, fp: FrequencyPoint, *, first: bool) -> PointEstimate:
+    def _measure_on_operating_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
         """Measure a point; one measured off the operating point is measured again."""
         op = self._operating_point
         for attempt in range(self.plan.stop.remeasure + 1):
@@ -341,11 +356,12 @@ class Sweep:
             self.observer.note(f"critical {critical.calibration} (gain margin 0 dB) predicted at "
                                f"{critical.value:.3g} (95% {lo} ... {hi})")
 
-    def _point_done(self, state: TuningState, pi: int, fp: FrequencyPoint, point: PointEstimate) -> None:
+    def _point_done(self, state: TuningState, pi: int, fp: PlannedPoint, point: PointEstimate) -> None:
         plan = self.plan
         state.measured.append(point)
         margins = compute_margins(state.measured)
-        self.sinks.points(state.index, [point_to_dict(p) for p in bode_order(state.measured)],
+        planned_of = {id(p): pp for p, pp in zip(state.measured, state.planned)}
+        self.sinks.points(state.index, [point_to_dict(p, planned_of.get(id(p))) for p in bode_order(state.measured)],
                           margins_to_dict(margins))
         self._check_outputs()
         self.observer.point_done(state.index, pi, point, margins)
@@ -359,17 +375,21 @@ class Sweep:
         if reason is not None:
             raise StopSweep(f"tuning {state.name}: {reason}")
 
-    def _measure_point(self, ti: int, pi: int, fp: FrequencyPoint, *, first: bool) -> PointEstimate:
+    def _measure_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
         plan = self.plan
         osc = plan.oscillator
         self._checkpoint(f"{POINT_EVENT_PREFIX}T={fp.period_s:g} s")
+        self._ramp_amplitude(fp.amplitude)
         t_written = self._write(osc.period, fp.period_s)
+        self._period_now_s = fp.period_s
         self._write(osc.amplitude, fp.amplitude)
+        self._amplitude_now = fp.amplitude
         if first and osc.enable:
             self._write(osc.enable, 1)
         self._instability.set_excitation(2.0 * math.pi / fp.period_s, fp.amplitude, t_written)
         self.observer.point_update(PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written))
-        tracker = PointTracker(settle_criteria(plan.settle), estimator=plan.frequencies.estimator)
+        tracker = PointTracker(point_criteria(plan, fp), estimator=plan.frequencies.estimator)
+        response = ResponseFit(plan, fp)
         self._growth.reset()
         sig = plan.signals
         started = False
@@ -380,6 +400,8 @@ class Sweep:
             i0 = 0
             if not started:
                 match = np.abs(period - fp.period_s) <= PERIOD_MATCH_REL * fp.period_s
+                if t_written is not None:  # samples from before the write do not count (same period again)
+                    match &= t >= t_written
                 if not match.any():
                     if t_written is not None and t[-1] - t_written > plan.settle.period_timeout_s:
                         raise BenchError(
@@ -390,6 +412,7 @@ class Sweep:
                     continue
                 i0 = int(np.argmax(match))
                 started = True
+                self._operating_point.measuring()
                 self._event(f"{EVENT_PERIOD_IN_EFFECT}{fp.period_s:g} s")
             sl = slice(i0, None)
             trip = self._growth.feed(t[sl], block.values[sig.ch][sl], period[sl])
@@ -402,10 +425,24 @@ class Sweep:
                 period[sl],
                 block.values[sig.osc][sl] if sig.osc else None,
             )
+            response.feed(t[sl], block.values, sl)
             self.observer.point_update(PointStatus(
                 ti, pi, fp, tracker.state, tracker.periods_collected, tracker.live(), t_written))
             if tracker.done:
+                observation = response.observation()
+                if observation is not None:
+                    self._planner.observe(observation)
                 return tracker.point()
+
+    def _ramp_amplitude(self, target: float) -> None:
+        """Change a running oscillator's amplitude in steps over one period, never as a step."""
+        start = self._amplitude_now
+        if start <= 0.0 or abs(target - start) <= AMPLITUDE_STEP_REL * max(start, target):
+            return
+        period_s = self._period_now_s
+        for k in range(1, AMPLITUDE_RAMP_STEPS):
+            t_w = self._write(self.plan.oscillator.amplitude, start + (target - start) * k / AMPLITUDE_RAMP_STEPS)
+            self._rest(period_s / AMPLITUDE_RAMP_STEPS, t_w)
 
     # ------------------------------------------------------------------ plumbing
 

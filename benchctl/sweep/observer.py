@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
-from benchctl.plan.model import FrequencyPoint
+
+class PointLike(Protocol):
+    """A point to measure: a plan's frequency or a planner's choice."""
+
+    @property
+    def period_s(self) -> float: ...
+    @property
+    def omega_rad_s(self) -> float: ...
+    @property
+    def amplitude(self) -> float: ...
 
 
 @dataclass(frozen=True)
@@ -15,7 +24,7 @@ class PointStatus:
     Attributes
     ----------
     tuning_index, point_index : int
-    point : FrequencyPoint
+    point : PointLike
     state : str
         ``waiting for period``, ``settling``, ``integrating`` or ``done``.
     periods_collected : int
@@ -27,7 +36,7 @@ class PointStatus:
 
     tuning_index: int
     point_index: int
-    point: FrequencyPoint
+    point: PointLike
     state: str
     periods_collected: int
     live: Any

@@ -112,9 +112,13 @@ class OperatingPointWatch:
         return None
 
     def point_started(self) -> int:
-        """Watch the point now being measured; returns how many drifts were recorded before."""
-        self._watching = bool(self.rules)
+        """A point begins (not yet watched); returns how many drifts were recorded before."""
+        self._watching = False
         return len(self.drift)
+
+    def measuring(self) -> None:
+        """The point's measurement window began (its period is in effect): watch it."""
+        self._watching = bool(self.rules)
 
     def point_drift(self, since: int) -> list[dict[str, float | str]]:
         """What drifted since :meth:`point_started` returned ``since`` (empty: the point is good)."""

@@ -1,0 +1,82 @@
+"""One planned point's settings and side measurements, for the sweep's point loop.
+
+:func:`point_criteria` turns a :class:`~benchctl.sweep.planner.PlannedPoint`'s per-point
+targets into the estimator's settle criteria; :class:`ResponseFit` measures the
+amplitude of the signal the plan limits (``frequencies.response``) and of Hw at the
+point's frequency, for the amplitude controller.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+from benchctl.estimation import SettleCriteria
+from benchctl.plan.model import Plan
+from benchctl.sweep.criteria import settle_criteria
+from benchctl.sweep.planner import PlannedPoint, ResponseObservation
+
+
+def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
+    """The plan's settle criteria with the planned point's overrides.
+
+    A planner's CI targets replace the plan's, and ``critical_ci_factor`` is not applied
+    on top of them (the planner already chose them for the point's role).
+    """
+    criteria = settle_criteria(plan.settle)
+    changes: dict[str, object] = {}
+    if planned.ci_gain_db is not None:
+        changes["ci_gain_db"] = planned.ci_gain_db
+    if planned.ci_phase_deg is not None:
+        changes["ci_phase_deg"] = planned.ci_phase_deg
+    if changes:
+        changes["critical_ci_factor"] = 1.0
+    if planned.max_periods is not None:
+        changes["max_periods"] = planned.max_periods
+    return dataclasses.replace(criteria, **changes) if changes else criteria  # type: ignore[arg-type]
+
+
+class ResponseFit:
+    """Least-squares amplitude at the point's frequency of the limited signal and of Hw.
+
+    Only active when the plan limits a recorded signal other than Hw and Ch (for Hw and Ch
+    the point's estimate itself says the amplitude).
+    """
+
+    def __init__(self, plan: Plan, planned: PlannedPoint) -> None:
+        response = plan.frequencies.response
+        self._signal = response.signal if response is not None and response.signal not in ("hw", "ch") else None
+        self._hw = plan.signals.hw
+        self._omega = 2.0 * math.pi / planned.period_s
+        self._amplitude = planned.amplitude
+        self._t: list[np.ndarray] = []
+        self._x: list[np.ndarray] = []
+        self._h: list[np.ndarray] = []
+
+    def feed(self, t_s: np.ndarray, values: Mapping[str, np.ndarray], sl: slice) -> None:
+        if self._signal is None:
+            return
+        self._t.append(np.asarray(t_s, dtype=float))
+        self._x.append(np.asarray(values[self._signal][sl], dtype=float))
+        self._h.append(np.asarray(values[self._hw][sl], dtype=float))
+
+    def observation(self) -> ResponseObservation | None:
+        if self._signal is None or not self._t:
+            return None
+        t = np.concatenate(self._t)
+        if t.size < 8:
+            return None
+        return ResponseObservation(self._omega, self._amplitude, _amplitude(t, np.concatenate(self._x), self._omega),
+                                   _amplitude(t, np.concatenate(self._h), self._omega))
+
+
+def _amplitude(t: np.ndarray, x: np.ndarray, omega: float) -> float:
+    design = np.column_stack([np.ones_like(t), np.sin(omega * t), np.cos(omega * t)])
+    coef, *_ = np.linalg.lstsq(design, x, rcond=None)
+    return float(math.hypot(coef[1], coef[2]))
+
+
+__all__ = ["ResponseFit", "point_criteria"]
