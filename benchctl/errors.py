@@ -103,6 +103,37 @@ class EcuResponseError(EcuError):
     """The ECU answered with an XCP error packet, or with something malformed."""
 
 
+class EcuLinkError(EcuError):
+    """A command failed after every repeat the XCP error matrix allows (one line, names it).
+
+    The link may be back later: :meth:`EcuSession.reconnect` is the way on.
+
+    Attributes
+    ----------
+    command : str
+        The command (or unit of commands, ``SET_MTA+DOWNLOAD``) that failed.
+    attempts : int
+        How often it was sent.
+    """
+
+    def __init__(self, message: str, *, command: str = "", attempts: int = 0) -> None:
+        super().__init__(message)
+        self.command = command
+        self.attempts = attempts
+
+
+class EcuLinkTimeoutError(EcuLinkError, EcuTimeoutError):
+    """The last attempts of a command (or of the SYNCH before it) got no answer."""
+
+
+class EcuBusyError(EcuLinkError, EcuResponseError):
+    """The ECU kept answering ERR_CMD_BUSY for longer than the retries allow."""
+
+
+class EcuReconnectError(EcuLinkError):
+    """:meth:`EcuSession.reconnect` could not re-establish the session within its time."""
+
+
 class SymbolError(EcuError, KeyError):
     """A name cannot be resolved (not in the A2L / symbol table, wrong kind)."""
 

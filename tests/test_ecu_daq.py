@@ -11,7 +11,6 @@ from benchctl.ecu.daq import (
     SampleBuffer,
     TimestampUnwrapper,
     estimate_cycle_ns,
-    find_gaps,
     unwrap_forward,
 )
 from benchctl.ecu.symbols import EcuSymbol, EventInfo
@@ -63,26 +62,6 @@ def test_unwrapper_handles_two_wraps_with_a_short_counter():
     truth = _steps(0, 400, MS)  # 400 ms: six wraps of 65.5 ms
     out = TimestampUnwrapper(wrap).feed(truth % wrap)
     np.testing.assert_array_equal(out, truth)
-
-
-@pytest.mark.parametrize(
-    ("times_ms", "previous_ms", "expected"),
-    [
-        ([0, 10, 20, 30], None, []),
-        ([0, 10, 30, 40], None, [(10, 30, 1)]),
-        ([0, 10, 50, 60, 100], None, [(10, 50, 3), (60, 100, 3)]),
-        ([40, 50], 10, [(10, 40, 2)]),
-        ([20, 30], 10, []),
-        ([0, 14, 24], None, []),  # jitter below 1.5 cycles is not a gap
-        ([0, 16, 26], None, [(0, 16, 1)]),
-    ],
-)
-def test_find_gaps(times_ms, previous_ms, expected):
-    times_ns = np.array(times_ms, dtype=np.int64) * MS
-    previous_ns = None if previous_ms is None else previous_ms * MS
-    gaps = find_gaps(times_ns, 10 * MS, previous_ns)
-    assert [(g.after_ecu_time_s * 1e3, g.before_ecu_time_s * 1e3, g.lost_samples) for g in gaps] == [
-        (pytest.approx(a), pytest.approx(b), n) for a, b, n in expected]
 
 
 @pytest.mark.parametrize(

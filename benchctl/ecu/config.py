@@ -93,6 +93,12 @@ class EcuConfig:
         XCP response timeout for one command.
     connect_retries : int
         Extra CONNECT attempts before giving up.
+    retries : int
+        Repeats of a command after a timeout (each after a SYNCH) or a stale answer.
+    safe_state_timeout_s : float
+        How long the sweep's safe state keeps trying (reconnecting if it must), s.
+    a2l_include_path : tuple of Path
+        Directories searched for an A2L's ``/include`` files (after the A2L's own).
     seed_key : str or None
         ``"package.module:function"`` computing ``key = f(resource: int, seed: bytes)``,
         or a path to a shared library exporting ``XCP_ComputeKeyFromSeed``. Never a secret.
@@ -107,6 +113,9 @@ class EcuConfig:
     transport: CanTransport | EthTransport
     timeout_s: float = 2.0
     connect_retries: int = 2
+    retries: int = 2
+    safe_state_timeout_s: float = 60.0
+    a2l_include_path: tuple[Path, ...] = ()
     seed_key: str | None = None
     a2l: Path | None = None
     symbols: tuple[SymbolDef, ...] = ()

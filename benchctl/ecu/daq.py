@@ -23,10 +23,15 @@ the ECU times of calibration writes (:meth:`EcuSession.ecu_time_s`) share one ax
 
 Lost samples
 ------------
-The cycle time comes from the A2L, GET_DAQ_EVENT_INFO or the median timestamp step; a
-step over 1.5 cycles is a gap of ``round(step / cycle) - 1`` lost samples
-(:func:`find_gaps`), also for samples the host dropped. Gaps are reported per block and
-totalled on the stream; nothing is interpolated.
+The cycle time comes from the A2L, GET_DAQ_EVENT_INFO or the median timestamp step.
+Losses are counted, not read off single steps: samples received against the ECU time
+elapsed, over a window of samples (:class:`~benchctl.ecu.loss.LossCounter`), so an ECU
+task's jitter (a 58 ms step, then samples microseconds apart) is no loss and a real one
+is counted once the window has followed it. An ODT overload indication is a loss too
+(counted by :class:`~benchctl.ecu.daq_policy.FrameWatch`; the stream's total is the
+larger of the two counts, so one sample is not counted twice), and so are samples the
+host dropped. On XCP on Ethernet the transport's packet counter gives ``lost_packets``.
+Losses are reported per block and totalled on the stream; nothing is interpolated.
 """
 
 from __future__ import annotations
@@ -37,40 +42,26 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from benchctl.ecu.conversion import DATA_TYPE_INFO
+from benchctl.ecu.loss import DaqGap, LossCounter
 from benchctl.ecu.symbols import EcuSymbol, EventInfo
 from benchctl.errors import DaqError
 
-_LOG = logging.getLogger(__name__)
+if TYPE_CHECKING:
+    from benchctl.ecu.daq_policy import FrameWatch
 
-#: A step longer than this many cycles is a gap.
-GAP_THRESHOLD_CYCLES = 1.5
+__all__ = ["DaqBlock", "DaqGap", "DaqSink", "DaqStream", "SampleBuffer", "TimestampUnwrapper",
+           "estimate_cycle_ns", "unwrap_forward"]
+
+_LOG = logging.getLogger(__name__)
 
 #: Samples needed before the cycle time is estimated from the timestamps.
 MIN_SAMPLES_FOR_CYCLE = 5
 
-
-
-@dataclass(frozen=True)
-class DaqGap:
-    """Samples missing between two consecutive samples.
-
-    Attributes
-    ----------
-    after_ecu_time_s : float
-        ECU time of the last sample before the gap.
-    before_ecu_time_s : float
-        ECU time of the first sample after it.
-    lost_samples : int
-        Samples missing in between.
-    """
-
-    after_ecu_time_s: float
-    before_ecu_time_s: float
-    lost_samples: int
 
 
 @dataclass(frozen=True)
@@ -86,9 +77,16 @@ class DaqBlock:
     raw : mapping name -> numpy.ndarray
         Raw values in the signal's own data type.
     lost_samples : int
-        Samples lost just before or within this block.
+        Samples found lost while this block was taken (a loss is counted up to
+        :data:`~benchctl.ecu.loss.LOSS_WINDOW_SAMPLES` samples after it, so possibly in
+        an earlier block): real losses only, never jitter.
     gaps : tuple of DaqGap
-        Where they were lost.
+        Where they were lost (as far as the timestamps tell).
+    lost_packets : int
+        Packets missing in the transport's counter since the previous block (XCP on
+        Ethernet; a lost command answer counts too).
+    overloads : int
+        ODT overload indications since the previous block.
     """
 
     ecu_time_s: np.ndarray
@@ -96,6 +94,8 @@ class DaqBlock:
     raw: Mapping[str, np.ndarray]
     lost_samples: int = 0
     gaps: tuple[DaqGap, ...] = ()
+    lost_packets: int = 0
+    overloads: int = 0
 
     def __len__(self) -> int:
         return int(self.ecu_time_s.shape[0])
@@ -176,38 +176,6 @@ def estimate_cycle_ns(timestamps_ns: np.ndarray) -> int | None:
     if steps.size < 2:
         return None
     return int(np.median(steps))
-
-
-def find_gaps(timestamps_ns: np.ndarray, cycle_ns: int, previous_ns: int | None = None) -> list[DaqGap]:
-    """Gaps in a stream of sample times.
-
-    Parameters
-    ----------
-    timestamps_ns : numpy.ndarray
-        Unwrapped sample times in ns, in order.
-    cycle_ns : int
-        The event's cycle time in ns.
-    previous_ns : int, optional
-        Time of the sample just before ``timestamps_ns[0]`` (from the previous block).
-
-    Returns
-    -------
-    list of DaqGap
-        One per step longer than :data:`GAP_THRESHOLD_CYCLES` cycles, with
-        ``round(step / cycle) - 1`` lost samples.
-    """
-    ts = np.asarray(timestamps_ns, dtype=np.int64)
-    if previous_ns is not None:
-        ts = np.concatenate((np.array([previous_ns], dtype=np.int64), ts))
-    if ts.size < 2 or cycle_ns <= 0:
-        return []
-    steps = np.diff(ts)
-    where = np.nonzero(steps > GAP_THRESHOLD_CYCLES * cycle_ns)[0]
-    gaps = []
-    for index in where:
-        lost = int(round(steps[index] / cycle_ns)) - 1
-        gaps.append(DaqGap(ts[index] / 1e9, ts[index + 1] / 1e9, max(lost, 1)))
-    return gaps
 
 
 # --- listener-thread side -----------------------------------------------------------
@@ -305,6 +273,8 @@ class DaqStream:
         Stops DAQ on the ECU (called once by :meth:`stop`).
     on_time : callable, optional
         Told the ECU time (ns) of the latest sample after each block.
+    watch : FrameWatch, optional
+        Packet-level counts (lost packets, overloads) of the stream's policy.
 
     Attributes
     ----------
@@ -327,6 +297,7 @@ class DaqStream:
         flush_interval_s: float,
         stop_daq: Callable[[], None],
         on_time: Callable[[int], None] | None = None,
+        watch: FrameWatch | None = None,
     ) -> None:
         self.signals: tuple[str, ...] = tuple(s.name for s in symbols)
         self.event = event
@@ -341,6 +312,11 @@ class DaqStream:
         self._unwrapper = TimestampUnwrapper(wrap_ns)
         self._cycle_ns: int | None = round(event.cycle_s * 1e9) if event.cycle_s else None
         self._previous_ns: int | None = None
+        self._watch = watch
+        self._loss: LossCounter | None = None
+        self._seen_packets = (0, 0)  # (lost packets, overloads) already reported
+        self._lost_packets = 0
+        self._overloads = 0
         self._pending: list[tuple[np.ndarray, np.ndarray]] = []
         self._samples = 0
         self._lost_samples = 0
@@ -377,6 +353,18 @@ class DaqStream:
             return list(self._gaps)
 
     @property
+    def lost_packets(self) -> int:
+        """Packets missing in the transport's counter so far (XCP on Ethernet)."""
+        with self._stats_lock:
+            return self._lost_packets
+
+    @property
+    def overloads(self) -> int:
+        """ODT overload indications so far."""
+        with self._stats_lock:
+            return self._overloads
+
+    @property
     def host_overruns(self) -> int:
         """Samples dropped on the host because the consumer fell behind."""
         return self._buffer.overruns
@@ -386,8 +374,13 @@ class DaqStream:
         last = self._buffer.last_append_monotonic_s
         return None if last is None else time.monotonic() - last
 
-    def stop(self) -> None:
+    def stop(self, *, send_stop: bool = True) -> None:
         """Stop DAQ on the ECU, deliver the last block and join the consumer. Idempotent.
+
+        Parameters
+        ----------
+        send_stop : bool
+            Tell the ECU; ``False`` ends the stream on the host only (the link is down).
 
         Raises
         ------
@@ -399,7 +392,8 @@ class DaqStream:
                 return
             self._stopped = True
         try:
-            self._stop_daq()
+            if send_stop:
+                self._stop_daq()
         finally:
             self._stopping.set()
             self._buffer.ready.set()
@@ -468,18 +462,28 @@ class DaqStream:
             self._cycle_ns = estimate_cycle_ns(times_ns)
             if self._cycle_ns is not None:
                 self.cycle_s = self._cycle_ns / 1e9
-        gaps = find_gaps(times_ns, self._cycle_ns, self._previous_ns) if self._cycle_ns else []
+        if self._loss is None and self._cycle_ns:
+            self._loss = LossCounter(self._cycle_ns)
+        gaps = self._loss.feed(times_ns, final) if self._loss is not None else []
         self._previous_ns = int(times_ns[-1])
-        block = self._block(times_ns, matrix, gaps)
+        packets, overloads = self._watch.snapshot() if self._watch is not None else (0, 0)
+        new_packets, new_overloads = packets - self._seen_packets[0], overloads - self._seen_packets[1]
+        self._seen_packets = (packets, overloads)
+        counted = self._loss.lost_samples if self._loss is not None else 0
         with self._stats_lock:
+            total = max(counted, overloads)  # an overload and its missing timestamp are one loss
+            block = self._block(times_ns, matrix, gaps, total - self._lost_samples, new_packets, new_overloads)
             self._samples += len(block)
-            self._lost_samples += block.lost_samples
+            self._lost_samples = total
+            self._lost_packets = packets
+            self._overloads = overloads
             self._gaps.extend(gaps)
         if self._on_time is not None:
             self._on_time(self._previous_ns)
         self._sink(block)
 
-    def _block(self, times_ns: np.ndarray, matrix: np.ndarray, gaps: list[DaqGap]) -> DaqBlock:
+    def _block(self, times_ns: np.ndarray, matrix: np.ndarray, gaps: list[DaqGap], lost_samples: int,
+               lost_packets: int, overloads: int) -> DaqBlock:
         raw: dict[str, np.ndarray] = {}
         physical: dict[str, np.ndarray] = {}
         for column, symbol in enumerate(self._symbols):
@@ -494,6 +498,8 @@ class DaqStream:
             ecu_time_s=times_ns.astype(np.float64) / 1e9,
             values=MappingProxyType(physical),
             raw=MappingProxyType(raw),
-            lost_samples=sum(g.lost_samples for g in gaps),
+            lost_samples=lost_samples,
             gaps=tuple(gaps),
+            lost_packets=lost_packets,
+            overloads=overloads,
         )

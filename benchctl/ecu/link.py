@@ -12,27 +12,33 @@ from __future__ import annotations
 
 import logging
 import threading
-import types
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import can
 
 from benchctl.ecu import pyxcp_config
 from benchctl.ecu.config import CanTransport, EcuConfig
 from benchctl.ecu.conversion import ByteOrder
-from benchctl.ecu.daq import SampleBuffer, unwrap_forward
+from benchctl.ecu.daq import unwrap_forward
+from benchctl.ecu.retry import BUSY_WAIT_S, LinkMonitor, Repeat, ResponseGuard, recovery_for
 from benchctl.ecu.seedkey import SeedKeyError, SeedKeyFunction
 from benchctl.errors import (
     BenchError,
     CalibrationError,
     DaqError,
+    EcuBusyError,
     EcuError,
+    EcuLinkError,
+    EcuLinkTimeoutError,
     EcuResponseError,
     EcuTimeoutError,
 )
+
+T = TypeVar("T")
 
 _LOG = logging.getLogger(__name__)
 
@@ -93,6 +99,10 @@ class XcpErrorResponse(EcuResponseError):
 
 class CalibrationRejectedError(CalibrationError, XcpErrorResponse):
     """The ECU rejected a calibration write (SET_MTA/DOWNLOAD) with an XCP error."""
+
+
+class StaleAnswerError(EcuResponseError):
+    """An answer that cannot be the waiting command's (wrong length): a late one."""
 
 
 class EcuLockedError(EcuError):
@@ -174,12 +184,25 @@ class XcpLink:
         Used as is and not shut down; otherwise a bus is opened from ``config.transport``.
     seed_key : callable, optional
         ``key = f(resource, seed)``.
+    monitor : LinkMonitor, optional
+        Counts timeouts, repeats and resyncs (and tells its hook).
+
+    Notes
+    -----
+    Every command goes through :meth:`call`, which applies the XCP error matrix
+    (:mod:`benchctl.ecu.retry`): a timeout is followed by SYNCH and a repeat, ERR_CMD_BUSY
+    by a wait and a repeat. Commands that belong together are repeated as a unit
+    (SET_MTA + DOWNLOAD, SET_MTA + UPLOAD, the whole DAQ setup), so every repeat is safe.
     """
 
     def __init__(self, config: EcuConfig, *, bus: can.BusABC | None = None,
-                 seed_key: SeedKeyFunction | None = None) -> None:
+                 seed_key: SeedKeyFunction | None = None, monitor: LinkMonitor | None = None) -> None:
         self.config = config
         self.timeout_s = float(config.timeout_s)
+        self.retries = int(config.retries)
+        self.monitor = monitor if monitor is not None else LinkMonitor()
+        self._guard: ResponseGuard | None = None
+        self._in_step = True
         self._given_bus = bus
         self._own_bus: can.BusABC | None = None
         self._seed_key = seed_key
@@ -203,16 +226,28 @@ class XcpLink:
             self.close()
             raise
 
-    def close(self) -> None:
-        """Disconnect and release everything. Idempotent; never raises for the ECU's sake."""
+    def close(self, *, disconnect: bool = True) -> None:
+        """Disconnect and release everything. Idempotent; never raises for the ECU's sake.
+
+        Parameters
+        ----------
+        disconnect : bool
+            Send DISCONNECT first (once, not repeated); a reconnect skips it.
+        """
         master, self.master = self.master, None
+        self._guard = None
+        self._in_step = True
         if master is not None:
-            try:
-                with translate_errors("DISCONNECT", self.timeout_s):
-                    master.disconnect()
-            except EcuError as exc:
-                _LOG.warning("%s", exc)
+            if disconnect:
+                try:
+                    with translate_errors("DISCONNECT", self.timeout_s):
+                        master.disconnect()
+                except EcuError as exc:
+                    _LOG.warning("%s", exc)
             master.close()
+            listener = getattr(master.transport, "listener", None)
+            if listener is not None and listener.is_alive() and listener is not threading.current_thread():
+                listener.join(timeout=1.0)  # it must not read the next Master's frames
         if self._app is not None:
             pyxcp_config.release_pyxcp_application(self._app)
             self._app = None
@@ -229,11 +264,109 @@ class XcpLink:
         """
         if self.master is None:
             raise EcuError("the ECU session is not open")
-        queue = getattr(self.master.transport, "resQueue", None)
-        if queue:
-            _LOG.warning("dropping %d late XCP response(s)", len(queue))
-            queue.clear()
+        if self._guard is not None:
+            dropped = self._guard.drain()
+            if dropped:
+                _LOG.warning("dropped %d late XCP answer(s)", dropped)
         return self.master
+
+    # -- error matrix ------------------------------------------------------------------
+    def call(self, command: str, action: Callable[[Any], T],
+             rejected: type[XcpErrorResponse] = XcpErrorResponse) -> T:
+        """Run ``action(master)`` (one command or a unit of them) under the XCP error matrix.
+
+        Parameters
+        ----------
+        command : str
+            Named in messages and link events (``SHORT_UPLOAD``, ``SET_MTA+DOWNLOAD``).
+        action : callable
+            Sends the command(s); must be safe to repeat as a whole.
+        rejected : type
+            Raised for an XCP error packet that is not repeated.
+
+        Returns
+        -------
+        Whatever ``action`` returns.
+
+        Raises
+        ------
+        EcuLinkTimeoutError
+            Still no answer after ``retries`` repeats (each after a SYNCH), or SYNCH unanswered.
+        EcuLinkError
+            Still answers that cannot be this command's after the repeats.
+        EcuBusyError
+            ERR_CMD_BUSY for longer than ``(retries + 1) * timeout_s``.
+        XcpErrorResponse (``rejected``)
+            Any other XCP error (ERR_ACCESS_DENIED, ...), not repeated.
+        EcuError
+            The session is not open, or the transport failed.
+        """
+        failures = 0
+        sends = 0
+        why = ""
+        busy_deadline: float | None = None
+        last: EcuError | None = None
+        while True:
+            master = self.require_master()
+            if not self._in_step:
+                try:
+                    self._resync(master)
+                except EcuTimeoutError as exc:
+                    failures, last = failures + 1, exc
+                    if failures > self.retries:
+                        raise self._gave_up(command, sends, last) from exc
+                    continue
+            if sends:
+                self.monitor.repeat(command, sends + 1, why)
+            sends += 1
+            try:
+                with translate_errors(command, self.timeout_s, rejected):
+                    return action(master)
+            except EcuTimeoutError as exc:
+                self.monitor.timeout(command, self.timeout_s)
+                self._in_step, condition, last = False, "timeout", exc
+            except XcpErrorResponse as exc:
+                condition, last = exc.error_name, exc
+                if recovery_for(condition).repeat is Repeat.NEVER:
+                    raise
+            except EcuResponseError as exc:  # malformed or of the wrong length: a late answer
+                _LOG.info("%s", exc)
+                self._in_step, condition, last = False, "stale answer", exc
+            if recovery_for(condition).repeat is Repeat.WHILE_BUSY:
+                now = time.monotonic()
+                busy_deadline = busy_deadline or now + (self.retries + 1) * self.timeout_s
+                if now > busy_deadline:
+                    raise EcuBusyError(f"{command}: the ECU stayed busy (ERR_CMD_BUSY) for "
+                                       f"{(self.retries + 1) * self.timeout_s:g} s", command=command,
+                                       attempts=sends) from last
+                time.sleep(BUSY_WAIT_S)
+            else:
+                failures += 1
+                if failures > self.retries:
+                    raise self._gave_up(command, sends, last) from last
+            why = condition
+
+    def _gave_up(self, command: str, sends: int, last: EcuError) -> EcuLinkError:
+        tries = f"{sends} attempt(s), SYNCH between them"
+        if isinstance(last, EcuTimeoutError):
+            return EcuLinkTimeoutError(f"{command}: no answer from the ECU within {self.timeout_s:g} s ({tries})",
+                                       command=command, attempts=sends)
+        return EcuLinkError(f"{command}: no valid answer from the ECU ({tries}; last: {last})",
+                            command=command, attempts=sends)
+
+    def _resync(self, master: Any) -> None:
+        """SYNCH until answered ERR_CMD_SYNCH; every answer queued before it is dropped."""
+        assert self._guard is not None
+        before = self._guard.dropped
+        self._guard.drain()
+        try:
+            with translate_errors("SYNCH", self.timeout_s):
+                master.synch()
+        except EcuTimeoutError:
+            self.monitor.timeout("SYNCH", self.timeout_s)
+            raise
+        self._in_step = True
+        self.monitor.resync(self._guard.dropped - before)
 
     def _open_bus(self) -> can.BusABC | None:
         transport = self.config.transport
@@ -257,6 +390,8 @@ class XcpLink:
         self.master = master_module.Master(settings.transport_name, config=self._app,
                                            transport_layer_interface=bus)
         self.master.transport.timer_restart_event = _NoTimeoutRestart()  # strict command timeout
+        self._guard = ResponseGuard(self.master.transport)
+        self._in_step = True
         with translate_errors("transport connect", self.timeout_s):
             self.master.transport.connect()
         attempts = self.config.connect_retries + 1
@@ -281,8 +416,7 @@ class XcpLink:
         return f"XCP on {t.protocol.upper()} {t.host}:{t.port}"
 
     def _protection(self) -> tuple[str, ...]:
-        with translate_errors("GET_STATUS", self.timeout_s):
-            status = self.master.getStatus().resourceProtectionStatus
+        status = self.call("GET_STATUS", lambda m: m.getStatus().resourceProtectionStatus)
         self.master._setProtectionStatus(status)  # what cond_unlock consults
         return tuple(r for r in _ALL_RESOURCES if getattr(status, r))
 
@@ -292,13 +426,11 @@ class XcpLink:
         if props.bytesPerElement != 1:
             raise EcuError(f"address granularity {props.addressGranularity} is not supported (BYTE only)")
         if props.optionalCommMode:
-            with translate_errors("GET_COMM_MODE_INFO", self.timeout_s):
-                master.getCommModeInfo()
+            self.call("GET_COMM_MODE_INFO", lambda m: m.getCommModeInfo())
         protected = self._protection()
         tick_ns = None
         if props.supportsDaq:
-            with translate_errors("GET_DAQ_RESOLUTION_INFO", self.timeout_s):
-                resolution = master.getDaqResolutionInfo()
+            resolution = self.call("GET_DAQ_RESOLUTION_INFO", lambda m: m.getDaqResolutionInfo())
             unit_ns = xcp_types().DAQ_TIMESTAMP_UNIT_TO_NS[str(resolution.timestampMode.unit)]
             tick_ns = float(unit_ns) * int(resolution.timestampTicks) or None
         order: ByteOrder = "little" if str(props.byteOrder) == "INTEL" else "big"
@@ -314,8 +446,7 @@ class XcpLink:
         if self._seed_key is None:
             raise EcuLockedError(f"the ECU protects {names} by seed & key and the plan has no ecu.seed_key")
         try:
-            with translate_errors("GET_SEED/UNLOCK", self.timeout_s):
-                self.master.cond_unlock(" ".join(locked))
+            self.call("GET_SEED+UNLOCK", lambda m: m.cond_unlock(" ".join(locked)))
         except (XcpErrorResponse, SeedKeyError) as exc:
             raise EcuLockedError(f"unlocking {names} failed: {exc}") from exc
         protected = self._protection()
@@ -326,40 +457,54 @@ class XcpLink:
 
     # -- memory ------------------------------------------------------------------------
     def upload(self, address: int, extension: int, length: int) -> bytes:
-        """Read ``length`` bytes (SHORT_UPLOAD when it fits one response, else SET_MTA + UPLOAD)."""
-        master = self.require_master()
-        chunk = self.info.max_cto - 1
-        if length <= chunk:
-            with translate_errors("SHORT_UPLOAD", self.timeout_s):
-                data = bytes(master.shortUpload(length, address, extension))
-        else:
-            with translate_errors("SET_MTA", self.timeout_s):
-                master.setMta(address, extension)
+        """Read ``length`` bytes (SHORT_UPLOAD when it fits one response, else SET_MTA + UPLOAD).
+
+        An answer of the wrong length is a late answer to another command: the session
+        is resynchronised and the read repeated.
+        """
+        chunk = self.info.max_cto - 1 if self.info else 7
+
+        def short(master: Any) -> bytes:
+            return self._expect(bytes(master.shortUpload(length, address, extension)), length, address)
+
+        def block(master: Any) -> bytes:
+            master.setMta(address, extension)
             parts = []
             for start in range(0, length, chunk):
                 size = min(chunk, length - start)
-                with translate_errors("UPLOAD", self.timeout_s):
-                    parts.append(bytes(master.upload(size))[:size])
-            data = b"".join(parts)
+                parts.append(self._expect(bytes(master.upload(size))[:size], size, address + start))
+            return b"".join(parts)
+
+        if length <= chunk:
+            return self.call("SHORT_UPLOAD", short)
+        return self.call("SET_MTA+UPLOAD", block)
+
+    @staticmethod
+    def _expect(data: bytes, length: int, address: int) -> bytes:
         if len(data) != length:
-            raise EcuResponseError(f"upload of {length} bytes at 0x{address:X} returned {len(data)}")
+            raise StaleAnswerError(f"upload of {length} bytes at 0x{address:X} returned {len(data)}")
         return data
 
     def download(self, address: int, extension: int, data: bytes) -> None:
-        """Write ``data`` with SET_MTA + DOWNLOAD (``max_cto - 2`` bytes per DOWNLOAD).
+        """Write ``data`` with SET_MTA + DOWNLOAD (``max_cto - 2`` bytes per DOWNLOAD), as a unit.
+
+        Repeating the unit writes the same bytes to the same address again: safe.
 
         Raises
         ------
         CalibrationRejectedError
             The ECU answered an XCP error.
+        EcuLinkError
+            No answer (or no valid one) after the repeats.
         """
-        master = self.require_master()
-        chunk = self.info.max_cto - 2
-        with translate_errors("SET_MTA", self.timeout_s, CalibrationRejectedError):
+        chunk = self.info.max_cto - 2 if self.info else 6
+
+        def write(master: Any) -> None:
             master.setMta(address, extension)
-        for start in range(0, len(data), chunk):
-            with translate_errors("DOWNLOAD", self.timeout_s, CalibrationRejectedError):
+            for start in range(0, len(data), chunk):
                 master.download(data[start:start + chunk])
+
+        self.call("SET_MTA+DOWNLOAD", write, CalibrationRejectedError)
 
     # -- clock -------------------------------------------------------------------------
     def observe_ecu_ns(self, unwrapped_ns: int) -> None:
@@ -373,20 +518,30 @@ class XcpLink:
         tick_ns = self.info.clock_tick_ns if self.info else None
         return round(2**CLOCK_BITS * tick_ns) if tick_ns else None
 
-    def ecu_time_ns(self) -> int | None:
-        """GET_DAQ_CLOCK, unwrapped against the latest ECU time seen; None without a clock."""
+    @property
+    def last_ecu_ns(self) -> int | None:
+        """The latest (unwrapped) ECU time seen, from clock reads and DAQ; None before any."""
+        with self._clock_lock:
+            return self._last_ecu_ns
+
+    def raw_clock_ns(self) -> int | None:
+        """GET_DAQ_CLOCK in ns as the ECU counts it (not unwrapped); None without a clock."""
         tick_ns = self.info.clock_tick_ns if self.info else None
         if tick_ns is None or not self._clock_supported:
             return None
-        master = self.require_master()
         try:
-            with translate_errors("GET_DAQ_CLOCK", self.timeout_s):
-                ticks = master.getDaqClock().timestamp
+            ticks = self.call("GET_DAQ_CLOCK", lambda m: m.getDaqClock().timestamp)
         except XcpErrorResponse as exc:
             _LOG.info("no ECU clock: %s", exc)
             self._clock_supported = False
             return None
-        raw_ns = round(ticks * tick_ns)
+        return round(ticks * tick_ns)
+
+    def ecu_time_ns(self) -> int | None:
+        """GET_DAQ_CLOCK, unwrapped against the latest ECU time seen; None without a clock."""
+        raw_ns = self.raw_clock_ns()
+        if raw_ns is None:
+            return None
         with self._clock_lock:
             reference = self._last_ecu_ns
         unwrapped = raw_ns if reference is None else unwrap_forward(raw_ns, reference, self.clock_wrap_ns())
@@ -395,10 +550,8 @@ class XcpLink:
 
     def event_cycle_s(self, channel: int) -> float | None:
         """Cycle time of an event channel from GET_DAQ_EVENT_INFO; None if unknown."""
-        master = self.require_master()
         try:
-            with translate_errors("GET_DAQ_EVENT_INFO", self.timeout_s):
-                info = master.getDaqEventInfo(channel)
+            info = self.call("GET_DAQ_EVENT_INFO", lambda m: m.getDaqEventInfo(channel))
         except (XcpErrorResponse, EcuTimeoutError) as exc:
             _LOG.info("event %d: %s", channel, exc)
             return None
@@ -420,63 +573,20 @@ class XcpLink:
         return previous
 
     def program_daq(self, policy: Any, command: Callable[[], None], what: str) -> None:
-        """Run a pyxcp DAQ policy step (setup/start/stop), errors translated to DaqError."""
-        try:
-            with translate_errors(what, self.timeout_s):
+        """Run a pyxcp DAQ policy step (setup/start/stop) as a unit, errors translated to DaqError.
+
+        Each step is safe to repeat as a whole (the setup begins with FREE_DAQ).
+        """
+
+        def step(master: Any) -> None:
+            try:
                 command()
-        except (RuntimeError, TypeError, ValueError) as exc:  # pyxcp's own DAQ setup errors
-            raise DaqError(f"{what}: {exc}") from exc
+            except (RuntimeError, TypeError, ValueError) as exc:  # pyxcp's own DAQ setup errors
+                raise DaqError(f"{what}: {exc}") from exc
+
+        try:
+            self.call(what, step)
+        except (EcuLinkError, DaqError):
+            raise
         except EcuError as exc:
             raise DaqError(f"{what}: {exc}") from exc
-
-
-def daq_policy_class(base: type) -> type:
-    """A subclass of pyxcp's ``DaqOnlinePolicy`` (passed in as ``base``) filling a buffer.
-
-    The class is built at call time, so that importing benchctl does not import pyxcp.
-    ``first_frame``, when set, sees each raw DAQ frame until :meth:`stop_watching_frames`;
-    after that pyxcp's C++ decoder gets the frames without a Python hop.
-    """
-    daq_category = pyxcp_config.import_preserving_hooks("pyxcp.transport.base").FrameCategory.DAQ
-
-    class BufferingPolicy(base):  # type: ignore[misc, valid-type]
-        """pyxcp DAQ policy: timestamps and values into a :class:`SampleBuffer`."""
-
-        def __init__(self, daq_lists: list[Any], buffer: SampleBuffer) -> None:
-            super().__init__(daq_lists)  # not logger=: pyxcp then skips reading its config (pid_off)
-            self._append = buffer.append
-            self.first_frame: Callable[[bytes], None] | None = None
-
-        def feed(self, frame_cat: Any, counter: int, timestamp: int, payload: bytes) -> None:
-            if self.first_frame is not None and frame_cat == daq_category:
-                self.first_frame(payload)
-            base.feed(self, frame_cat, counter, timestamp, payload)
-
-        def stop_watching_frames(self) -> None:
-            """Feed frames straight to pyxcp's decoder from now on (no Python hop per frame)."""
-            self.first_frame = None
-            self.feed = types.MethodType(base.feed, self)
-
-        def on_daq_list(self, daq_list: int, ts0: int, ts1: int, values: list[Any]) -> None:
-            self._append(ts1, values)
-
-    return BufferingPolicy
-
-
-def first_frame_reader(policy: Any, stream: Any, byte_order: str) -> Callable[[bytes], None]:
-    """A callback that takes the first sample's raw ECU timestamp from its first frame."""
-    daq_id_field_size = pyxcp_config.import_preserving_hooks("pyxcp.daq_stim").DAQ_ID_FIELD_SIZE
-    id_field = policy.daq_info["processor"]["keyByte"]["identificationField"]
-    header_bytes = daq_id_field_size[id_field]
-    absolute = id_field == "IDF_ABS_ODT_NUMBER"
-    first_pid = policy.first_pids()[0]
-    ts_bytes, scale = int(policy.ts_size), float(policy.ts_scale_factor)
-
-    def read(payload: bytes) -> None:
-        if len(payload) < header_bytes + ts_bytes or payload[0] != (first_pid if absolute else 0):
-            return
-        raw = int.from_bytes(payload[header_bytes:header_bytes + ts_bytes], byte_order)  # type: ignore[arg-type]
-        stream.anchor(round(raw * scale))
-        policy.stop_watching_frames()
-
-    return read

@@ -16,6 +16,7 @@ one session per process at a time.
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -23,21 +24,22 @@ from typing import Any
 import can
 
 from benchctl.ecu import pyxcp_config
-from benchctl.ecu.config import EcuConfig
+from benchctl.ecu.config import EcuConfig, EthTransport
 from benchctl.ecu.conversion import EncodedValue, RawValue, ValueCodec
 from benchctl.ecu.daq import DaqSink, DaqStream, SampleBuffer
+from benchctl.ecu.daq_policy import FrameWatch, daq_policy_class, first_frame_reader
 from benchctl.ecu.link import (
     CalibrationRejectedError,
     EcuInfo,
     EcuLockedError,
     XcpErrorResponse,
     XcpLink,
-    daq_policy_class,
-    first_frame_reader,
 )
+from benchctl.ecu.recovery import RECONNECT_PAUSE_S, ReconnectResult, clock_jumped_back, reverted_calibrations
+from benchctl.ecu.retry import LinkEventHook, LinkMonitor, LinkStats
 from benchctl.ecu.seedkey import load_seed_key
 from benchctl.ecu.symbols import EcuSymbol, EventInfo, Limits, SymbolTable, build_symbol_table
-from benchctl.errors import CalibrationError, DaqError, EcuError, LimitError, SafeStateError
+from benchctl.errors import CalibrationError, DaqError, EcuError, EcuReconnectError, LimitError, SafeStateError
 
 __all__ = [
     "CalibrationRejectedError",
@@ -45,6 +47,8 @@ __all__ = [
     "EcuInfo",
     "EcuLockedError",
     "EcuSession",
+    "LinkStats",
+    "ReconnectResult",
     "WriteRecord",
     "XcpErrorResponse",
 ]
@@ -100,6 +104,10 @@ class EcuSession:
         Called with every :class:`WriteRecord` (the recorder logs them).
     symbols : SymbolTable, optional
         Already resolved symbols; built from ``config`` (A2L + table) otherwise.
+    on_link_event : callable, optional
+        Called with one line of text per timeout, repeat, resync and reconnect (the
+        sweep records each as an event); also the settable attribute ``on_link_event``.
+        An exception it raises is logged and ignored.
 
     Notes
     -----
@@ -109,13 +117,15 @@ class EcuSession:
 
     def __init__(self, config: EcuConfig, *, bus: can.BusABC | None = None,
                  on_write: Callable[[WriteRecord], None] | None = None,
-                 symbols: SymbolTable | None = None) -> None:
+                 symbols: SymbolTable | None = None, on_link_event: LinkEventHook | None = None) -> None:
         self.config = config
         self.symbols = symbols if symbols is not None else build_symbol_table(config)
         seed_key = load_seed_key(config.seed_key) if config.seed_key else None
-        self._link = XcpLink(config, bus=bus, seed_key=seed_key)
+        self._monitor = LinkMonitor(on_link_event)
+        self._link = XcpLink(config, bus=bus, seed_key=seed_key, monitor=self._monitor)
         self._on_write = on_write
         self._originals: dict[str, EncodedValue] = {}
+        self._written: dict[str, EncodedValue] = {}
         self._stream: DaqStream | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -130,6 +140,20 @@ class EcuSession:
     def is_open(self) -> bool:
         """Connected."""
         return self._link.master is not None
+
+    @property
+    def on_link_event(self) -> LinkEventHook | None:
+        """The hook told about every timeout, repeat, resync and reconnect (settable)."""
+        return self._monitor.on_event
+
+    @on_link_event.setter
+    def on_link_event(self, hook: LinkEventHook | None) -> None:
+        self._monitor.on_event = hook
+
+    @property
+    def link_stats(self) -> LinkStats:
+        """A copy of the link's counters since the session was created."""
+        return replace(self._monitor.stats)
 
     @property
     def info(self) -> EcuInfo | None:
@@ -251,6 +275,7 @@ class EcuSession:
     def _write_verified(self, symbol: EcuSymbol, encoded: EncodedValue, requested: float, *,
                         restore: bool) -> WriteRecord:
         self._link.download(symbol.address, symbol.extension, encoded.raw_bytes)
+        self._written[symbol.name] = encoded
         back = self._link.upload(symbol.address, symbol.extension, symbol.size_bytes)
         record = WriteRecord(symbol.name, encoded.physical, encoded.raw_value, encoded.raw_bytes,
                              back == encoded.raw_bytes, self.ecu_time_s(), requested, restore)
@@ -312,6 +337,107 @@ class EcuSession:
         ns = self._link.ecu_time_ns()
         return None if ns is None else ns / 1e9
 
+    # -- link recovery ----------------------------------------------------------------
+    def verify_written(self) -> dict[str, float]:
+        """The current value (physical) of every calibration written, read from the ECU now.
+
+        Returns
+        -------
+        dict name -> float
+            In the order of first write; empty when nothing was written.
+
+        Raises
+        ------
+        EcuLinkError
+            A read failed after the repeats (the link is down: reconnect).
+        EcuError
+            The session is not open.
+        """
+        return {name: self.read(name) for name in self._originals}
+
+    def reconnect(self, timeout_s: float) -> ReconnectResult:
+        """Close and reopen the transport, CONNECT, unlock and re-read the ECU's info.
+
+        Tries again (every 0.1 s) until it succeeds or ``timeout_s`` of wall time has
+        passed; one attempt may overrun that by ``(connect_retries + 1) * timeout_s``.
+        A running DAQ stream is ended (its last block delivered, STOP sent after the
+        reconnect); the written calibrations are read back to detect an ECU reset.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Wall time to keep trying, s.
+
+        Returns
+        -------
+        ReconnectResult
+            ``reset_detected`` says whether the ECU rebooted meanwhile (calibrations back at
+            boot values or its clock behind): then the originals may hold again, DAQ is
+            stopped, and anything measured since the link was lost is not valid.
+
+        Raises
+        ------
+        EcuReconnectError
+            Not reconnected within ``timeout_s`` (the last error chained). The session is
+            closed; calling ``reconnect`` again is allowed.
+        EcuLockedError
+            Reconnected, but unlocking failed (a configuration problem: not retried).
+        """
+        start = time.monotonic()
+        deadline = start + float(timeout_s)
+        before_ns = self._link.last_ecu_ns
+        daq_stopped = self._end_stream_locally()
+        attempts = 0
+        while True:
+            self._link.close(disconnect=False)
+            attempts += 1
+            try:
+                self._link.open()
+                break
+            except EcuLockedError:
+                raise
+            except EcuError as exc:
+                if time.monotonic() + RECONNECT_PAUSE_S >= deadline:
+                    raise EcuReconnectError(
+                        f"reconnect: the ECU did not answer within {timeout_s:g} s ({attempts} attempt(s); "
+                        f"last: {exc})", command="CONNECT", attempts=attempts) from exc
+                time.sleep(RECONNECT_PAUSE_S)
+        try:
+            jumped = clock_jumped_back(before_ns, self._link.raw_clock_ns(), self._link.clock_wrap_ns())
+            if daq_stopped:
+                self._stop_all_daq()
+            now = {name: self.read_value(name) for name in self._originals}
+        except EcuError as exc:
+            raise EcuReconnectError(f"reconnect: the link failed again right after CONNECT: {exc}",
+                                    command="CONNECT", attempts=attempts) from exc
+        reverted = reverted_calibrations({n: v.raw_bytes for n, v in now.items()},
+                                         {n: v.raw_bytes for n, v in self._written.items()},
+                                         {n: v.raw_bytes for n, v in self._originals.items()})
+        reset = bool(reverted) or jumped
+        if reset:
+            self._written = dict(now)  # what the ECU holds now
+        elapsed_s = time.monotonic() - start
+        self._monitor.reconnect(attempts, elapsed_s, reset)
+        return ReconnectResult(reset, attempts, elapsed_s, reverted, jumped,
+                               {n: v.physical for n, v in now.items()}, daq_stopped)
+
+    def _end_stream_locally(self) -> bool:
+        """End a running stream on the host, sending nothing; True if there was one."""
+        stream, self._stream = self._stream, None
+        if stream is None:
+            return False
+        try:
+            stream.stop(send_stop=False)
+        except DaqError as exc:
+            _LOG.warning("ending DAQ before a reconnect: %s", exc)
+        return True
+
+    def _stop_all_daq(self) -> None:
+        try:
+            self._link.call("START_STOP_SYNCH stop", lambda m: m.startStopSynch(0x00))
+        except XcpErrorResponse as exc:  # no DAQ configured any more (a reset): nothing to stop
+            _LOG.info("stopping DAQ after a reconnect: %s", exc)
+
     # -- DAQ --------------------------------------------------------------------------
     def start_daq(self, signals: Sequence[str], event: int | str, sink: DaqSink, *,
                   flush_interval_s: float = 0.05, block_samples: int = 256) -> DaqStream:
@@ -357,13 +483,17 @@ class EcuSession:
                                     [(s.name, s.address, s.extension, s.dtype) for s in symbols])
         rate_hz = 1.0 / info.cycle_s if info.cycle_s else 1000.0
         buffer = SampleBuffer(len(symbols), max(8 * block_samples, int(DAQ_BUFFER_S * rate_hz)), block_samples)
-        policy = daq_policy_class(daq_stim.DaqOnlinePolicy)([daq_list], buffer)
+        watch = FrameWatch()
+        policy = daq_policy_class(daq_stim.DaqOnlinePolicy)(
+            [daq_list], buffer, watch, isinstance(self.config.transport, EthTransport))
         previous = link.swap_policy(policy)
         try:
             link.program_daq(policy, policy.setup, "DAQ setup")
+            policy.read_properties()
             if not policy.supports_timestampes:
                 raise DaqError("the ECU's DAQ has no timestamps; benchctl needs ECU time")
-            stream = self._make_stream(policy, daq_list, symbols, info, sink, buffer, previous, flush_interval_s)
+            stream = self._make_stream(policy, daq_list, symbols, info, sink, buffer, previous, flush_interval_s,
+                                       watch)
             stream.clock.reference_ns = link.ecu_time_ns()
             stream.start_consumer()
             self._stream = stream
@@ -393,7 +523,7 @@ class EcuSession:
         return symbols
 
     def _make_stream(self, policy: Any, daq_list: Any, symbols: list[EcuSymbol], info: EventInfo, sink: DaqSink,
-                     buffer: SampleBuffer, previous: Any, flush_interval_s: float) -> DaqStream:
+                     buffer: SampleBuffer, previous: Any, flush_interval_s: float, watch: FrameWatch) -> DaqStream:
         by_name = {s.name: s for s in symbols}
         columns = [by_name[header[0]] for header in daq_list.headers]  # pyxcp's value order
         wrap_ns = round(2 ** (8 * policy.ts_size) * policy.ts_scale_factor) if policy.ts_size else None
@@ -408,6 +538,6 @@ class EcuSession:
                 self._stream = None
 
         stream = DaqStream(columns, info, sink, buffer, wrap_ns=wrap_ns, flush_interval_s=flush_interval_s,
-                           stop_daq=stop_daq, on_time=self._link.observe_ecu_ns)
+                           stop_daq=stop_daq, on_time=self._link.observe_ecu_ns, watch=watch)
         policy.first_frame = first_frame_reader(policy, stream, self._link.info.byte_order)
         return stream
