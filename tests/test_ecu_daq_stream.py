@@ -14,7 +14,7 @@ from benchctl.ecu.a2l import load_a2l
 from benchctl.ecu.daq import DaqBlock
 from benchctl.ecu.session import EcuSession
 from benchctl.ecu.symbols import build_symbol_table
-from benchctl.errors import DaqError, EcuTimeoutError, SymbolError
+from benchctl.errors import DaqError, SymbolError
 from sim.bench import SimulatedBench
 
 WALL_LIMIT_S = 120.0  # only guards against a hang; a healthy run needs a fraction
@@ -211,9 +211,10 @@ def test_a_lost_response_during_daq_times_out_instead_of_hanging(can_channel):
                     bench.stop()  # no more DAQ frames: the stuck command finally times out
                     worker.join()
                 assert not hung, "a command hung while DAQ was running"
-                assert isinstance(outcome.get("error"), EcuTimeoutError)
-                assert "SHORT_UPLOAD: no answer from the ECU within 0.3 s" in str(outcome["error"])
-                assert ecu.read(AMPLITUDE) == bench.ecu.memory.get(AMPLITUDE)  # the session recovers
+                # the lost answer is survived: a timeout, SYNCH, and the repeat gets the value
+                assert "error" not in outcome and outcome["value"] == bench.ecu.memory.get(AMPLITUDE)
+                assert ecu.link_stats.to_dict() == {"timeouts": 1, "repeats": 1, "resyncs": 1, "reconnects": 0}
+                assert ecu.read(AMPLITUDE) == bench.ecu.memory.get(AMPLITUDE)
                 stream.stop()
         finally:
             bus.shutdown()

@@ -119,7 +119,7 @@ def test_a_write_the_ecu_rejects_names_the_xcp_error(bench, can_channel):
         with pytest.raises(CalibrationRejectedError, match="DOWNLOAD: ECU answered ERR_ACCESS_DENIED") as info:
             ecu.write("NotReallyACal", 1.0)
         assert [r.verified for r in ecu.restore()] == [True]  # refused again, but nothing had changed
-    assert (info.value.command, info.value.error_name) == ("DOWNLOAD", "ERR_ACCESS_DENIED")
+    assert (info.value.command, info.value.error_name) == ("SET_MTA+DOWNLOAD", "ERR_ACCESS_DENIED")
 
 
 def test_restore_that_cannot_reach_the_original_is_a_safe_state_error(bench, can_channel):
@@ -135,7 +135,7 @@ def test_restore_that_cannot_reach_the_original_is_a_safe_state_error(bench, can
             ecu.write(KP, 1.5)
             blocked["on"] = True
             with pytest.raises(SafeStateError, match=r"could not restore: tVcAesCt_fac_ThrCtrlPCmp \(original 1\): "
-                                                     r"DOWNLOAD: no answer.*; cVcAesCo_X_OscrAmp \(original 0\)"):
+                                                     r"SET_MTA\+DOWNLOAD: no answer.*; cVcAesCo_X_OscrAmp \(original 0\)"):
                 ecu.restore()  # both were tried
             blocked["on"] = False
             assert len(ecu.restore()) == 2
