@@ -35,6 +35,12 @@ ecu:
     #   {type: eth, protocol: tcp, host: 192.168.1.10, port: 5555}   # protocol tcp | udp
   timeout_s: 2.0                 # XCP response timeout per command, s (default 2.0)
   connect_retries: 2             # extra CONNECT attempts (default 2)
+  retries: 2                     # repeats of a command after a timeout (each after SYNCH)
+                                 # or a stale answer, as the XCP error matrix says (default 2)
+  safe_state_timeout_s: 60       # the safe state keeps trying (reconnecting if it must)
+                                 # until every step is verified or this has passed, s (default 60)
+  # a2l_include_path: [aml, /opt/xcp/aml]   # directories for the A2L's /include files,
+  #                              # searched after the A2L's own folder (default none)
   seed_key: mycompany.xcpkeys:compute_key
     # optional: "package.module:function" computing key = f(resource: int, seed: bytes),
     # or a path to a .so/.dll exporting XCP_ComputeKeyFromSeed. Never a key or a

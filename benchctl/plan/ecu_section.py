@@ -6,9 +6,11 @@ Keys (see ``configs/example-plan.yaml``)::
       transport: {type: can, interface, channel, bitrate, fd, data_bitrate,
                   can_id_master, can_id_slave, extended_id}
                | {type: eth, protocol: tcp|udp, host, port}
-      timeout_s, connect_retries, seed_key, a2l, symbols: [...], limits: {name: [lo, hi]}
+      timeout_s, connect_retries, retries, safe_state_timeout_s, seed_key, a2l,
+      a2l_include_path: [dir, ...], symbols: [...], limits: {name: [lo, hi]}
 
-Paths (``a2l``, a ``seed_key`` library) are resolved relative to the plan file.
+Paths (``a2l``, ``a2l_include_path``, a ``seed_key`` library) are resolved relative to
+the plan file.
 ``a2l: sim`` names the simulator's own A2L and makes the plan dry-run-only.
 """
 
@@ -82,6 +84,9 @@ def read_ecu(ecu: Section, plan_dir: Path, *, has_sim: bool) -> EcuSection:
     transport = read_transport(transport_section) if transport_section else None
     timeout_s = ecu.number("timeout_s", default=2.0, gt=0)
     retries = ecu.integer("connect_retries", default=2, ge=0, le=100)
+    command_retries = ecu.integer("retries", default=2, ge=0, le=20)
+    safe_state_timeout_s = ecu.number("safe_state_timeout_s", default=60.0, gt=0)
+    include_path = read_include_path(ecu, plan_dir)
     seed_key = ecu.get("seed_key", lambda v: _seed_key(v, plan_dir))
     a2l_text = ecu.get("a2l", _text)
     sim_a2l = a2l_text == SIM_A2L
@@ -95,18 +100,45 @@ def read_ecu(ecu: Section, plan_dir: Path, *, has_sim: bool) -> EcuSection:
     if "a2l" not in ecu.mapping and not ecu.mapping.get("symbols"):
         ecu.missing("a2l", "needs a2l: (an A2L file) or symbols: (a symbol table) to resolve names")
     ecu.finish()
-    if None in (transport, timeout_s, retries, symbols, limits):
+    if None in (transport, timeout_s, retries, command_retries, safe_state_timeout_s, include_path, symbols,
+                limits):
         return EcuSection(None, sim_a2l)
     config = EcuConfig(
         transport=transport,  # type: ignore[arg-type]
         timeout_s=timeout_s,  # type: ignore[arg-type]
         connect_retries=retries,  # type: ignore[arg-type]
+        retries=command_retries,  # type: ignore[arg-type]
+        safe_state_timeout_s=safe_state_timeout_s,  # type: ignore[arg-type]
+        a2l_include_path=include_path,  # type: ignore[arg-type]
         seed_key=seed_key,
         a2l=a2l,
         symbols=symbols,  # type: ignore[arg-type]
         limits=limits,  # type: ignore[arg-type]
     )
     return EcuSection(config, sim_a2l)
+
+
+def read_include_path(ecu: Section, plan_dir: Path) -> tuple[Path, ...] | None:
+    """Validate ``ecu.a2l_include_path``: existing directories (relative to the plan's folder)."""
+    items = ecu.sequence("a2l_include_path", what="directories")
+    if items is None:
+        return None if ecu.has("a2l_include_path") else ()
+    directories: list[Path] = []
+    ok = True
+    for index, item in enumerate(items):
+        key = ecu.where("a2l_include_path") + (index,)
+        if not isinstance(item, str) or not item.strip():
+            ecu.log.add(key, f"expected a directory, got {describe(item)}")
+            ok = False
+            continue
+        path = Path(item).expanduser()
+        path = path if path.is_absolute() else plan_dir / path
+        if not path.is_dir():
+            ecu.log.add(key, f"directory not found: {path} (relative paths start at the plan's folder)")
+            ok = False
+            continue
+        directories.append(path.resolve())
+    return tuple(directories) if ok else None
 
 
 def read_transport(section: Section) -> CanTransport | EthTransport | None:

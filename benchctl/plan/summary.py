@@ -227,8 +227,13 @@ def _target(plan: Plan) -> str:
         text += "; names from the simulator's A2L (dry run only)"
     elif plan.ecu.a2l is not None:
         text += f"; A2L {plan.ecu.a2l}"
+    if plan.ecu.a2l_include_path:
+        text += f" (includes also from {', '.join(str(p) for p in plan.ecu.a2l_include_path)})"
     if plan.ecu.symbols:
         text += f"; {len(plan.ecu.symbols)} explicit symbols"
+    ecu = plan.ecu
+    text += (f"; command timeout {ecu.timeout_s:g} s, {ecu.retries} repeat(s) after SYNCH, "
+             f"safe state keeps trying for {ecu.safe_state_timeout_s:g} s")
     return text
 
 
