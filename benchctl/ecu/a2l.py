@@ -15,13 +15,18 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
-from collections.abc import Mapping
+import sys
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from benchctl.ecu.a2l_include import IncludeNotFound, prepared_a2l
 from benchctl.ecu.conversion import ByteOrder, Conversion, make_conversion
 from benchctl.ecu.symbols import EcuSymbol, EventInfo
 from benchctl.errors import InputError, SymbolError
@@ -52,6 +57,9 @@ XCP_EVENT_TIME_UNIT_S: Mapping[int, float] = MappingProxyType(
     {0: 1e-9, 1: 1e-8, 2: 1e-7, 3: 1e-6, 4: 1e-5, 5: 1e-4, 6: 1e-3, 7: 1e-2, 8: 1e-1, 9: 1.0,
      10: 1e-12, 11: 1e-11, 12: 1e-10}
 )
+
+
+_LOG = logging.getLogger(__name__)
 
 
 class A2lError(InputError):
@@ -129,16 +137,29 @@ def parse_daq_event(if_data_text: str) -> int | None:
 # --- pya2l model -> EcuSymbol ---
 
 
-def _warnings_only(record: logging.LogRecord) -> bool:
-    return record.levelno >= logging.WARNING
+#: pya2l's loggers (``pya2l.<name>``); each gets a do-nothing handler in advance, so that
+#: pya2l does not attach its own (rich) console handler to it.
+PYA2L_LOGGERS = ("pya2l", "pya2l.A2LDB", "pya2l.IF_DATA", "pya2l.Preprocessor", "pya2l.ifdata",
+                 "pya2l.functions")
 
 
 def _quiet_pya2l() -> None:
-    """pya2l logs every import at INFO and resets its level per parser: filter instead."""
-    for name in ("pya2l", "pya2l.A2LDB"):
+    """Nothing pya2l logs reaches a console: every A2L problem becomes one A2lError line.
+
+    pya2l's ``Logger`` adds a rich console handler to its logger unless that logger (or
+    the root logger) has a handler, and logs a failed parse with its traceback. Its
+    loggers get a NullHandler, the handlers it added are removed, and ``pya2l`` stops
+    propagation.
+    """
+    names = set(PYA2L_LOGGERS) | {n for n in logging.root.manager.loggerDict if n.startswith("pya2l.")}
+    for name in names:
         logger = logging.getLogger(name)
-        if _warnings_only not in logger.filters:
-            logger.addFilter(_warnings_only)
+        for handler in list(logger.handlers):
+            if not isinstance(handler, logging.NullHandler):
+                logger.removeHandler(handler)
+        if not logger.handlers:
+            logger.addHandler(logging.NullHandler())
+    logging.getLogger("pya2l").propagate = False
 
 
 def _import_pya2l() -> tuple[Any, Any]:
@@ -156,28 +177,81 @@ def _import_pya2l() -> tuple[Any, Any]:
     return pya2l, model
 
 
-def load_a2l(path: str | Path) -> A2lDescription:
+def load_a2l(path: str | Path, include_path: Sequence[str | Path] = ()) -> A2lDescription:
     """Read an A2L file (in memory; no ``.a2ldb`` is written next to it).
+
+    Parameters
+    ----------
+    path : str or Path
+    include_path : sequence of str or Path
+        Folders searched for ``/include`` files after the A2L's own (``ecu.a2l_include_path``).
 
     Raises
     ------
     A2lError
-        The file is missing, pya2ldb is not installed, or the file cannot be parsed.
+        The file or an included one is missing, pya2ldb is not installed, or the file
+        cannot be parsed: one line naming the file (and the line when known). pya2l
+        itself logs nothing.
     """
     a2l_path = Path(path)
     if not a2l_path.is_file():
         raise A2lError("A2L file not found", file=str(a2l_path))
     pya2l, model = _import_pya2l()
     try:
-        session = pya2l.import_a2l(
-            str(a2l_path), in_memory=True, progress_bar=False, loglevel="WARNING"
-        )
+        with prepared_a2l(a2l_path, [Path(p) for p in include_path]) as parsed:
+            _quiet_pya2l()
+            with _native_stderr_to_log():
+                session = pya2l.import_a2l(str(parsed), in_memory=True, progress_bar=False, loglevel="CRITICAL")
+    except IncludeNotFound as exc:
+        raise A2lError(str(exc), file=str(a2l_path), line=exc.line) from exc
     except Exception as exc:  # pya2l raises assorted types (OSError, RuntimeError, ...)
-        raise A2lError(f"cannot parse A2L: {exc}", file=str(a2l_path)) from exc
+        raise A2lError(f"cannot parse A2L: {_one_line(exc)}", file=str(a2l_path)) from exc
+    finally:
+        _quiet_pya2l()  # loggers pya2l created while parsing
     try:
         return _describe(session, model, a2l_path)
     finally:
         session.close()
+
+
+@contextmanager
+def _native_stderr_to_log() -> Iterator[None]:
+    """pya2l's C++ parser writes warnings to the process's stderr: log them (DEBUG) instead.
+
+    File descriptor 2 points at a temporary file while pya2l parses; lines pya2l wrote
+    (``[WARNING (pya2l.AMLParser)] ...``) go to this module's logger, anything else is
+    written back to stderr afterwards.
+    """
+    try:
+        saved = os.dup(2)
+    except OSError:  # no usable stderr: nothing to protect
+        yield
+        return
+    with tempfile.TemporaryFile() as capture:
+        sys.stderr.flush()
+        os.dup2(capture.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            capture.seek(0)
+            text = capture.read().decode("utf-8", "replace")
+    other = []
+    for line in text.splitlines():
+        if "(pya2l." in line:
+            _LOG.debug("pya2l: %s", line)
+        elif line.strip():
+            other.append(line)
+    if other:
+        sys.stderr.write("\n".join(other) + "\n")
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception's text on one line, without pya2l's ``[ERROR (pya2l.X)]`` prefixes."""
+    text = re.sub(r"\[(?:ERROR|CRITICAL|WARNING) \(pya2l[.\w]*\)\]:?\s*", "", str(exc))
+    return " ".join(text.split()) or type(exc).__name__
 
 
 def _byte_order_of(item: Any) -> ByteOrder | None:

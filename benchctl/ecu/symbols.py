@@ -267,7 +267,7 @@ def build_symbol_table(config: EcuConfig, *, a2l: A2lDescription | None = None) 
     if a2l is None and config.a2l is not None:
         from benchctl.ecu.a2l import load_a2l
 
-        a2l = load_a2l(config.a2l)
+        a2l = load_a2l(config.a2l, config.a2l_include_path)
     symbols: dict[str, EcuSymbol] = dict(a2l.symbols) if a2l else {}
     unsupported = dict(a2l.unsupported) if a2l else {}
     for definition in config.symbols:
