@@ -98,11 +98,11 @@ def _symbols():
     ]
 
 
-def _stream(blocks, *, cycle_s=0.01, wrap_ns=WRAP_NS, block_samples=64, sink=None):
+def _stream(blocks, *, cycle_s=0.01, wrap_ns=WRAP_NS, block_samples=64, sink=None, watch=None):
     buffer = SampleBuffer(2, 4096, block_samples)
     stops = []
     stream = DaqStream(_symbols(), EventInfo(0, "10ms", cycle_s), sink or blocks.append, buffer,
-                       wrap_ns=wrap_ns, flush_interval_s=0.01, stop_daq=lambda: stops.append(True))
+                       wrap_ns=wrap_ns, flush_interval_s=0.01, stop_daq=lambda: stops.append(True), watch=watch)
     return stream, buffer, stops
 
 
@@ -172,3 +172,31 @@ def test_a_failing_sink_surfaces_as_daq_error_on_stop():
     _feed(buffer, _steps(0, 10, 10 * MS))
     with pytest.raises(DaqError, match="DAQ sink failed: recorder disk full"):
         stream.stop()
+
+
+@pytest.mark.parametrize(("dropped", "overloads", "lost"), [([], 2, 2), ([40], 1, 1), ([40, 80], 1, 2)])
+def test_an_overload_is_a_loss_counted_once_with_its_missing_timestamp(dropped, overloads, lost):
+    from benchctl.ecu.daq_policy import FrameWatch
+
+    watch = FrameWatch()
+    for _ in range(overloads):
+        watch.overload()
+    watch.counter(1)
+    watch.counter(4)  # two packets lost in the transport's counter
+    blocks = []
+    stream, buffer, _ = _stream(blocks, block_samples=16, watch=watch)
+    stream.start_consumer()
+    _feed(buffer, np.delete(_steps(0, 200, 10 * MS), dropped))
+    stream.stop()
+    assert stream.lost_samples == lost == sum(b.lost_samples for b in blocks)
+    assert (stream.overloads, stream.lost_packets) == (overloads, 2)
+    assert sum(b.overloads for b in blocks) == overloads and sum(b.lost_packets for b in blocks) == 2
+
+
+def test_a_stream_ended_on_the_host_sends_no_stop():
+    blocks = []
+    stream, buffer, stops = _stream(blocks)
+    stream.start_consumer()
+    _feed(buffer, _steps(0, 10, 10 * MS))
+    stream.stop(send_stop=False)
+    assert stops == [] and sum(len(b) for b in blocks) == 10 and not stream.running

@@ -53,11 +53,13 @@ class FrameWatch:
     def counter(self, ctr: int) -> None:
         """One slave packet's counter value."""
         with self._lock:
-            if self._last_ctr is not None:
-                step = (int(ctr) - self._last_ctr) % CTR_MODULUS
-                if 1 < step < CTR_MODULUS // 2:  # a repeated or older counter is no loss
-                    self.lost_packets += step - 1
-            self._last_ctr = int(ctr)
+            if self._last_ctr is None:
+                self._last_ctr = int(ctr)
+                return
+            step = (int(ctr) - self._last_ctr) % CTR_MODULUS
+            if 0 < step < CTR_MODULUS // 2:  # a repeated or older (reordered) counter is no loss
+                self.lost_packets += step - 1
+                self._last_ctr = int(ctr)
 
     def overload(self) -> None:
         """One overload indication."""
