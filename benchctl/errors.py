@@ -103,6 +103,31 @@ class EcuResponseError(EcuError):
     """The ECU answered with an XCP error packet, or with something malformed."""
 
 
+class XcpErrorResponse(EcuResponseError):
+    """The ECU answered a command with an XCP error packet.
+
+    Attributes
+    ----------
+    command : str
+        The XCP command (``SET_MTA+DOWNLOAD``).
+    error_name : str
+        The XCP error (``ERR_ACCESS_LOCKED``).
+    """
+
+    def __init__(self, message: str, *, command: str, error_name: str) -> None:
+        super().__init__(message)
+        self.command = command
+        self.error_name = error_name
+
+
+class StaleAnswerError(EcuResponseError):
+    """An answer that cannot be the waiting command's (wrong length): a late one."""
+
+
+class EcuLockedError(EcuError):
+    """The ECU's resources are protected and cannot be unlocked with the plan's seed & key."""
+
+
 class EcuLinkError(EcuError):
     """A command failed after every repeat the XCP error matrix allows (one line, names it).
 
@@ -145,6 +170,10 @@ class SymbolError(EcuError, KeyError):
 
 class CalibrationError(EcuError):
     """A calibration write was refused, or its read-back did not match."""
+
+
+class CalibrationRejectedError(CalibrationError, XcpErrorResponse):
+    """The ECU rejected a calibration write (SET_MTA/DOWNLOAD) with an XCP error."""
 
 
 class LimitError(CalibrationError, ValueError):

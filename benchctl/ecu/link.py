@@ -13,8 +13,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any, TypeVar
 
@@ -26,37 +25,27 @@ from benchctl.ecu.conversion import ByteOrder
 from benchctl.ecu.daq import unwrap_forward
 from benchctl.ecu.retry import BUSY_WAIT_S, LinkMonitor, Repeat, ResponseGuard, recovery_for
 from benchctl.ecu.seedkey import SeedKeyError, SeedKeyFunction
+from benchctl.ecu.xcp_errors import XCP_ERROR_TEXTS, translate_errors, xcp_types
 from benchctl.errors import (
-    BenchError,
-    CalibrationError,
+    CalibrationRejectedError,
     DaqError,
     EcuBusyError,
     EcuError,
     EcuLinkError,
     EcuLinkTimeoutError,
+    EcuLockedError,
     EcuResponseError,
     EcuTimeoutError,
+    StaleAnswerError,
+    XcpErrorResponse,
 )
+
+__all__ = ["XCP_ERROR_TEXTS", "CalibrationRejectedError", "EcuInfo", "EcuLockedError", "StaleAnswerError",
+           "XcpErrorResponse", "XcpLink", "translate_errors", "xcp_types"]
 
 T = TypeVar("T")
 
 _LOG = logging.getLogger(__name__)
-
-#: XCP error names -> what they mean for a bench user.
-XCP_ERROR_TEXTS = {
-    "ERR_CMD_BUSY": "the ECU is busy",
-    "ERR_DAQ_ACTIVE": "rejected because DAQ is running",
-    "ERR_CMD_UNKNOWN": "the ECU does not implement this command",
-    "ERR_CMD_SYNTAX": "malformed command",
-    "ERR_OUT_OF_RANGE": "address or parameter out of range",
-    "ERR_WRITE_PROTECTED": "the memory is write-protected",
-    "ERR_ACCESS_DENIED": "access denied (read-only or unmapped memory)",
-    "ERR_ACCESS_LOCKED": "resource locked: seed & key required",
-    "ERR_PAGE_NOT_VALID": "calibration page not valid",
-    "ERR_SEQUENCE": "command out of sequence",
-    "ERR_MEMORY_OVERFLOW": "the ECU ran out of memory (too many DAQ entries?)",
-    "ERR_GENERIC": "generic ECU error",
-}
 
 #: Resources benchctl needs unlocked.
 NEEDED_RESOURCES = ("calpag", "daq")
@@ -78,35 +67,6 @@ class _NoTimeoutRestart(threading.Event):
 
     def set(self) -> None:
         return None
-
-
-class XcpErrorResponse(EcuResponseError):
-    """The ECU answered a command with an XCP error packet.
-
-    Attributes
-    ----------
-    command : str
-        The XCP command (``DOWNLOAD``).
-    error_name : str
-        The XCP error (``ERR_ACCESS_LOCKED``).
-    """
-
-    def __init__(self, message: str, *, command: str, error_name: str) -> None:
-        super().__init__(message)
-        self.command = command
-        self.error_name = error_name
-
-
-class CalibrationRejectedError(CalibrationError, XcpErrorResponse):
-    """The ECU rejected a calibration write (SET_MTA/DOWNLOAD) with an XCP error."""
-
-
-class StaleAnswerError(EcuResponseError):
-    """An answer that cannot be the waiting command's (wrong length): a late one."""
-
-
-class EcuLockedError(EcuError):
-    """The ECU's resources are protected and cannot be unlocked with the plan's seed & key."""
 
 
 @dataclass(frozen=True)
@@ -132,46 +92,6 @@ class EcuInfo:
     supports_calpag: bool
     protected: tuple[str, ...]
     clock_tick_ns: float | None
-
-
-def xcp_types() -> Any:
-    """``pyxcp.types`` (imported lazily, hooks preserved)."""
-    return pyxcp_config.import_preserving_hooks("pyxcp.types")
-
-
-@contextmanager
-def translate_errors(
-    command: str, timeout_s: float, rejected: type[XcpErrorResponse] = XcpErrorResponse
-) -> Iterator[None]:
-    """Turn pyxcp's and python-can's exceptions of ``command`` into benchctl errors.
-
-    Parameters
-    ----------
-    command : str
-        Named in the message.
-    timeout_s : float
-        Named in a timeout's message.
-    rejected : type
-        Raised for an XCP error packet (with its name, e.g. ``ERR_ACCESS_LOCKED``).
-    """
-    types = xcp_types()
-    try:
-        yield
-    except types.XcpResponseError as exc:
-        name = str(exc.get_error_code())
-        text = XCP_ERROR_TEXTS.get(name, "")
-        message = f"{command}: ECU answered {name}" + (f" ({text})" if text else "")
-        raise rejected(message, command=command, error_name=name) from exc
-    except types.XcpTimeoutError as exc:
-        raise EcuTimeoutError(f"{command}: no answer from the ECU within {timeout_s:g} s") from exc
-    except can.CanError as exc:
-        raise EcuError(f"{command}: CAN error: {exc}") from exc
-    except BenchError:
-        raise
-    except Exception as exc:  # pyxcp's parsers fail with assorted types on a bad answer
-        raise EcuResponseError(
-            f"{command}: malformed answer from the ECU ({type(exc).__name__}: {exc})"
-        ) from exc
 
 
 class XcpLink:

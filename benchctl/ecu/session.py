@@ -19,15 +19,13 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
 
 import can
 
-from benchctl.ecu import pyxcp_config
-from benchctl.ecu.config import EcuConfig, EthTransport
+from benchctl.ecu.config import EcuConfig
 from benchctl.ecu.conversion import EncodedValue, RawValue, ValueCodec
-from benchctl.ecu.daq import DaqSink, DaqStream, SampleBuffer
-from benchctl.ecu.daq_policy import FrameWatch, daq_policy_class, first_frame_reader
+from benchctl.ecu.daq import DaqSink, DaqStream
+from benchctl.ecu.daq_setup import start_stream
 from benchctl.ecu.link import (
     CalibrationRejectedError,
     EcuInfo,
@@ -38,7 +36,7 @@ from benchctl.ecu.link import (
 from benchctl.ecu.recovery import RECONNECT_PAUSE_S, ReconnectResult, clock_jumped_back, reverted_calibrations
 from benchctl.ecu.retry import LinkEventHook, LinkMonitor, LinkStats
 from benchctl.ecu.seedkey import load_seed_key
-from benchctl.ecu.symbols import EcuSymbol, EventInfo, Limits, SymbolTable, build_symbol_table
+from benchctl.ecu.symbols import EcuSymbol, Limits, SymbolTable, build_symbol_table
 from benchctl.errors import CalibrationError, DaqError, EcuError, EcuReconnectError, LimitError, SafeStateError
 
 __all__ = [
@@ -54,10 +52,6 @@ __all__ = [
 ]
 
 _LOG = logging.getLogger(__name__)
-
-#: Host-side DAQ buffer: this many seconds of samples at the event's rate (at least).
-DAQ_BUFFER_S = 2.0
-
 
 @dataclass(frozen=True)
 class WriteRecord:
@@ -468,76 +462,13 @@ class EcuSession:
         DaqError
             A stream is already running, DAQ or timestamps are unsupported, or setup failed.
         """
-        link = self._link
-        link.require_master()
+        self._link.require_master()
         if self._stream is not None:
             raise DaqError("a DAQ stream is already running; stop it first")
-        if not link.info.supports_daq:
-            raise DaqError("the ECU does not support DAQ")
-        symbols = self._daq_symbols(signals)
-        info = self.symbols.event(event)
-        if info.cycle_s is None:
-            info = replace(info, cycle_s=link.event_cycle_s(info.channel))
-        daq_stim = pyxcp_config.import_preserving_hooks("pyxcp.daq_stim")
-        daq_list = daq_stim.DaqList("benchctl", info.channel, False, True,
-                                    [(s.name, s.address, s.extension, s.dtype) for s in symbols])
-        rate_hz = 1.0 / info.cycle_s if info.cycle_s else 1000.0
-        buffer = SampleBuffer(len(symbols), max(8 * block_samples, int(DAQ_BUFFER_S * rate_hz)), block_samples)
-        watch = FrameWatch()
-        policy = daq_policy_class(daq_stim.DaqOnlinePolicy)(
-            [daq_list], buffer, watch, isinstance(self.config.transport, EthTransport))
-        previous = link.swap_policy(policy)
-        try:
-            link.program_daq(policy, policy.setup, "DAQ setup")
-            policy.read_properties()
-            if not policy.supports_timestampes:
-                raise DaqError("the ECU's DAQ has no timestamps; benchctl needs ECU time")
-            stream = self._make_stream(policy, daq_list, symbols, info, sink, buffer, previous, flush_interval_s,
-                                       watch)
-            stream.clock.reference_ns = link.ecu_time_ns()
-            stream.start_consumer()
-            self._stream = stream
-            link.program_daq(policy, policy.start, "START_STOP_SYNCH start")
-        except BaseException:
-            if self._stream is None:
-                link.swap_policy(previous)
-            else:
-                try:
-                    self._stream.stop()
-                except EcuError as exc:
-                    _LOG.warning("stopping DAQ after a failed start: %s", exc)
-            raise
-        return stream
+        self._stream = start_stream(self._link, self.config, self.symbols, signals, event, sink,
+                                    flush_interval_s=flush_interval_s, block_samples=block_samples,
+                                    on_stopped=self._stream_stopped)
+        return self._stream
 
-    def _daq_symbols(self, signals: Sequence[str]) -> list[EcuSymbol]:
-        if not signals:
-            raise DaqError("no signals to measure")
-        if len(set(signals)) != len(signals):
-            raise DaqError(f"signals listed twice: {sorted(n for n in set(signals) if list(signals).count(n) > 1)}")
-        symbols = [self.symbols.resolve(name) for name in signals]
-        order = self._link.info.byte_order
-        for symbol in symbols:
-            if symbol.byte_order not in (None, order):
-                raise DaqError(f"{symbol.name}: byte order {symbol.byte_order} differs from the ECU's "
-                               f"({order}); DAQ decodes in the ECU's")
-        return symbols
-
-    def _make_stream(self, policy: Any, daq_list: Any, symbols: list[EcuSymbol], info: EventInfo, sink: DaqSink,
-                     buffer: SampleBuffer, previous: Any, flush_interval_s: float, watch: FrameWatch) -> DaqStream:
-        by_name = {s.name: s for s in symbols}
-        columns = [by_name[header[0]] for header in daq_list.headers]  # pyxcp's value order
-        wrap_ns = round(2 ** (8 * policy.ts_size) * policy.ts_scale_factor) if policy.ts_size else None
-
-        def stop_daq() -> None:
-            try:
-                if self._link.master is not None:
-                    self._link.program_daq(policy, policy.stop, "START_STOP_SYNCH stop")
-            finally:
-                if self._link.master is not None:
-                    self._link.swap_policy(previous)
-                self._stream = None
-
-        stream = DaqStream(columns, info, sink, buffer, wrap_ns=wrap_ns, flush_interval_s=flush_interval_s,
-                           stop_daq=stop_daq, on_time=self._link.observe_ecu_ns, watch=watch)
-        policy.first_frame = first_frame_reader(policy, stream, self._link.info.byte_order)
-        return stream
+    def _stream_stopped(self) -> None:
+        self._stream = None
