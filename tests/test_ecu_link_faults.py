@@ -249,3 +249,21 @@ def test_a_running_daq_stream_is_ended_by_a_reconnect_and_can_be_started_again(b
             assert again.lost_samples == 0 and second.span_s() >= 0.5
     finally:
         bus.shutdown()
+
+
+def test_an_ev_daq_overload_event_is_a_lost_sample(bench, can_channel):
+    from test_ecu_daq_stream import Collector
+
+    bus = FaultBus(can_channel)
+    try:
+        with open_session(bench, can_channel, bus) as ecu:
+            sink = Collector()
+            stream = ecu.start_daq([AMPLITUDE], 0, sink)
+            sink.wait_for_span(0.3)
+            bus.inject(response(b"\xfd\x06"))  # EV_DAQ_OVERLOAD
+            time.sleep(0.2)
+            stream.stop()
+    finally:
+        bus.shutdown()
+    assert (stream.overloads, stream.lost_samples) == (1, 1)
+    assert sum(b.overloads for b in sink.blocks) == 1 == sum(b.lost_samples for b in sink.blocks)

@@ -6,17 +6,21 @@ policy here passes them on to pyxcp's C++ decoder (which calls ``on_daq_list`` o
 sample) and, on the way, watches for what the timestamps cannot tell:
 
 - the transport's packet counter (XCP on Ethernet's ``CTR``): a gap is a lost packet;
-- ODT overload: the ``EV_DAQ_OVERLOAD`` event, or the overload bit (MSB) of a DAQ
-  packet's PID when the ECU announces that indication (the bit is cleared before
-  decoding);
+- ODT overload: the overload bit (MSB) of a DAQ packet's PID when the ECU announces
+  that indication (the bit is cleared before decoding); the ``EV_DAQ_OVERLOAD`` event
+  is seen by :func:`watch_overload_events` on the transport's event path;
 - the first sample's raw ECU timestamp (the stream's time-axis anchor).
 
-The classes are built at call time, so importing benchctl does not import pyxcp.
+When neither the counter nor the PID bit is needed (XCP on CAN without the MSB
+indication), frames go straight to pyxcp's decoder once the anchor is taken, with no
+Python call per frame. The classes are built at call time, so importing benchctl does
+not import pyxcp.
 """
 
 from __future__ import annotations
 
 import threading
+import types
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -72,10 +76,32 @@ class FrameWatch:
             return self.lost_packets, self.overloads
 
 
+def watch_overload_events(transport: Any, watch: FrameWatch) -> Callable[[], None]:
+    """Count ``EV_DAQ_OVERLOAD`` events of ``transport`` in ``watch``; returns the undo.
+
+    pyxcp's transport hands every event packet (``FD ..``) to its ``process_event_packet``;
+    it is wrapped on the instance, so that pyxcp's own handling still runs.
+    """
+    original = transport.process_event_packet
+
+    def process_event_packet(packet: bytes) -> None:
+        if len(packet) >= 2 and packet[1] == EV_DAQ_OVERLOAD:
+            watch.overload()
+        original(packet)
+
+    transport.process_event_packet = process_event_packet
+
+    def undo() -> None:
+        if transport.__dict__.get("process_event_packet") is process_event_packet:
+            transport.process_event_packet = original
+
+    return undo
+
+
 def daq_policy_class(base: type) -> type:
     """A subclass of pyxcp's ``DaqOnlinePolicy`` (passed in as ``base``) filling a buffer."""
     categories = pyxcp_config.import_preserving_hooks("pyxcp.transport.base").FrameCategory
-    daq_category, event_category = categories.DAQ, categories.EVENT
+    daq_category = categories.DAQ
     slave_categories = {categories.DAQ, categories.RESPONSE, categories.EVENT, categories.SERV}
 
     class BufferingPolicy(base):  # type: ignore[misc, valid-type]
@@ -108,8 +134,6 @@ def daq_policy_class(base: type) -> type:
                     payload = bytes((payload[0] & ~PID_OVERLOAD_BIT,)) + bytes(payload[1:])
                 if self.first_frame is not None:
                     self.first_frame(payload)
-            elif frame_cat == event_category and len(payload) >= 2 and payload[1] == EV_DAQ_OVERLOAD:
-                self.watch.overload()
             super().feed(frame_cat, counter, timestamp, payload)
 
         def read_properties(self) -> None:
@@ -118,8 +142,10 @@ def daq_policy_class(base: type) -> type:
             self.overload_msb = bool(properties.get("overloadMsb"))
 
         def stop_watching_frames(self) -> None:
-            """The anchor is taken: no more first-frame parsing."""
+            """The anchor is taken: no more first-frame parsing, and no Python hop if none is needed."""
             self.first_frame = None
+            if not (self.check_counter or self.overload_msb):
+                self.feed = types.MethodType(base.feed, self)  # type: ignore[method-assign, attr-defined]
 
         def on_daq_list(self, daq_list: int, ts0: int, ts1: int, values: list[Any]) -> None:
             self._append(ts1, values)

@@ -14,7 +14,7 @@ from typing import Any
 from benchctl.ecu import pyxcp_config
 from benchctl.ecu.config import EcuConfig, EthTransport
 from benchctl.ecu.daq import DaqSink, DaqStream, SampleBuffer
-from benchctl.ecu.daq_policy import FrameWatch, daq_policy_class, first_frame_reader
+from benchctl.ecu.daq_policy import FrameWatch, daq_policy_class, first_frame_reader, watch_overload_events
 from benchctl.ecu.link import XcpLink
 from benchctl.ecu.symbols import EcuSymbol, EventInfo, SymbolTable
 from benchctl.errors import DaqError, EcuError
@@ -50,6 +50,7 @@ def start_stream(link: XcpLink, config: EcuConfig, table: SymbolTable, signals: 
     policy = daq_policy_class(daq_stim.DaqOnlinePolicy)(
         [daq_list], buffer, watch, isinstance(config.transport, EthTransport))
     previous = link.swap_policy(policy)
+    unwatch = watch_overload_events(link.require_master().transport, watch)
     stream: DaqStream | None = None
     try:
         link.program_daq(policy, policy.setup, "DAQ setup")
@@ -57,12 +58,13 @@ def start_stream(link: XcpLink, config: EcuConfig, table: SymbolTable, signals: 
         if not policy.supports_timestampes:
             raise DaqError("the ECU's DAQ has no timestamps; benchctl needs ECU time")
         stream = _make_stream(link, policy, daq_list, symbols, info, sink, buffer, previous, flush_interval_s,
-                              watch, on_stopped)
+                              watch, _both(unwatch, on_stopped))
         stream.clock.reference_ns = link.ecu_time_ns()
         stream.start_consumer()
         link.program_daq(policy, policy.start, "START_STOP_SYNCH start")
     except BaseException:
         if stream is None:
+            unwatch()
             link.swap_policy(previous)
         else:
             try:
@@ -71,6 +73,16 @@ def start_stream(link: XcpLink, config: EcuConfig, table: SymbolTable, signals: 
                 _LOG.warning("stopping DAQ after a failed start: %s", exc)
         raise
     return stream
+
+
+def _both(first: Callable[[], None], second: Callable[[], None]) -> Callable[[], None]:
+    def call() -> None:
+        try:
+            first()
+        finally:
+            second()
+
+    return call
 
 
 def _daq_symbols(table: SymbolTable, signals: Sequence[str], order: str) -> list[EcuSymbol]:
