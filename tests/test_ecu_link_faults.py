@@ -202,9 +202,11 @@ def test_reconnect_gives_up_after_its_time_with_a_named_error(bench, can_channel
         with open_session(bench, can_channel, bus, connect_retries=0) as ecu:
             bus.silence(60.0)
             started = time.monotonic()
-            with pytest.raises(EcuReconnectError, match=r"^reconnect: the ECU did not answer within 1 s"):
+            with pytest.raises(EcuReconnectError, match=r"^reconnect: the ECU did not answer within 1 s") as info:
                 ecu.reconnect(timeout_s=1.0)
-            assert time.monotonic() - started < 1.0 + 2 * TIMEOUT_S
+            elapsed_s = time.monotonic() - started
+            assert info.value.attempts >= 2 and "\n" not in str(info.value)
+            assert 0.9 <= elapsed_s < 5.0  # kept trying for its time (the upper bound only guards a hang)
             bus.silence(0.0)
             assert not ecu.reconnect(timeout_s=5.0).reset_detected  # and it may be tried again
     finally:
@@ -267,3 +269,20 @@ def test_an_ev_daq_overload_event_is_a_lost_sample(bench, can_channel):
         bus.shutdown()
     assert (stream.overloads, stream.lost_samples) == (1, 1)
     assert sum(b.overloads for b in sink.blocks) == 1 == sum(b.lost_samples for b in sink.blocks)
+
+
+@pytest.mark.parametrize(
+    ("before_ns", "after_ns", "wrap_ns", "elapsed_s", "expected"),
+    [
+        (5_000_000_000, 1_000_000, 2**32 * 1000, 3.0, True),  # rebooted: the clock restarted
+        (5_000_000_000, 8_000_000_000, 2**32 * 1000, 3.0, False),  # 3 s later
+        (2**32 * 1000 + 5_000_000, 6_000_000, 2**32 * 1000, 0.1, False),  # unwrapped before, raw after
+        (2**32 * 1000 - 1_000_000, 2_000_000, 2**32 * 1000, 0.1, False),  # across a wrap
+        (3_000_000_000, 1_000_000_000, 2**32, 3.0, False),  # 32-bit 1 ns: wraps every 4.3 s, tells nothing
+        (None, 1_000_000, None, 0.0, False),
+    ],
+)
+def test_clock_jump_back(before_ns, after_ns, wrap_ns, elapsed_s, expected):
+    from benchctl.ecu.recovery import clock_jumped_back
+
+    assert clock_jumped_back(before_ns, after_ns, wrap_ns, elapsed_s) is expected

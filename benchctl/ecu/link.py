@@ -131,6 +131,7 @@ class XcpLink:
         self.info: EcuInfo | None = None
         self._clock_lock = threading.Lock()
         self._last_ecu_ns: int | None = None
+        self._last_ecu_monotonic_s: float | None = None
         self._clock_supported = True
 
     # -- lifecycle ---------------------------------------------------------------------
@@ -432,6 +433,7 @@ class XcpLink:
         with self._clock_lock:
             if self._last_ecu_ns is None or unwrapped_ns > self._last_ecu_ns:
                 self._last_ecu_ns = int(unwrapped_ns)
+                self._last_ecu_monotonic_s = time.monotonic()
 
     def clock_wrap_ns(self) -> int | None:
         """Period of the 32-bit ECU clock in ns."""
@@ -443,6 +445,12 @@ class XcpLink:
         """The latest (unwrapped) ECU time seen, from clock reads and DAQ; None before any."""
         with self._clock_lock:
             return self._last_ecu_ns
+
+    def since_last_ecu_time_s(self) -> float:
+        """Host seconds since :attr:`last_ecu_ns` was seen (0 before any)."""
+        with self._clock_lock:
+            seen = self._last_ecu_monotonic_s
+        return 0.0 if seen is None else time.monotonic() - seen
 
     def raw_clock_ns(self) -> int | None:
         """GET_DAQ_CLOCK in ns as the ECU counts it (not unwrapped); None without a clock."""

@@ -87,7 +87,8 @@ def reverted_calibrations(now: Mapping[str, bytes], written: Mapping[str, bytes]
                  if data != originals.get(name) and now.get(name) == originals.get(name))
 
 
-def clock_jumped_back(before_ns: int | None, raw_after_ns: int | None, wrap_ns: int | None) -> bool:
+def clock_jumped_back(before_ns: int | None, raw_after_ns: int | None, wrap_ns: int | None,
+                      elapsed_s: float = 0.0) -> bool:
     """Whether an ECU clock reading is behind the last ECU time seen.
 
     Parameters
@@ -98,13 +99,18 @@ def clock_jumped_back(before_ns: int | None, raw_after_ns: int | None, wrap_ns: 
         Clock read after reconnecting, converted to ns, not unwrapped.
     wrap_ns : int or None
         Period of the clock counter; a difference is judged modulo it, within half of it.
+    elapsed_s : float
+        Host time between the two readings, s. A counter that may have wrapped meanwhile
+        (``wrap_ns`` under ``4 * elapsed_s``, e.g. 32 bits of 1 ns) tells nothing.
 
     Returns
     -------
     bool
-        False when either time is unknown.
+        False when either time is unknown or the counter is too short to tell.
     """
     if before_ns is None or raw_after_ns is None:
+        return False
+    if wrap_ns and wrap_ns < 4 * elapsed_s * 1e9:
         return False
     step = int(raw_after_ns) - int(before_ns)
     if wrap_ns:

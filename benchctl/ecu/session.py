@@ -8,6 +8,14 @@ can put it back, and starts DAQ streams (:mod:`benchctl.ecu.daq`).
 Every write is checked before anything is sent (kind, read-only, the A2L's limits,
 the plan's limits, the data type's range) and verified after by reading it back.
 
+Faults: every command follows the XCP error matrix (:mod:`benchctl.ecu.retry`): a
+timeout is followed by SYNCH and a repeat (``ecu.retries``), ERR_CMD_BUSY by a wait and
+a repeat, and a late answer is never taken for another command's. What the link went
+through is counted in :attr:`EcuSession.link_stats` and told, one line per event, to
+``on_link_event``. A command that still fails raises :class:`~benchctl.errors.EcuLinkError`
+(naming it); :meth:`EcuSession.reconnect` re-establishes the session and says whether
+the ECU was reset meanwhile (:class:`~benchctl.ecu.recovery.ReconnectResult`).
+
 Threading: call the session from one thread (the sweep's). pyxcp's listener thread
 delivers DAQ; pyxcp keeps its application and error handler process-wide, so there is
 one session per process at a time.
@@ -397,7 +405,8 @@ class EcuSession:
                         f"last: {exc})", command="CONNECT", attempts=attempts) from exc
                 time.sleep(RECONNECT_PAUSE_S)
         try:
-            jumped = clock_jumped_back(before_ns, self._link.raw_clock_ns(), self._link.clock_wrap_ns())
+            since_s = self._link.since_last_ecu_time_s()
+            jumped = clock_jumped_back(before_ns, self._link.raw_clock_ns(), self._link.clock_wrap_ns(), since_s)
             if daq_stopped:
                 self._stop_all_daq()
             now = {name: self.read_value(name) for name in self._originals}
