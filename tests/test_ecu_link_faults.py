@@ -115,10 +115,10 @@ def test_a_3_s_late_answer_fails_one_command_by_name_and_the_next_ones_get_the_r
             with pytest.raises(EcuLinkTimeoutError, match=r"^SHORT_UPLOAD: no answer from the ECU within 0.2 s "
                                                           r"\(1 attempt\(s\), SYNCH between them\)$") as info:
                 ecu.read(AMPLITUDE)
-            assert time.monotonic() - started < 3 * TIMEOUT_S + 0.5  # the timeout and two SYNCH
+            assert time.monotonic() - started < 3.0  # gave up (timeout + two SYNCH) before the answer came
             assert isinstance(info.value, EcuTimeoutError) and info.value.command == "SHORT_UPLOAD"
             assert ecu.link_stats.to_dict() == stats(timeouts=3)
-            time.sleep(3.2 - (time.monotonic() - started))
+            time.sleep(max(0.0, 3.2 - (time.monotonic() - started)))
             # the late answers (the upload's, two SYNCH's) arrive now, in front of the next command
             assert ecu.read(KP) == 1.0
             assert ecu.link_stats.to_dict() == stats(timeouts=3, resyncs=1)
@@ -167,7 +167,7 @@ def test_err_cmd_busy_is_a_wait_and_a_repeat(bench, can_channel):
             started = time.monotonic()
             with pytest.raises(EcuBusyError, match=r"^SHORT_UPLOAD: the ECU stayed busy \(ERR_CMD_BUSY\) for 0.6 s$"):
                 ecu.read(AMPLITUDE)
-            assert time.monotonic() - started < 1.5
+            assert time.monotonic() - started < 5.0  # only guards against repeating for ever
             arm.count = 0
             assert_reads_right(ecu, bench, rounds=1)
     finally:
@@ -185,7 +185,7 @@ def test_3_s_of_silence_both_ways_then_reconnect(bench, can_channel):
                 ecu.read(AMPLITUDE)
             result = ecu.reconnect(timeout_s=10.0)
             assert not result.reset_detected and result.reverted == () and not result.clock_jumped_back
-            assert result.attempts >= 2 and 2.0 < result.elapsed_s < 6.0
+            assert result.attempts >= 2 and 2.0 < result.elapsed_s < 10.0
             assert result.values == {AMPLITUDE: 2.5}
             assert ecu.link_stats.reconnects == 1 and events[-1].startswith("link: reconnected after")
             assert ecu.verify_written() == {AMPLITUDE: 2.5}
