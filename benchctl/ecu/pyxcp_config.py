@@ -104,7 +104,8 @@ def build_pyxcp_settings(config: EcuConfig, seed_key: SeedKeyFunction | None = N
     -----
     pyxcp's own error handling (retries, interactive pre-actions) is disabled, so that
     negative responses arrive as plain ``XcpResponseError``/``XcpTimeoutError`` and
-    the session decides what to retry (only CONNECT).
+    benchctl applies the XCP error matrix itself (:mod:`benchctl.ecu.retry`): SYNCH and
+    a repeat after a timeout, a wait and a repeat on ERR_CMD_BUSY, CONNECT retried.
     """
     general: dict[str, Any] = {"disable_error_handling": True, "connect_retries": 0}
     if seed_key is not None:
