@@ -103,6 +103,62 @@ class EcuResponseError(EcuError):
     """The ECU answered with an XCP error packet, or with something malformed."""
 
 
+class XcpErrorResponse(EcuResponseError):
+    """The ECU answered a command with an XCP error packet.
+
+    Attributes
+    ----------
+    command : str
+        The XCP command (``SET_MTA+DOWNLOAD``).
+    error_name : str
+        The XCP error (``ERR_ACCESS_LOCKED``).
+    """
+
+    def __init__(self, message: str, *, command: str, error_name: str) -> None:
+        super().__init__(message)
+        self.command = command
+        self.error_name = error_name
+
+
+class StaleAnswerError(EcuResponseError):
+    """An answer that cannot be the waiting command's (wrong length): a late one."""
+
+
+class EcuLockedError(EcuError):
+    """The ECU's resources are protected and cannot be unlocked with the plan's seed & key."""
+
+
+class EcuLinkError(EcuError):
+    """A command failed after every repeat the XCP error matrix allows (one line, names it).
+
+    The link may be back later: :meth:`EcuSession.reconnect` is the way on.
+
+    Attributes
+    ----------
+    command : str
+        The command (or unit of commands, ``SET_MTA+DOWNLOAD``) that failed.
+    attempts : int
+        How often it was sent.
+    """
+
+    def __init__(self, message: str, *, command: str = "", attempts: int = 0) -> None:
+        super().__init__(message)
+        self.command = command
+        self.attempts = attempts
+
+
+class EcuLinkTimeoutError(EcuLinkError, EcuTimeoutError):
+    """The last attempts of a command (or of the SYNCH before it) got no answer."""
+
+
+class EcuBusyError(EcuLinkError, EcuResponseError):
+    """The ECU kept answering ERR_CMD_BUSY for longer than the retries allow."""
+
+
+class EcuReconnectError(EcuLinkError):
+    """:meth:`EcuSession.reconnect` could not re-establish the session within its time."""
+
+
 class SymbolError(EcuError, KeyError):
     """A name cannot be resolved (not in the A2L / symbol table, wrong kind)."""
 
@@ -114,6 +170,10 @@ class SymbolError(EcuError, KeyError):
 
 class CalibrationError(EcuError):
     """A calibration write was refused, or its read-back did not match."""
+
+
+class CalibrationRejectedError(CalibrationError, XcpErrorResponse):
+    """The ECU rejected a calibration write (SET_MTA/DOWNLOAD) with an XCP error."""
 
 
 class LimitError(CalibrationError, ValueError):
