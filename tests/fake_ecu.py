@@ -32,6 +32,22 @@ class Record:
 
 
 @dataclass(frozen=True)
+class LinkCounts:
+    timeouts: int = 0
+    repeats: int = 0
+    resyncs: int = 0
+    reconnects: int = 0
+
+    def to_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class Reconnected:
+    reset_detected: bool
+
+
+@dataclass(frozen=True)
 class Block:
     ecu_time_s: np.ndarray
     values: dict[str, np.ndarray]
@@ -61,6 +77,17 @@ class FakeEcu:
         self._running_period_s = self.values[PERIOD]
         self._rng = np.random.default_rng(7)
         self._stop = threading.Event()
+
+    on_link_event: Callable[[str], None] | None = None
+    reconnects: int = 0
+
+    @property
+    def link_stats(self) -> LinkCounts:
+        return LinkCounts(reconnects=self.reconnects)
+
+    def reconnect(self, timeout_s: float) -> Reconnected:
+        self.reconnects += 1
+        return Reconnected(False)
 
     # -- the port ------------------------------------------------------------------
     def read(self, name: str) -> float:

@@ -29,7 +29,7 @@ def plan_text(protocol: str, port: int, a2l: str) -> str:
                        "enable": "cVcAesCo_B_OscrEna"},
         "tunings": [{"name": "K=1", "calibration": {"loop_gain": 1.0}},
                     {"name": "K=2", "calibration": {"loop_gain": 2.0}}],
-        "frequencies": {"periods_s": [0.5, 0.25], "amplitude": 1.0,
+        "frequencies": {"periods_s": [0.5, 0.25], "amplitude": 1.0, "refine": False,
                         "settle": {"min_periods": 4, "max_periods": 20, "ci_gain_db": 0.5, "ci_phase_deg": 3.0}},
         "stop": {"min_gain_margin_db": 1.0, "min_phase_margin_deg": 20},
     }  # fmt: skip

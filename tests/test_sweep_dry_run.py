@@ -49,7 +49,10 @@ def test_short_plan_end_to_end(tmp_path, capsys):
     assert [t["name"] for t in doc["tunings"]] == ["K=1", "K=2"]
     for tuning in doc["tunings"]:
         est, truth = tuning["margins"], tuning["truth"]["margins"]
-        assert len(tuning["points"]) == 5
+        # the plan's five periods, and what refine added (marked so) where a crossing was not bracketed
+        assert sorted(p["period_s"] for p in tuning["points"] if not p["added"]) == pytest.approx(
+            [0.2, 0.25, 0.3, 0.5, 1.0], rel=1e-6)
+        assert all(p["role"] in ("gap", "bracket", "refine") for p in tuning["points"] if p["added"])
         assert all(p["settled"] for p in tuning["points"])
         assert abs(est["gm_db"] - truth["gm_db"]) < 0.5
         lo, hi = est["gm_db_ci"]

@@ -179,6 +179,7 @@ class Sweep:
         self._instability = InstabilityDetector()
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
+        ecu.on_link_event = self._event
 
     def _recording_sink(self) -> RecordingSink:
         signals = [(name, self._unit(name)) for name in self.plan.signals.recorded()]
@@ -217,6 +218,10 @@ class Sweep:
             finally:
                 with interrupts_deferred() as late_signals:
                     report = self._safe_state()
+                    if report.reset_detected:
+                        reason = "; ".join([r for r in [reason] if r] + ["the ECU was reset mid-sweep"])
+                        if status == "completed":
+                            status, exit_status = "failed", EXIT_FAILURE
                     if not report.ok:
                         status, exit_status = "failed", EXIT_FAILURE
                         reason = "; ".join([r for r in [reason] if r] + report.problems)
@@ -363,6 +368,7 @@ class Sweep:
         planned_of = {id(p): pp for p, pp in zip(state.measured, state.planned)}
         self.sinks.points(state.index, [point_to_dict(p, planned_of.get(id(p))) for p in bode_order(state.measured)],
                           margins_to_dict(margins))
+        self._record_link()
         self._check_outputs()
         self.observer.point_done(state.index, pi, point, margins)
         self._event(f"{EVENT_POINT_DONE}{state.name} T={fp.period_s:g} s")
@@ -538,6 +544,7 @@ class Sweep:
         if clock.first_write_s is not None and clock.now_s is not None:
             bench_time_s = clock.now_s - clock.first_write_s
         self._event(f"sweep {status}: {reason[:200]}" if reason else f"sweep {status}")
+        self._record_link()
         self.sinks.sweep_finished(status, reason, bench_time_s, report.calibration_final)
         self.sinks.close()
         if not self.results.started:
@@ -549,6 +556,14 @@ class Sweep:
         except Exception as exc:  # noqa: BLE001 - the plot is a convenience; results.json is the record
             log.error("Bode plot failed: %s", exc)
             return None
+
+    def _record_link(self) -> None:
+        try:
+            stats = self.ecu.link_stats.to_dict()
+        except Exception as exc:  # noqa: BLE001 - bookkeeping never stops the end of a sweep
+            log.error("link statistics: %s", exc)
+            return
+        self.sinks.field("link", stats)
 
     def _write_error_log(self) -> None:
         try:

@@ -38,6 +38,19 @@ class WriteRecordLike(Protocol):
     def ecu_time_s(self) -> float | None: ...
 
 
+class LinkStatsLike(Protocol):
+    """Counts of the link's recoveries (``timeouts``, ``repeats``, ``resyncs``, ``reconnects``)."""
+
+    def to_dict(self) -> dict[str, int]: ...
+
+
+class ReconnectLike(Protocol):
+    """What a reconnection found."""
+
+    @property
+    def reset_detected(self) -> bool: ...
+
+
 class DaqStreamPort(Protocol):
     """A running DAQ stream."""
 
@@ -50,6 +63,20 @@ class EcuPort(Protocol):
 
     on_write: Callable[[Any], None] | None
     """Called with every write record (the session's hook; the sweep sets it)."""
+
+    @property
+    def on_link_event(self) -> Callable[[str], None] | None:
+        """Called with one line per timeout, repeat, resync and reconnect."""
+
+    @on_link_event.setter
+    def on_link_event(self, hook: Callable[[str], None] | None) -> None: ...
+
+    @property
+    def link_stats(self) -> LinkStatsLike:
+        """The link's recovery counts so far."""
+
+    def reconnect(self, timeout_s: float) -> ReconnectLike:
+        """Re-establish the session within ``timeout_s``; raise when it cannot."""
 
     def read(self, name: str) -> float:
         """Physical value of a calibration or measurement."""

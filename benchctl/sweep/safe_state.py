@@ -14,7 +14,6 @@ import logging
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
 
 from benchctl.errors import BenchError
 from benchctl.sweep.ports import DaqStreamPort, EcuPort
@@ -23,14 +22,6 @@ log = logging.getLogger(__name__)
 
 RETRY_INTERVAL_S = 0.5
 """Wall time between two rounds of the steps not yet verified."""
-
-
-@runtime_checkable
-class Reconnectable(Protocol):
-    """A port that can re-establish its session (after silence or an ECU reset)."""
-
-    def reconnect(self, timeout_s: float) -> Any:
-        """Reconnect within ``timeout_s``; raise when it cannot."""
 
 
 @dataclass(frozen=True)
@@ -59,6 +50,8 @@ class SafeStateReport:
         Reconnections made on the way.
     notes : list of str
         Things the operator should know that are not failures.
+    reset_detected : bool
+        A reconnection found that the ECU had been reset (calibrations at boot values).
     """
 
     ok: bool
@@ -67,6 +60,7 @@ class SafeStateReport:
     rounds: int = 1
     reconnects: int = 0
     notes: list[str] = field(default_factory=list)
+    reset_detected: bool = False
 
 
 class SafeState:
@@ -115,6 +109,7 @@ class SafeState:
         pending = {name: (action, needs) for name, action, needs in steps}
         problems: dict[str, str] = {}
         rounds = reconnects = 0
+        reset = False
         while True:
             rounds += 1
             for name, (action, needs) in list(pending.items()):
@@ -134,17 +129,19 @@ class SafeState:
                 break
             self._status(f"safe state: waiting for the ECU ({'; '.join(problems.values())})")
             self._sleep(RETRY_INTERVAL_S)
-            if isinstance(self._port, Reconnectable):
-                try:
-                    self._port.reconnect(max(deadline - self._clock(), 0.0))
-                    reconnects += 1
-                except Exception as exc:  # noqa: BLE001
-                    self._status(f"safe state: reconnect failed: {exc}")
+            try:
+                result = self._port.reconnect(max(deadline - self._clock(), 0.0))
+                reconnects += 1
+                if result.reset_detected and not reset:
+                    reset = True
+                    notes.append("the ECU was reset while the link was down (calibrations back at boot values)")
+            except Exception as exc:  # noqa: BLE001 - keep trying until the deadline
+                self._status(f"safe state: reconnect failed: {exc}")
         ok = not pending
         for p in problems.values():
             log.error("safe state: %s", p)
         return SafeStateReport(ok, list(problems.values()) if not ok else [],
-                               final if wrote_any else None, rounds, reconnects, notes)
+                               final if wrote_any else None, rounds, reconnects, notes, reset)
 
     # ------------------------------------------------------------------ steps
 
@@ -197,4 +194,4 @@ def _describe(what: str, exc: BaseException) -> str:
     return f"{what}: {type(exc).__name__}: {exc}"
 
 
-__all__ = ["OscillatorNames", "Reconnectable", "SafeState", "SafeStateReport"]
+__all__ = ["OscillatorNames", "SafeState", "SafeStateReport"]

@@ -42,7 +42,8 @@ def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
     session = EcuSession(ecu_config)
     session.open()
     try:
-        return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth).run()
+        return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth,
+                     safe_state_timeout_s=ecu_config.safe_state_timeout_s).run()
     finally:
         session.close()
 
@@ -111,6 +112,8 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
                 transport=transport,
                 timeout_s=base.timeout_s if base else 2.0,
                 connect_retries=base.connect_retries if base else 2,
+                retries=base.retries if base else 2,
+                safe_state_timeout_s=base.safe_state_timeout_s if base else 60.0,
                 seed_key="sim.seedkey:compute_key" if sim_config.seed_key else None,
                 a2l=a2l_path,
                 symbols=(),
