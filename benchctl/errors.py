@@ -136,3 +136,7 @@ class SweepStopped(BenchError):
     """The sweep stopped early on a threshold or a watchdog (exit status 3)."""
 
     exit_status = EXIT_STOPPED_EARLY
+
+
+class ReportError(InputError):
+    """A results directory cannot be reported (missing or damaged), or sweeps cannot be compared."""
