@@ -86,7 +86,7 @@ def bode_figure(sweeps: Sequence[SweepSeries]) -> dict[str, Any]:
             symbols = [symbol if p.get("settled") is not False else f"{symbol}-open"
                        for p in points]
             omega = [p["omega_rad_s"] for p in points]
-            hover = [f"T = {p.get('period_s')} s" + ("" if p.get("settled") is not False
+            hover = [f"T = {p.get('period_s') or 0:.4g} s" + ("" if p.get("settled") is not False
                                                      else " (not settled)") for p in points]
             for axis, key, ci_key, unit in (("y", "gain_db", "gain_db_ci", "dB"),
                                             ("y2", "phase_deg", "phase_deg_ci", "deg")):

@@ -216,8 +216,10 @@ def _plan_thresholds(recording: RecordingData) -> tuple[dict[str, float] | None,
         stop = load_plan(plan_file).stop
     except (BenchError, OSError):
         return None, None
-    return {"min_gain_margin_db": stop.min_gain_margin_db,
-            "min_phase_margin_deg": stop.min_phase_margin_deg}, plan_file
+    if stop.min_gain_margin_db is None or stop.min_phase_margin_deg is None:
+        return None, None
+    return {"min_gain_margin_db": float(stop.min_gain_margin_db),
+            "min_phase_margin_deg": float(stop.min_phase_margin_deg)}, plan_file
 
 
 def _margins(source: Source, sweep: SweepDir, many: bool) -> str:
@@ -285,7 +287,9 @@ def _traces(tuning: dict[str, Any], recording: RecordingData) -> str:
         trace = recording.trace(point.get("t_start_s"), point.get("t_end_s"))
         if trace is None:
             continue
-        title = f"point {j + 1}: T = {point.get('period_s')} s"
+        period_s = point.get("period_s")
+        shown = f"{period_s:.4g}" if isinstance(period_s, (int, float)) else "n/a"
+        title = f"point {j + 1}: T = {shown} s"
         caption = (f"{html.escape(title)}: {trace.samples_in_window} samples in the window, "
                    f"{trace.time_s.size} drawn")
         figures.append(f'<figure class="trace" data-point="{j}">{trace_svg(trace, title)}'

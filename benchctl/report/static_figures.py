@@ -20,9 +20,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from benchctl.report.bode_plot import render_bode
-from benchctl.report.figures import COLOURS, SweepSeries, loop_values, finite_points
+from benchctl.report.figures import COLOURS, SweepSeries, finite_points, loop_values
 
-PNG_SIZE_PX = (1100, 700)
+PNG_SIZE_PX = (1000, 640)
 NYQUIST_SIZE_PX = (800, 640)
 DPI = 100
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -40,7 +40,8 @@ def merged_results(sweeps: Sequence[SweepSeries]) -> dict[str, Any]:
 
 def _png_data_uri(figure: Figure) -> str:
     buffer = io.BytesIO()
-    figure.savefig(buffer, format="png", dpi=DPI)
+    # fast zlib level: about 3 times quicker than the default for ~1.5 times the bytes
+    figure.savefig(buffer, format="png", dpi=DPI, pil_kwargs={"compress_level": 1})
     return "data:image/png;base64," + base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
@@ -75,9 +76,10 @@ def fresh_bode_png(directory: Path, results_path: Path) -> Path | None:
 def nyquist_png(sweeps: Sequence[SweepSeries]) -> str:
     """The Nyquist plot (critical point, modulus-margin circles) as a PNG data URI."""
     width, height = NYQUIST_SIZE_PX
-    figure = Figure(figsize=(width / DPI, height / DPI), dpi=DPI, layout="constrained")
+    figure = Figure(figsize=(width / DPI, height / DPI), dpi=DPI)
     FigureCanvasAgg(figure)
     ax = figure.subplots()
+    figure.subplots_adjust(left=0.09, right=0.98, bottom=0.08, top=0.94)  # no layout engine
     circle = np.linspace(0.0, 2.0 * math.pi, 181)
     ax.plot(np.cos(circle), np.sin(circle), color="0.75", linewidth=0.8, label="|L| = 1")
     ax.plot([-1.0], [0.0], marker="x", color="#c00", markersize=10, linestyle="none",

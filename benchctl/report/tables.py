@@ -15,7 +15,7 @@ Fields other parts of benchctl add to ``results.json`` are shown when present an
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 from benchctl.report.cells import NA, Cell, Num, Source, Table, difference, is_number, text_cell
@@ -84,7 +84,8 @@ def summary_table(source: Source, label: str, plan_thresholds: Mapping[str, floa
         (text_cell("stop reason"), text_cell(str(r.get("stop_reason") or "none"))),
         (text_cell("bench time"), _with_unit(source.num("bench_time_s", ".1f"), " s")),
     ]
-    identity = r.get("ecu_identity") if isinstance(r.get("ecu_identity"), Mapping) else {}
+    found = r.get("ecu_identity")
+    identity: Mapping[str, Any] = found if isinstance(found, Mapping) else {}
     rows.append((text_cell("ECU identity"),
                  text_cell(f"GET_ID {identity.get('id') or NA}; EPK {identity.get('epk') or NA}")))
     rows.append((text_cell("link faults"), _link_cell(source)))
@@ -281,7 +282,8 @@ def quiet_check_cell(source: Source, index: int) -> Cell | None:
     if not isinstance(check, Mapping):
         return None
     base = f"tunings[{index}].quiet_check"
-    verdict = {True: "passed", False: "failed"}.get(check.get("passed"), NA)
+    passed = check.get("passed")
+    verdict = "passed" if passed is True else ("failed" if passed is False else NA)
     parts: list[Num | str] = [f"quiet check {verdict}"]
     duration = source.num(f"{base}.duration_s", "g")
     ch_pp = source.num(f"{base}.ch_pp", ".4g")

@@ -205,16 +205,17 @@ def _roles(mdf: Any, results: Mapping[str, Any]) -> SignalRoles:
     channels = _daq_channels(mdf)
     declared = results.get("signals")
     if isinstance(declared, Mapping) and declared.get("hw") in channels:
-        return SignalRoles(*(_present(declared.get(r), channels) for r in ("hw", "ch", "osc")),
-                           source="results.json")
+        return SignalRoles(hw=_present(declared.get("hw"), channels),
+                           ch=_present(declared.get("ch"), channels),
+                           osc=_present(declared.get("osc"), channels), source="results.json")
     plan_roles = _plan_roles(mdf, channels)
     if plan_roles is not None:
         return plan_roles
-    thesis = (THESIS_SIGNALS.hw, THESIS_SIGNALS.ch, THESIS_SIGNALS.osc)
-    if thesis[0] in channels and thesis[1] in channels:
-        return SignalRoles(*(_present(n, channels) for n in thesis), source="thesis names")
-    ordered = channels + [None, None]
-    return SignalRoles(ordered[0], ordered[1], None, source="DAQ order (hw, ch)")
+    if THESIS_SIGNALS.hw in channels and THESIS_SIGNALS.ch in channels:
+        return SignalRoles(hw=THESIS_SIGNALS.hw, ch=THESIS_SIGNALS.ch,
+                           osc=_present(THESIS_SIGNALS.osc, channels), source="thesis names")
+    ordered: list[str | None] = [*channels, None, None]
+    return SignalRoles(hw=ordered[0], ch=ordered[1], osc=None, source="DAQ order (hw, ch)")
 
 
 def _present(name: Any, channels: Sequence[str]) -> str | None:
