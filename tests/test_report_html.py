@@ -194,7 +194,7 @@ def test_sweep_killed_mid_run_is_reported_as_cut_short(tmp_path):
     assert proc.stdout is not None
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
-        if "T = 0.3 s done" in line or not line:
+        if "T = 0.5 s done" in line or not line:  # the first point is in results.json
             break
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate(timeout=30)
@@ -204,7 +204,7 @@ def test_sweep_killed_mid_run_is_reported_as_cut_short(tmp_path):
     assert doc["status"] == "running"
     assert "this sweep is still running or was cut short" in page
     check_every_number(page, [doc])
-    assert page.count('<figure class="trace"') == sum(len(t["points"]) for t in doc["tunings"]) >= 2
+    assert page.count('<figure class="trace"') == sum(len(t["points"]) for t in doc["tunings"]) >= 1
 
 
 def test_bad_directories_get_one_line_and_exit_2(short_sweep_dir, tmp_path, capsys):

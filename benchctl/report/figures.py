@@ -258,7 +258,12 @@ TRACE_WIDTH_PX, TRACE_HEIGHT_PX = 380, 110
 
 
 def trace_svg(trace: PointTrace, title: str) -> str:
-    """A small SVG of Hw, Ch and the oscillator over a point's window (one common y axis).
+    """A small SVG of Hw, Ch and the oscillator over a point's window.
+
+    Each signal is drawn less its mean over the window, all on one y scale: the
+    amplitude ratio and the phase lag between them are what the point measures, and an
+    offset (Hw and Ch sit at the operating point, the oscillator at 0) would flatten
+    them. The means are in the tooltip of each line.
 
     Parameters
     ----------
@@ -274,22 +279,25 @@ def trace_svg(trace: PointTrace, title: str) -> str:
     """
     w, h, left, bottom = TRACE_WIDTH_PX, TRACE_HEIGHT_PX, 44, 16
     t = trace.time_s
-    values = np.concatenate(list(trace.signals.values()))
-    y_lo, y_hi = float(np.min(values)), float(np.max(values))
-    if y_hi - y_lo < 1e-12:
-        y_lo, y_hi = y_lo - 1.0, y_hi + 1.0
+    means = {role: float(np.mean(v)) for role, v in trace.signals.items()}
+    ac = {role: v - means[role] for role, v in trace.signals.items()}
+    y_hi = max(float(np.max(np.abs(v))) for v in ac.values())
+    if y_hi < 1e-12:
+        y_hi = 1.0
+    y_lo = -y_hi
     t0, t1 = float(t[0]), float(t[-1])
     x = left + (t - t0) / max(t1 - t0, 1e-12) * (w - left - 4)
     lines = []
-    for role, series in trace.signals.items():
+    for role, series in ac.items():
         y = 4 + (y_hi - series) / (y_hi - y_lo) * (h - bottom - 8)
         coords = " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(x, y))
+        name = html.escape(trace.names.get(role, role))
         lines.append(f'<polyline data-role="{role}" fill="none" stroke="{TRACE_COLOURS[role]}" '
-                     f'stroke-width="1" points="{coords}"><title>{TRACE_LABELS[role]}: '
-                     f'{html.escape(trace.names.get(role, role))}</title></polyline>')
+                     f'stroke-width="1" points="{coords}"><title>{TRACE_LABELS[role]}: {name}, '
+                     f"mean {means[role]:.4g} removed</title></polyline>")
     axes = (f'<rect x="{left}" y="2" width="{w - left - 2}" height="{h - bottom - 2}" '
             'fill="none" stroke="#ccc"/>'
-            f'<text x="{left - 3}" y="12" text-anchor="end">{y_hi:.3g}</text>'
+            f'<text x="{left - 3}" y="12" text-anchor="end">+{y_hi:.3g}</text>'
             f'<text x="{left - 3}" y="{h - bottom}" text-anchor="end">{y_lo:.3g}</text>'
             f'<text x="{left}" y="{h - 3}">{t0:.2f} s</text>'
             f'<text x="{w - 4}" y="{h - 3}" text-anchor="end">{t1:.2f} s (ECU time)</text>')

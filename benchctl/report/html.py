@@ -300,7 +300,7 @@ def _traces(tuning: dict[str, Any], recording: RecordingData) -> str:
                      for r in TRACE_COLOURS)
     count = len(figures)
     return (f"<details><summary>time traces of the {count} point{'s' * (count != 1)} "
-            f"(measured window, ECU time)</summary><div class=\"legend\">{legend}</div>"
+            f"(measured window, ECU time; each signal less its mean)</summary><div class=\"legend\">{legend}</div>"
             f'<div class="traces">{"".join(figures)}</div></details>')
 
 
