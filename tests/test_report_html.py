@@ -304,3 +304,21 @@ def test_cli_writes_report_and_csv(short_sweep_dir, tmp_path, capsys):
     assert f"report: {copy / 'report.html'}" in out and "margins CSV:" in out
     assert (copy / "report.html").stat().st_size < 10_000_000
     assert len(read_rows((tmp_path / "m.csv").read_text())) == 2
+
+
+def test_sweep_killed_before_its_first_point(short_sweep_dir, tmp_path, capsys):
+    """results.json with no tuning yet and a recording cut in its first block: a report all
+    the same, saying what is missing; asammdf's noise stays off stderr."""
+    directory = tmp_path / "early"
+    directory.mkdir()
+    (directory / "results.json").write_text(json.dumps(
+        {"plan": "loop-short", "status": "running", "tunings": []}))
+    head = (short_sweep_dir / "recording.mf4").read_bytes()[:3000]
+    (directory / "recording.mf4").write_bytes(head)
+    assert main(["report", str(directory)]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.count("\n") == 1 and "still running or was cut short" in captured.err
+    page = (directory / "report.html").read_text()
+    assert "recording not readable: MdfException" in page
+    assert "No tuning measured yet" in page
+    assert parse_numbers(page) == []

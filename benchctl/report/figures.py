@@ -23,9 +23,9 @@ from benchctl.report.traces import PointTrace
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
            "#7f7f7f", "#bcbd22", "#17becf")
 """One colour per tuning (plotly's and matplotlib's default cycle)."""
-DASHES = ("solid", "dash", "dot", "dashdot")
+DASHES = ("solid", "dot", "dashdot", "longdash")
 SYMBOLS = ("circle", "square", "diamond", "triangle-up")
-"""Per sweep in a comparison: line dash and marker shape."""
+"""Per sweep in a comparison: line dash and marker shape (truth is always thin "dash")."""
 
 TRACE_COLOURS = {"hw": "#1f77b4", "ch": "#d62728", "osc": "#7f7f7f"}
 TRACE_LABELS = {"hw": "Hw", "ch": "Ch", "osc": "oscillator"}

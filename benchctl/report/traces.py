@@ -15,8 +15,10 @@ data, and the report says so.
 
 from __future__ import annotations
 
+import gc
 import math
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -171,10 +173,9 @@ def read_recording_data(path: Path | None, results: Mapping[str, Any]) -> Record
         return RecordingData(path=None, problem="no recording.mf4 in the directory")
     from asammdf import MDF  # deferred: asammdf is slow to import
 
-    try:
-        mdf = MDF(str(path))
-    except Exception as exc:  # noqa: BLE001 - asammdf raises many types for a bad file
-        return RecordingData(path=path, problem=f"recording not readable: {_first_line(exc)}")
+    mdf = _open_mdf(MDF, path)
+    if isinstance(mdf, str):
+        return RecordingData(path=path, problem=f"recording not readable: {mdf}")
     try:
         roles = _roles(mdf, results)
         time_s, signals = _daq(mdf, roles)
@@ -186,9 +187,30 @@ def read_recording_data(path: Path | None, results: Mapping[str, Any]) -> Record
     return RecordingData(path=path, roles=roles, time_s=time_s, signals=signals, log=log)
 
 
+def _open_mdf(mdf_class: Any, path: Path) -> Any:
+    """``MDF(path)``, or the reason it fails as a str.
+
+    asammdf's half-built object raises in ``__del__`` when its constructor failed (a
+    file cut short by ``kill -9``); that noise is kept off stderr here: the report says
+    what is wrong with the recording itself.
+    """
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _unraisable: None
+    try:
+        try:
+            return mdf_class(str(path))
+        except Exception as exc:  # noqa: BLE001 - asammdf raises many types for a bad file
+            problem = _first_line(exc)
+        gc.collect()
+        return problem
+    finally:
+        sys.unraisablehook = hook
+
+
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+    line = text[0].rstrip(". ") if text else ""
+    return f"{type(exc).__name__}: {line}" if line else type(exc).__name__
 
 
 def _daq_channels(mdf: Any) -> list[str]:
