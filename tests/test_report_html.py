@@ -149,12 +149,23 @@ def test_fields_other_issues_add_are_shown_when_present(short_sweep_dir, tmp_pat
     (doc,) = documents(short_sweep_dir)
     doc["link"] = {"timeouts": 2, "repeats": 5, "resyncs": 1, "reconnects": 0}
     doc["ecu_identity"] = {"id": "SIM-ECU 1.0", "epk": "EPK_2026_12"}
-    doc["critical"] = {"calibration": "loop_gain", "value": 3.16, "lo": 3.0, "hi": 3.3}
+    doc["critical"] = {"calibration": "loop_gain", "value": 3.16, "lo": 3.0, "hi": 3.3,
+                       "tunings_used": 2}
+    quiet = {"passed": True, "duration_s": 2.5, "ch_pp": 0.013, "ratio": 1.1,
+             "omega_rad_s": None, "reason": "no unexplained oscillation"}
+    doc["quiet_check_initial"] = quiet
+    predicted_gm = {"value": 2.5, "margin": 2.1, "lo": 1.2, "hi": 3.0, "tunings_used": 2}
+    doc["forecast_next"] = {"tuning": "K=2.5", "gain_margin_db": predicted_gm,
+                            "phase_margin_deg": None, "stop_reason": "GM would be below 3 dB"}
     doc["resumed"] = ["from point 3 of K=2"]
     doc["restored"] = {"loop_gain": 1.0}
     first = doc["tunings"][0]
-    first["quiet_check"] = {"passed": True, "duration_s": 2.5, "ch_pp": 0.013, "reason": None}
-    first["prediction"] = {"gain_margin_db": 9.5, "lo": 8.9, "hi": 10.1}
+    first["quiet_check"] = {**quiet, "reason": None}
+    first["prediction"] = {"gain_margin_db": 9.5, "lo": 8.9, "hi": 10.1}  # flat, as in the brief
+    doc["tunings"][1]["prediction"] = {  # as the sweep writes it
+        "gain_margin_db": {"value": 2.0, "margin": 4.2, "lo": 3.1, "hi": 5.3, "tunings_used": 1},
+        "phase_margin_deg": {"value": 2.0, "margin": 47.0, "lo": 40.0, "hi": 54.0,
+                             "tunings_used": 1}, "stop_reason": None}
     first["truth_df"] = first["truth"]
     first["points"][0].update(role="coarse", added=False, amplitude=1.0)
     first["margins"]["gm_db_interpolated"] = first["margins"]["gm_db"]
@@ -166,11 +177,17 @@ def test_fields_other_issues_add_are_shown_when_present(short_sweep_dir, tmp_pat
     assert {"0:link.timeouts", "0:link.repeats", "0:critical.value", "0:critical.lo",
             "0:tunings[0].prediction.gain_margin_db", "0:tunings[0].quiet_check.ch_pp",
             "0:tunings[0].truth_df.margins.gm_db", "0:tunings[0].margins.gm_db_interpolated",
-            "0:tunings[0].points[0].amplitude"} <= keys
+            "0:tunings[0].points[0].amplitude", "0:tunings[1].prediction.gain_margin_db.margin",
+            "0:tunings[1].prediction.phase_margin_deg.hi", "0:quiet_check_initial.ch_pp",
+            "0:forecast_next.gain_margin_db.margin", "0:forecast_next.gain_margin_db.lo"} <= keys
     assert "0:tunings[0].margins.gm_db" not in keys
     assert "GET_ID SIM-ECU 1.0; EPK EPK_2026_12" in page
     assert "n/a (interpolated " in page and "quiet check passed" in page
     assert "from point 3 of K=2" in page and "<td>coarse</td>" in page
+    assert "K=2.5: GM " in page and "not written: GM would be below 3 dB" in page
+    rows = read_rows(write_margins_csv([directory], tmp_path / "m.csv").read_text())
+    assert [number(r["predicted_gm_db"]) for r in rows] == [9.5, 4.2]
+    assert [number(r["predicted_pm_deg_lo"]) for r in rows] == [None, 40.0]
 
 
 def test_absent_fields_show_na(report):

@@ -17,7 +17,7 @@ from typing import Any
 from benchctl.report.cells import is_number, lookup
 from benchctl.report.results import atomic_write_bytes
 from benchctl.report.sweep_dir import SweepDir, check_comparable, load_sweep_dirs
-from benchctl.report.tables import calibration_text, varied_calibration
+from benchctl.report.tables import calibration_text, prediction_paths, varied_calibration
 
 COLUMNS = (
     "sweep", "status", "tuning", "calibration", "varied_calibration", "varied_value",
@@ -25,6 +25,7 @@ COLUMNS = (
     "omega_pc_rad_s", "omega_gc_rad_s", "modulus_margin", "gm_db_interpolated",
     "truth_gm_db", "truth_pm_deg", "gm_db_minus_truth", "pm_deg_minus_truth",
     "predicted_gm_db", "predicted_gm_db_lo", "predicted_gm_db_hi",
+    "predicted_pm_deg", "predicted_pm_deg_lo", "predicted_pm_deg_hi",
 )
 
 _MARGIN_PATHS = {
@@ -33,8 +34,6 @@ _MARGIN_PATHS = {
     "pm_deg_hi": "margins.pm_deg_ci[1]", "omega_pc_rad_s": "margins.omega_pc_rad_s",
     "omega_gc_rad_s": "margins.omega_gc_rad_s", "modulus_margin": "margins.modulus_margin",
     "truth_gm_db": "truth.margins.gm_db", "truth_pm_deg": "truth.margins.pm_deg",
-    "predicted_gm_db": "prediction.gain_margin_db", "predicted_gm_db_lo": "prediction.lo",
-    "predicted_gm_db_hi": "prediction.hi",
 }
 
 
@@ -65,6 +64,11 @@ def margin_rows(sweep: SweepDir) -> list[dict[str, Any]]:
         row["gm_db_interpolated"] = next(
             (margins[k] for k in ("gm_db_interpolated", "gain_margin_db_interpolated")
              if is_number(margins.get(k))), None)
+        for margin, column in (("gain_margin_db", "predicted_gm_db"),
+                               ("phase_margin_deg", "predicted_pm_deg")):
+            paths = prediction_paths(tuning.get("prediction"), "prediction", margin)
+            for k, suffix in enumerate(("", "_lo", "_hi")):
+                row[column + suffix] = lookup(tuning, paths[k]) if paths else None
         row["gm_db_minus_truth"] = _difference(row["gm_db"], row["truth_gm_db"])
         row["pm_deg_minus_truth"] = _difference(row["pm_deg"], row["truth_pm_deg"])
         rows.append(row)

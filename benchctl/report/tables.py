@@ -18,7 +18,17 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from benchctl.report.cells import NA, Cell, Num, Source, Table, difference, is_number, text_cell
+from benchctl.report.cells import (
+    NA,
+    Cell,
+    Num,
+    Source,
+    Table,
+    difference,
+    is_number,
+    lookup,
+    text_cell,
+)
 
 LINK_COUNTERS = ("timeouts", "repeats", "resyncs", "reconnects")
 INTERPOLATED_KEYS = ("gm_db_interpolated", "gain_margin_db_interpolated")
@@ -90,6 +100,12 @@ def summary_table(source: Source, label: str, plan_thresholds: Mapping[str, floa
                  text_cell(f"GET_ID {identity.get('id') or NA}; EPK {identity.get('epk') or NA}")))
     rows.append((text_cell("link faults"), _link_cell(source)))
     rows.append((text_cell("thresholds"), _threshold_cell(source, plan_thresholds, plan_file)))
+    quiet = _quiet_cell(source, "quiet_check_initial")
+    if quiet is not None:
+        rows.append((text_cell("quiet check before the sweep"), quiet))
+    forecast = r.get("forecast_next")
+    if isinstance(forecast, Mapping):
+        rows.append((text_cell("next tuning predicted"), _forecast_cell(source, forecast)))
     if r.get("resumed"):
         rows.append((text_cell("resumed"), text_cell("; ".join(map(str, r["resumed"])))))
     if isinstance(r.get("restored"), Mapping) and r["restored"]:
@@ -151,7 +167,8 @@ def margins_table(source: Source, label: str = "") -> Table:
             header += [f"{name} GM [dB]", "GM − truth [dB]", f"{name} PM [deg]",
                        "PM − truth [deg]"]
     if has_prediction:
-        header += ["predicted GM [dB]", "predicted 95 % [dB]"]
+        header += ["predicted GM [dB]", "predicted GM 95 % [dB]", "predicted PM [deg]",
+                   "predicted PM 95 % [deg]"]
     rows = []
     for i, tuning in enumerate(tunings):
         base = f"tunings[{i}]"
@@ -163,8 +180,7 @@ def margins_table(source: Source, label: str = "") -> Table:
             if present:
                 row += _truth_cells(source, base, name)
         if has_prediction:
-            row += [source.cell(f"{base}.prediction.gain_margin_db", ".2f"),
-                    _pair(source, f"{base}.prediction", "lo", "hi", ".2f")]
+            row += prediction_cells(source, f"{base}.prediction")
         rows.append(tuple(row))
     caption = "Margins per tuning (the layout of the thesis's Table 6)"
     return Table(header=tuple(header), rows=tuple(rows), css="margins",
@@ -210,9 +226,37 @@ def _truth_cells(source: Source, base: str, name: str) -> list[Cell]:
             difference(estimate_pm, truth_pm, "+.1f")]
 
 
-def _pair(source: Source, path: str, lo: str, hi: str, spec: str) -> Cell:
-    a, b = source.num(f"{path}.{lo}", spec), source.num(f"{path}.{hi}", spec)
-    return Cell(("[", a, ", ", b, "]"), css="ci") if a and b else Cell((NA,), css="ci na")
+def prediction_paths(prediction: Any, prefix: str, margin: str) -> tuple[str, str, str] | None:
+    """Key paths of a predicted margin's value, lo and hi, in either shape results.json has.
+
+    The sweep writes ``{"gain_margin_db": {"value", "margin", "lo", "hi", "tunings_used"},
+    "phase_margin_deg": {...}, "stop_reason"}`` (``value`` is the calibration value the
+    margin is predicted at); a flat ``{"gain_margin_db": x, "lo", "hi"}`` is read too.
+    """
+    if not isinstance(prediction, Mapping):
+        return None
+    entry = prediction.get(margin)
+    if isinstance(entry, Mapping):
+        return f"{prefix}.{margin}.margin", f"{prefix}.{margin}.lo", f"{prefix}.{margin}.hi"
+    if is_number(entry) and margin == "gain_margin_db":
+        return f"{prefix}.{margin}", f"{prefix}.lo", f"{prefix}.hi"
+    return None
+
+
+def prediction_cells(source: Source, path: str) -> list[Cell]:
+    """Predicted GM and its interval, predicted PM and its interval (``n/a`` where absent)."""
+    prediction = lookup(source.results, path)
+    cells = []
+    for margin, spec in (("gain_margin_db", ".2f"), ("phase_margin_deg", ".1f")):
+        paths = prediction_paths(prediction, path, margin)
+        if paths is None:
+            cells += [Cell((NA,), css="num na"), Cell((NA,), css="ci na")]
+            continue
+        lo, hi = source.num(paths[1], spec), source.num(paths[2], spec)
+        cells.append(source.cell(paths[0], spec))
+        cells.append(Cell(("[", lo, ", ", hi, "]"), css="ci") if lo and hi
+                     else Cell((NA,), css="ci na"))
+    return cells
 
 
 def critical_cell(source: Source) -> Cell | None:
@@ -276,12 +320,32 @@ def _optional_cell(source: Source, path: str, value: Any) -> Cell:
     return text_cell(NA if value is None else str(value))
 
 
+def _forecast_cell(source: Source, forecast: Mapping[str, Any]) -> Cell:
+    """``TUNING: GM x [lo, hi] dB, PM y [lo, hi] deg; stop reason`` of ``forecast_next``."""
+    parts: list[Num | str] = [f"{forecast.get('tuning') or NA}: "]
+    for margin, label, unit, spec in (("gain_margin_db", "GM ", " dB", ".2f"),
+                                      ("phase_margin_deg", ", PM ", " deg", ".1f")):
+        paths = prediction_paths(forecast, "forecast_next", margin)
+        value = source.num(paths[0], spec) if paths else None
+        lo, hi = (source.num(paths[1], spec), source.num(paths[2], spec)) if paths else (None, None)
+        parts += [label, value or NA]
+        if lo and hi:
+            parts += [" [", lo, ", ", hi, "]"]
+        parts.append(unit)
+    if forecast.get("stop_reason"):
+        parts.append(f"; not written: {forecast['stop_reason']}")
+    return Cell(tuple(parts))
+
+
 def quiet_check_cell(source: Source, index: int) -> Cell | None:
     """One line on tuning ``index``'s quiet check; None when results.json has none."""
-    check = source.results["tunings"][index].get("quiet_check")
+    return _quiet_cell(source, f"tunings[{index}].quiet_check")
+
+
+def _quiet_cell(source: Source, base: str) -> Cell | None:
+    check = lookup(source.results, base)
     if not isinstance(check, Mapping):
         return None
-    base = f"tunings[{index}].quiet_check"
     passed = check.get("passed")
     verdict = "passed" if passed is True else ("failed" if passed is False else NA)
     parts: list[Num | str] = [f"quiet check {verdict}"]
