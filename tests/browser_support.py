@@ -10,6 +10,7 @@ screenshots.
 from __future__ import annotations
 
 import base64
+import fcntl
 import json
 import os
 import select
@@ -82,9 +83,10 @@ class Browser:
         executable = find_chromium()
 
         def wire_fds() -> None:  # in the child: its fd 3 reads commands, fd 4 writes answers
-            # dup first: a pipe end may already be fd 3 or 4, and dup2(fd, fd) would leave
-            # it close-on-exec; dup2 onto another number clears that flag.
-            read_end, write_end = os.dup(to_chrome_r), os.dup(from_chrome_w)
+            # Copy both ends above 10 first: a pipe end may itself be fd 3 or 4, and
+            # dup2(fd, fd) would leave it close-on-exec; dup2 onto another number clears it.
+            read_end = fcntl.fcntl(to_chrome_r, fcntl.F_DUPFD, 10)
+            write_end = fcntl.fcntl(from_chrome_w, fcntl.F_DUPFD, 10)
             os.dup2(read_end, 3)
             os.dup2(write_end, 4)
 
@@ -123,7 +125,11 @@ class Browser:
         message: dict[str, Any] = {"id": self._next_id, "method": method, "params": params}
         if session:
             message["sessionId"] = self._session
-        os.write(self._to_chrome, json.dumps(message).encode() + b"\0")
+        try:
+            os.write(self._to_chrome, json.dumps(message).encode() + b"\0")
+        except BrokenPipeError as exc:
+            stderr = self._stderr_path.read_bytes().decode(errors="replace")
+            raise BrowserUnavailable(f"Chromium exited: {stderr.strip()[-400:]}") from exc
         deadline = time.monotonic() + self.timeout_s
         while True:
             answer = self._receive(deadline)

@@ -329,9 +329,10 @@ def _forecast_cell(source: Source, forecast: Mapping[str, Any]) -> Cell:
         value = source.num(paths[0], spec) if paths else None
         lo, hi = (source.num(paths[1], spec), source.num(paths[2], spec)) if paths else (None, None)
         parts += [label, value or NA]
-        if lo and hi:
+        if value and lo and hi:
             parts += [" [", lo, ", ", hi, "]"]
-        parts.append(unit)
+        if value:
+            parts.append(unit)
     if forecast.get("stop_reason"):
         parts.append(f"; not written: {forecast['stop_reason']}")
     return Cell(tuple(parts))
