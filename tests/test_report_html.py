@@ -26,7 +26,7 @@ from benchctl.report.cells import lookup
 from benchctl.report.compare import combined_half_width
 from benchctl.report.html import write_report
 from benchctl.report.margins_csv import COLUMNS, read_rows, write_margins_csv
-from benchctl.report.traces import decimation_index
+from benchctl.report.traces import decimation_index, event_kind
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -339,3 +339,17 @@ def test_sweep_killed_before_its_first_point(short_sweep_dir, tmp_path, capsys):
     assert "recording not readable: MdfException" in page
     assert "No tuning measured yet" in page
     assert parse_numbers(page) == []
+
+
+@pytest.mark.parametrize("text, kind", [
+    ("watchdog: sVcAesHw_X_ThrTar = 2.1 above 2", "watchdog"),
+    ("link: timeout on SHORT_UPLOAD, repeated", "link"),
+    ("reconnect 1 of 3", "link"),
+    ("sweep stopped_early: gain margin 1.2 dB < 3 dB", "stop"),
+    ("sweep failed: SafeStateError", "stop"),
+    ("sweep completed", "sweep"),
+    ("next: tuning K=2", "sweep"),
+    ("period 0.5 s in effect", "sweep"),
+])
+def test_event_kinds(text, kind):
+    assert event_kind(text) == kind

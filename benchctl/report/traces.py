@@ -320,7 +320,7 @@ def _failed_readback(stop_reason: Any) -> set[str]:
 _KIND_PATTERNS = (
     ("watchdog", re.compile(r"^watchdog|watchdog:", re.I)),
     ("link", re.compile(r"\b(link|timeout|repeat|resync|reconnect)", re.I)),
-    ("stop", re.compile(r"^(stop|safe state|restore|interrupted)", re.I)),
+    ("stop", re.compile(r"^(stop|safe state|restore|interrupted|sweep (stopped|failed))", re.I)),
 )
 
 
