@@ -10,6 +10,7 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -190,8 +191,15 @@ def test_fields_other_issues_add_are_shown_when_present(short_sweep_dir, tmp_pat
     assert [number(r["predicted_pm_deg_lo"]) for r in rows] == [None, 40.0]
 
 
-def test_absent_fields_show_na(report):
-    _, page = report
+def test_absent_fields_show_na(short_sweep_dir, tmp_path):
+    # an older sweep's results.json: no link counters, no ECU identity, no critical value
+    old = tmp_path / "old"
+    shutil.copytree(short_sweep_dir, old)
+    doc = json.loads((old / "results.json").read_text())
+    for key in ("link", "ecu_identity", "critical"):
+        doc.pop(key, None)
+    (old / "results.json").write_text(json.dumps(doc))
+    page = write_report([old], tmp_path / "old.html").read_text(encoding="utf-8")
     assert "n/a (not recorded)" in page  # link counters
     assert "GET_ID n/a; EPK n/a" in page
     assert "critical value: n/a" in page  # a one-calibration sweep without `critical`
@@ -311,7 +319,8 @@ def test_csv_holds_the_margins_bit_for_bit(short_sweep_dir, tmp_path):
         assert number(row["pm_deg_hi"]) == margins["pm_deg_ci"][1]
         assert number(row["modulus_margin"]) == margins["modulus_margin"]
         assert number(row["gm_db_minus_truth"]) == margins["gm_db"] - truth["gm_db"]
-        assert row["predicted_gm_db"] == ""  # absent: empty
+        predicted = ((tuning.get("prediction") or {}).get("gain_margin_db") or {}).get("margin")
+        assert number(row["predicted_gm_db"]) == predicted  # the first tuning has none: empty
 
 
 def test_cli_writes_report_and_csv(short_sweep_dir, tmp_path, capsys):

@@ -45,6 +45,9 @@ def report(outcome: SweepOutcome) -> int:
     print(f"results: {outcome.results_path}", file=sys.stdout)
     if outcome.bode_path:
         print(f"Bode plot: {outcome.bode_path}", file=sys.stdout)
+    report_path = outcome.results_path.with_name("report.html")
+    if report_path.exists():
+        print(f"report: {report_path}", file=sys.stdout)
     if outcome.recording_path:
         print(f"recording: {outcome.recording_path}", file=sys.stdout)
     if outcome.status == "completed":

@@ -549,13 +549,20 @@ class Sweep:
         self.sinks.close()
         if not self.results.started:
             return None
+        bode_path = None
         try:
             from benchctl.report.bode_plot import plot_bode
 
-            return plot_bode(self.results.document, self.out_dir / "bode.png")
+            bode_path = plot_bode(self.results.document, self.out_dir / "bode.png")
         except Exception as exc:  # noqa: BLE001 - the plot is a convenience; results.json is the record
             log.error("Bode plot failed: %s", exc)
-            return None
+        try:
+            from benchctl.report.html import REPORT_NAME, write_report
+
+            write_report([self.out_dir], self.out_dir / REPORT_NAME)
+        except Exception as exc:  # noqa: BLE001 - the report is a convenience too
+            log.error("report failed: %s", exc)
+        return bode_path
 
     def _record_link(self) -> None:
         try:
