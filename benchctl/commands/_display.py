@@ -93,7 +93,7 @@ class _Progress:
     """Shared bookkeeping: points done, ECU time, remaining-time estimate."""
 
     def __init__(self) -> None:
-        self.plan = None
+        self.plan: Any = None
         self.n_tunings = self.n_points = 0
         self.done = 0
         self.tuning_rows: list[list[str]] = []

@@ -27,6 +27,7 @@ def prepare(args: argparse.Namespace):
     """Load the plan, pick the output directory and the display."""
     plan = load_plan(args.plan)
     out_dir = with_output(plan, args.out)
+    display: PlainDisplay | RichDisplay
     if args.plain or not sys.stdout.isatty():
         display = PlainDisplay(sys.stdout)
     else:

@@ -143,20 +143,20 @@ def _check_limits(log: ProblemLog, parts: PlanParts, ecu: EcuConfig) -> None:
     symbols = {symbol.name: symbol for symbol in ecu.symbols}
     reported: set[tuple[KeyPath, str]] = set()
     for write in _writes(log, parts):
-        bounds = []
+        bounds: list[tuple[float | None, float | None, str]] = []
         if write.name in ecu.limits:
             lower, upper = ecu.limits[write.name]
             bounds.append((lower, upper, f"the plan's limits (ecu.limits.{write.name})"))
         symbol = symbols.get(write.name)
         if symbol is not None and (symbol.lower is not None or symbol.upper is not None):
             bounds.append((symbol.lower, symbol.upper, "the bounds of its symbol (ecu.symbols)"))
-        for lower, upper, source in bounds:
-            too_low = lower is not None and write.value < lower
-            too_high = upper is not None and write.value > upper
+        for low, high, source in bounds:
+            too_low = low is not None and write.value < low
+            too_high = high is not None and write.value > high
             if (too_low or too_high) and (write.path, source) not in reported:
                 reported.add((write.path, source))
                 log.add(write.path, f"{write.value:g} for {write.name} is outside {source} "
-                        f"[{_bound(lower, '-inf')}, {_bound(upper, 'inf')}]")
+                        f"[{_bound(low, '-inf')}, {_bound(high, 'inf')}]")
     written = set(_written_names(parts))
     for name in ecu.limits:
         if name not in written:

@@ -183,11 +183,13 @@ def _build(log: ProblemLog, data: dict[str, Any], source: Path, sim_validator: S
     parts = (name, signals, oscillator, setup, tunings, frequencies, settle, stop, output)
     if None in parts:
         return None
-    if settle.mode == "adaptive":  # type: ignore[union-attr]
-        _check_adaptive_feasible(log, frequencies.periods_s, settle, frequencies.given_as)  # type: ignore[union-attr]
-        _check_auto_feasible(log, frequencies, settle)  # type: ignore[arg-type]
+    assert settle is not None and frequencies is not None and signals is not None and oscillator is not None
+    assert setup is not None and tunings is not None and stop is not None  # checked just above
+    if settle.mode == "adaptive":
+        _check_adaptive_feasible(log, frequencies.periods_s, settle, frequencies.given_as)
+        _check_auto_feasible(log, frequencies, settle)
     check_plan(log, PlanParts(ecu=ecu.config, sim_a2l=ecu.sim_a2l, signals=signals, oscillator=oscillator,
-                              setup=setup, tunings=tunings, frequencies=frequencies, stop=stop))  # type: ignore[arg-type]
+                              setup=setup, tunings=tunings, frequencies=frequencies, stop=stop))
     if len(log):
         return None
     return Plan(name=name, description=description, source=source, ecu=ecu.config,  # type: ignore[arg-type]

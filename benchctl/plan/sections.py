@@ -69,7 +69,7 @@ def read_signals(section: Section) -> SignalsConfig | None:
     section.finish()
     seen: dict[str, str] = {}
     ok = True
-    named = [("hw", hw), ("ch", ch), ("osc", osc), ("period", period)]
+    named: list[tuple[str | int, str | None]] = [("hw", hw), ("ch", ch), ("osc", osc), ("period", period)]
     named += [(i, name) for i, name in enumerate(extra)]
     for key, name in named:
         if name is None:

@@ -294,7 +294,8 @@ def read_csv_recording(path: str | Path, signals: SignalNames | None = None) -> 
                             encoding="utf-8-sig", encoding_errors="replace",
                             compression="gzip" if _is_gzip(path) else None)
     except (ValueError, pd.errors.ParserError, UnicodeDecodeError, OSError, EOFError) as exc:
-        raise _locate_csv_error(path, sep, len(columns), index, exc) from exc
+        raise (_locate_csv_error(path, sep, len(columns), index, exc)
+               or RecordingError(f"cannot parse: {exc}", file=file)) from exc
     data = {role: frame[columns[col]].to_numpy(dtype=float) for role, col in index.items()}
     if not _separator_count_ok(path, sep, len(columns)):
         problem = _locate_csv_error(path, sep, len(columns), index, None)
@@ -432,8 +433,7 @@ def read_mdf_recording(path: str | Path, signals: SignalNames | None = None) -> 
             osc_name = _resolve(mdf, names.osc, file, required=names.osc_required)
             if osc_name is not None:
                 roles["osc"] = osc_name
-        resolved = {role: (name if role == "osc" else _resolve(mdf, name, file, required=True))
-                    for role, name in roles.items()}
+        resolved = {role: (name if role == "osc" else _required(mdf, name, file)) for role, name in roles.items()}
         raw = {role: _get_signal(mdf, name, file) for role, name in resolved.items()}
         tunings = _tuning_windows(mdf)
     finally:
@@ -484,6 +484,14 @@ def _tuning_windows(mdf) -> tuple[TuningWindow, ...]:
     ends = [t for t, _ in starts[1:]] + [math.inf]
     return tuple(TuningWindow(name, t0 if tp is None else tp, t1)
                  for (t0, name), tp, t1 in zip(starts, first_point, ends))
+
+
+def _required(mdf, name: str, file: str) -> str:
+    """:func:`_resolve` of a signal that must be there (it raises when it is not)."""
+    resolved = _resolve(mdf, name, file, required=True)
+    if resolved is None:  # _resolve raised already; this keeps the type honest
+        raise RecordingError(f"no signal {name!r}", file=file)
+    return resolved
 
 
 def _resolve(mdf, name: str, file: str, *, required: bool) -> str | None:

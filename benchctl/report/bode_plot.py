@@ -274,7 +274,7 @@ def _omega_limits(responses: Sequence[_Response], margins: Sequence[Mapping[str,
 
 def _colours(count: int) -> list[Any]:
     if count <= 10:
-        return list(colormaps["tab10"].colors[:count])
+        return list(colormaps["tab10"].colors[:count])  # type: ignore[attr-defined]  # a ListedColormap
     return list(colormaps["viridis"](np.linspace(0.0, 0.9, count)))
 
 
