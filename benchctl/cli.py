@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from benchctl import __version__
 from benchctl.errors import EXIT_BAD_INPUT, EXIT_FAILURE, BenchError
 
-COMMAND_MODULES = ("analyze", "validate", "dry_run", "run")
+COMMAND_MODULES = ("analyze", "validate", "dry_run", "run", "resume", "restore")
 
 
 def _load_commands() -> list:

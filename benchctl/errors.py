@@ -136,3 +136,11 @@ class SweepStopped(BenchError):
     """The sweep stopped early on a threshold or a watchdog (exit status 3)."""
 
     exit_status = EXIT_STOPPED_EARLY
+
+
+class RefusedError(InputError):
+    """benchctl will not do this to a results directory, and changed nothing in it (exit 2).
+
+    ``benchctl resume`` of a sweep that cannot be resumed, ``benchctl restore`` of one that
+    needs no restore, a run beside a sweep whose host died and was never restored.
+    """

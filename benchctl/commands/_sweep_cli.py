@@ -27,11 +27,14 @@ def prepare(args: argparse.Namespace):
     """Load the plan, pick the output directory and the display."""
     plan = load_plan(args.plan)
     out_dir = with_output(plan, args.out)
-    if args.plain or not sys.stdout.isatty():
-        display = PlainDisplay(sys.stdout)
-    else:
-        display = RichDisplay(Console())
-    return plan, out_dir, display
+    return plan, out_dir, display_for(args.plain)
+
+
+def display_for(plain: bool) -> PlainDisplay | RichDisplay:
+    """Log lines when asked or when stdout is not a terminal, else the live display."""
+    if plain or not sys.stdout.isatty():
+        return PlainDisplay(sys.stdout)
+    return RichDisplay(Console())
 
 
 def report(outcome: SweepOutcome) -> int:

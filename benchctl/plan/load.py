@@ -78,7 +78,8 @@ def validate_sim_section(mapping: Mapping[str, Any]) -> None:
         raise SimSectionError(f"rejected by the simulator: {exc}") from exc
 
 
-def load_plan(path: str | os.PathLike[str], *, sim_validator: SimValidator | None = None) -> Plan:
+def load_plan(path: str | os.PathLike[str], *, sim_validator: SimValidator | None = None,
+              base_dir: str | os.PathLike[str] | None = None) -> Plan:
     """Read and validate a test plan.
 
     Parameters
@@ -88,6 +89,9 @@ def load_plan(path: str | os.PathLike[str], *, sim_validator: SimValidator | Non
         start at its folder.
     sim_validator : callable, optional
         Checks the ``sim:`` section; default :func:`validate_sim_section`.
+    base_dir : path-like, optional
+        Where relative paths start instead of the plan's folder (``benchctl resume``
+        reads the plan's copy in a results directory as if it were the original).
 
     Returns
     -------
@@ -104,7 +108,8 @@ def load_plan(path: str | os.PathLike[str], *, sim_validator: SimValidator | Non
     log = ProblemLog(file, document)
     for issue in document.issues:
         log.add(issue.path, issue.message, line=issue.line)
-    plan = _build(log, document.data, Path(file).resolve(), sim_validator or validate_sim_section)
+    plan = _build(log, document.data, Path(file).resolve(), sim_validator or validate_sim_section,
+                  Path(base_dir).resolve() if base_dir is not None else None)
     log.raise_if_any()
     if plan is None:  # every part that fails records why; this keeps that promise explicit
         raise _fail(file, "invalid plan", 1)
@@ -154,11 +159,12 @@ def _decode(file: str, raw: bytes) -> str:
                     f"is not {encoding.removesuffix('-sig').upper()}", line) from None
 
 
-def _build(log: ProblemLog, data: dict[str, Any], source: Path, sim_validator: SimValidator) -> Plan | None:
+def _build(log: ProblemLog, data: dict[str, Any], source: Path, sim_validator: SimValidator,
+           base_dir: Path | None = None) -> Plan | None:
     root = Section(log, (), data)
     name = root.get("name", to_plan_name, required=True)
     description = read_description(root)
-    ecu = _read_ecu(root, source.parent, has_sim="sim" in data)
+    ecu = _read_ecu(root, base_dir or source.parent, has_sim="sim" in data)
     signals_section = root.section("signals", required=True)
     signals = read_signals(signals_section) if signals_section else None
     oscillator_section = root.section("oscillator", required=True)

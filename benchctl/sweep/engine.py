@@ -40,9 +40,11 @@ from benchctl.report.serialize import margins_to_dict, point_to_dict
 from benchctl.sweep.criteria import settle_criteria
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
+from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
 from benchctl.sweep.signals import Interrupted, interrupts_deferred, interrupts_raise
 from benchctl.sweep.sinks import RecordingSink, ResultsSink, SinkSet, SweepSink
+from benchctl.sweep.stops import ThresholdStop, stop_kind
 from benchctl.sweep.thresholds import threshold_breach
 from benchctl.sweep.watchdog import GrowthDetector
 from benchctl.sweep.watchers import StopSweep, block_watchers
@@ -64,6 +66,8 @@ EVENT_PERIOD_IN_EFFECT = "period in effect: "
 
 class OutputFailed(BenchError):
     """The recording or results.json can no longer be written: measuring on would lose data."""
+
+    stop_kind = "output"
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,8 @@ class Sweep:
         Outputs; default the recording and ``results.json`` in ``out_dir``.
     safe_state_timeout_s : float, optional
         How long the safe state keeps trying; default the plan's ``ecu.safe_state_timeout_s``.
+    resume : ResumeState, optional
+        Where to start (:mod:`benchctl.sweep.resume`); default a new sweep.
     """
 
     def __init__(
@@ -144,6 +150,7 @@ class Sweep:
         truth: Callable[[], Mapping[str, Any]] | None = None,
         sinks: list[SweepSink] | None = None,
         safe_state_timeout_s: float | None = None,
+        resume: ResumeState | None = None,
     ) -> None:
         self.plan = plan
         self.ecu = ecu
@@ -155,7 +162,8 @@ class Sweep:
         self._stream: DaqStreamPort | None = None
         self._clock = _Clock()
         self.results = ResultsFile(self.out_dir / "results.json")
-        self.recording_path = self.out_dir / "recording.mf4"
+        self._start = resume if resume is not None else ResumeState()
+        self.recording_path = self.out_dir / self._start.recording_name
         if sinks is None:
             sinks = [self._recording_sink(), ResultsSink(self.results)]
         self.sinks = SinkSet(sinks)
@@ -179,7 +187,7 @@ class Sweep:
     def run(self) -> SweepOutcome:
         """Run the sweep to its end; always leaves the ECU in the safe state."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        status, reason, exit_status = "failed", None, EXIT_FAILURE
+        status, reason, exit_status, kind = "failed", None, EXIT_FAILURE, None
         report: SafeStateReport | None = None
         with interrupts_raise():
             try:
@@ -187,15 +195,15 @@ class Sweep:
                 self._run_sweep()
                 status, exit_status = "completed", EXIT_OK
             except StopSweep as stop:
-                status, reason, exit_status = "stopped_early", str(stop), EXIT_STOPPED_EARLY
+                status, reason, exit_status, kind = "stopped_early", str(stop), EXIT_STOPPED_EARLY, stop_kind(stop)
             except Interrupted as exc:
-                status, reason = "stopped_early", f"interrupted by {exc.signal_name}"
-            except KeyboardInterrupt:
-                status, reason = "stopped_early", "interrupted by SIGINT"
+                status, reason, kind = "stopped_early", f"interrupted by {exc.signal_name}", stop_kind(exc)
+            except KeyboardInterrupt as exc:
+                status, reason, kind = "stopped_early", "interrupted by SIGINT", stop_kind(exc)
             except BenchError as exc:
-                status, reason = "failed", str(exc)
+                status, reason, kind = "failed", str(exc), stop_kind(exc)
             except Exception as exc:  # noqa: BLE001 - a bug must still end in the safe state
-                status, reason = "failed", f"internal error: {exc!r}"
+                status, reason, kind = "failed", f"internal error: {exc!r}", stop_kind(exc)
                 self._write_error_log()
             finally:
                 with interrupts_deferred() as late_signals:
@@ -203,6 +211,7 @@ class Sweep:
                     if not report.ok:
                         status, exit_status = "failed", EXIT_FAILURE
                         reason = "; ".join([r for r in [reason] if r] + report.problems)
+                    self.sinks.field("stop_kind", kind)
                     bode_path = self._finish(status, reason, report)
                     if late_signals:
                         log.warning("signals during the safe state ignored: %s", late_signals)
@@ -226,7 +235,8 @@ class Sweep:
         except BaseException:
             self.sinks.sweep_started(self.plan.name, None, {})
             raise
-        self.sinks.sweep_started(self.plan.name, initial, {})
+        header = self._start.begin(self.results, self.plan, self.out_dir, dry_run=self._truth is not None)
+        self.sinks.sweep_started(self.plan.name, initial, header)
         self._check_outputs()
 
     def _run_sweep(self) -> None:
@@ -235,11 +245,15 @@ class Sweep:
         self.observer.sweep_started(plan, len(plan.tunings), len(points))
         self._stream = self.ecu.start_daq(plan.signals.recorded(), plan.signals.event, self._blocks.put)
         self._next_block()  # DAQ runs: time is known before anything is written
+        for text in self._start.events():
+            self._event(text)
         self._checkpoint("next: setup")
         for name, value in plan.setup.items():
             self._write(name, value)
         for ti, tuning in enumerate(plan.tunings):
-            state = TuningState(ti, tuning.name)
+            if self._start.tuning_done(ti, len(points)):
+                continue
+            state = TuningState(ti, tuning.name, self._start.measured_points(ti))
             self.sinks.tuning_started(ti, tuning.name, dict(tuning.calibration))
             self.observer.tuning_started(ti, tuning)
             self._checkpoint(f"{TUNING_EVENT_PREFIX}{tuning.name}")
@@ -247,8 +261,10 @@ class Sweep:
                 self._write(name, value)
             if self._truth is not None:
                 self.sinks.tuning_field(ti, "truth", self._truth())
-            for pi, fp in enumerate(points):
-                point = self._measure_point(ti, pi, fp, first=(pi == 0))
+            todo = self._start.remaining(ti, len(points))
+            for pi in todo:
+                fp = points[pi]
+                point = self._measure_point(ti, pi, fp, first=(pi == todo[0]))
                 self._point_done(state, pi, fp, point)
             # between tunings: oscillator off while the next tuning's calibration lands
             self._write(plan.oscillator.amplitude, 0.0)
@@ -269,7 +285,7 @@ class Sweep:
             min_phase_margin_deg=plan.stop.min_phase_margin_deg,
         )
         if reason is not None:
-            raise StopSweep(f"tuning {state.name}: {reason}")
+            raise ThresholdStop(f"tuning {state.name}: {reason}")
 
     def _measure_point(self, ti: int, pi: int, fp: FrequencyPoint, *, first: bool) -> PointEstimate:
         plan = self.plan

@@ -16,10 +16,11 @@ from pathlib import Path
 from typing import Any
 
 from benchctl.ecu.config import CanTransport, EcuConfig
-from benchctl.errors import PlanError, SimConfigError
+from benchctl.errors import PlanError, RefusedError, SimConfigError
 from benchctl.plan.model import Plan
 from benchctl.sweep.engine import Sweep, SweepOutcome
 from benchctl.sweep.observer import SweepObserver
+from benchctl.sweep.resume import ResumeRequest
 
 DRY_RUN_MAX_FRAMES_PER_S = 9000.0
 """DAQ frames per wall second a dry run may ask of pyxcp in this process.
@@ -36,19 +37,22 @@ DRY_RUN_SWITCH_INTERVAL_S = 0.001
 
 
 def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
-               observer: SweepObserver | None, truth: Callable[[], Any] | None = None) -> SweepOutcome:
+               observer: SweepObserver | None, truth: Callable[[], Any] | None = None,
+               resume: ResumeRequest | None = None) -> SweepOutcome:
     from benchctl.ecu.session import EcuSession
 
     session = EcuSession(ecu_config)
     session.open()
     try:
-        return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth).run()
+        start = resume.verify(session) if resume is not None else None  # refused: nothing written
+        return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth, resume=start).run()
     finally:
         session.close()
 
 
-def run_on_bench(plan: Plan, out_dir: Path, observer: SweepObserver | None = None) -> SweepOutcome:
-    """Run the plan against the ECU its ``ecu:`` section names."""
+def run_on_bench(plan: Plan, out_dir: Path, observer: SweepObserver | None = None, *,
+                 resume: ResumeRequest | None = None) -> SweepOutcome:
+    """Run the plan against the ECU its ``ecu:`` section names (``resume``: continue a sweep)."""
     if plan.dry_run_only:
         raise PlanError(
             "this plan can only be dry-run (no ecu: section, or ecu.a2l: sim); "
@@ -56,7 +60,7 @@ def run_on_bench(plan: Plan, out_dir: Path, observer: SweepObserver | None = Non
             file=str(plan.source),
         )
     assert plan.ecu is not None  # dry_run_only is False exactly when there is an ecu: section
-    return _run_sweep(plan, plan.ecu, out_dir, observer)
+    return _run_sweep(plan, plan.ecu, out_dir, observer, resume=resume)
 
 
 def sim_config_of(plan: Plan):
@@ -72,7 +76,7 @@ def sim_config_of(plan: Plan):
 
 
 def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
-            observer: SweepObserver | None = None) -> SweepOutcome:
+            observer: SweepObserver | None = None, resume: ResumeRequest | None = None) -> SweepOutcome:
     """Run the plan against the simulated bench, in this process, through pyxcp.
 
     Parameters
@@ -82,6 +86,8 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     speed : float, optional
         Simulated seconds per wall second; default the plan's ``sim.speed``.
     observer : SweepObserver, optional
+    resume : ResumeRequest, optional
+        Continue that sweep (against a new simulator, in the initial state).
     """
     from sim.bench import SimulatedBench
 
@@ -117,7 +123,7 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
                 limits=dict(base.limits) if base else {},
             )
             return _run_sweep(plan, ecu_config, out_dir, observer,
-                              truth=lambda: bench.truth().to_dict())
+                              truth=lambda: bench.truth().to_dict(), resume=resume)
     finally:
         sys.setswitchinterval(previous_interval)
 
@@ -143,8 +149,18 @@ def with_output(plan: Plan, out: str | None) -> Path:
     ``--out`` if given, else the plan's ``output.dir``. When that directory already
     holds a run (a ``results.json`` or ``recording.mf4``), the first free sibling
     ``DIR-2``, ``DIR-3``, ... is used instead: a run never overwrites measured data.
+
+    Raises
+    ------
+    RefusedError
+        That directory or a sibling ``DIR-N`` holds a sweep whose host died and that was
+        never restored (``"status": "running"``): run ``benchctl restore`` on it first.
     """
     base = Path(out) if out else Path(plan.output.directory)
+    unrestored = unrestored_sweep(base)
+    if unrestored is not None:
+        raise RefusedError(f"{unrestored} holds a sweep that never finished (status running: its host "
+                           f"died, or it still runs); run `benchctl restore {unrestored}` first")
     candidate, n = base, 1
     while any((candidate / name).exists() for name in RUN_FILES):
         n += 1
@@ -152,4 +168,24 @@ def with_output(plan: Plan, out: str | None) -> Path:
     return candidate
 
 
-__all__ = ["dry_run", "run_on_bench", "sim_config_of", "with_output"]
+def unrestored_sweep(base: Path) -> Path | None:
+    """``base`` or its first sibling ``base-N`` whose ``results.json`` says ``running``, or None."""
+    import json
+    import re
+
+    pattern = re.compile(re.escape(base.name) + r"-[0-9]+")
+    candidates = [base]
+    if base.parent.is_dir():
+        candidates += sorted((p for p in base.parent.iterdir() if pattern.fullmatch(p.name)),
+                             key=lambda p: int(p.name.rsplit("-", 1)[1]))
+    for directory in candidates:
+        try:
+            document = json.loads((directory / "results.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(document, dict) and document.get("status") == "running":
+            return directory
+    return None
+
+
+__all__ = ["dry_run", "run_on_bench", "sim_config_of", "unrestored_sweep", "with_output"]

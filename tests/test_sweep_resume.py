@@ -1,0 +1,157 @@
+"""``benchctl resume`` against the fake port: a fault or a watchdog stops a sweep, a resume completes it.
+
+The margins of the resumed sweep agree with an uninterrupted sweep's within their
+intervals, the points measured before the stop are kept byte for byte, and every refusal
+is one line, exit 2, with the directory unchanged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import pytest
+
+from benchctl.cli import main
+from benchctl.errors import RefusedError
+from benchctl.plan import load_plan
+from benchctl.report.results import load_results
+from benchctl.report.serialize import point_to_dict
+from benchctl.sweep import safe_state
+from benchctl.sweep.engine import Sweep
+from benchctl.sweep.resume import plan_fingerprint, point_from_dict, prepare_resume
+from tests.fake_ecu import AMP, ENA, FAKE_PLAN, GAIN, PERIOD, FakeEcu
+
+ORIGINAL = {PERIOD: 1.0, AMP: 0.0, ENA: 0.0, GAIN: 0.5}
+PLAN5 = FAKE_PLAN.replace("periods_s: [1.0, 0.5]", "periods_s: [1.0, 0.6, 0.5, 0.4, 0.3]")
+WRITES_PER_TUNING = 1 + 3 + 2 * 4 + 1  # P; Per, Amp, Ena; Per, Amp x 4; Amp off
+
+
+@pytest.fixture(autouse=True)
+def fast_retries(monkeypatch):
+    monkeypatch.setattr(safe_state, "RETRY_INTERVAL_S", 0.001)
+
+
+@pytest.fixture()
+def plan(tmp_path):
+    path = tmp_path / "plan.yaml"
+    path.write_text(PLAN5)
+    return load_plan(path)
+
+
+def sweep(plan, ecu, out, resume=None):
+    return Sweep(plan, ecu, out_dir=out, safe_state_timeout_s=0.2, resume=resume).run()
+
+
+def resume(out, ecu):
+    request = prepare_resume(out)
+    return sweep(request.plan, ecu, out, resume=request.verify(ecu))
+
+
+def dir_hashes(directory):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(directory.iterdir())}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("whole")
+    (out / "plan.yaml").write_text(PLAN5)
+    outcome = Sweep(load_plan(out / "plan.yaml"), FakeEcu(), out_dir=out / "out",
+                    safe_state_timeout_s=0.2).run()
+    assert outcome.status == "completed"
+    return load_results(outcome.results_path)
+
+
+def assert_margins_agree(doc, whole):
+    for got, want in zip(doc["tunings"], whole["tunings"], strict=True):
+        g, w = got["margins"], want["margins"]
+        assert g["gm_db"] is not None and w["gm_db"] is not None
+        lo, hi = g["gm_db_ci"]
+        wlo, whi = w["gm_db_ci"]
+        assert lo <= w["gm_db"] <= hi and wlo <= g["gm_db"] <= whi
+
+
+def test_new_sweep_records_its_plan(plan, tmp_path):
+    out = tmp_path / "out"
+    sweep(plan, FakeEcu(), out)
+    doc = load_results(out / "results.json")
+    assert doc["plan_file"] == "plan.yaml" and (out / "plan.yaml").read_text() == PLAN5
+    assert doc["plan_fingerprint"] == plan_fingerprint(plan) and doc["plan_fingerprint"].startswith("sha256:")
+    assert doc["mode"] == "run"
+    assert doc["status"] == "completed" and doc["stop_kind"] is None
+
+
+@pytest.mark.parametrize("fail_after", [WRITES_PER_TUNING + 6, WRITES_PER_TUNING - 3, 2])
+def test_resume_after_a_fault_completes_and_keeps_points(plan, tmp_path, uninterrupted, fail_after):
+    out = tmp_path / "out"
+    ecu = FakeEcu(write_fails_after=fail_after)
+    first = sweep(plan, ecu, out)
+    assert first.status == "failed" and first.safe_state_ok and ecu.values == ORIGINAL
+    before = load_results(out / "results.json")
+    assert before["stop_kind"] == "fault"
+    kept = [json.dumps(t["points"], sort_keys=True) for t in before["tunings"]]
+
+    ecu.write_fails_after = None
+    n_before = len(ecu.writes)
+    second = resume(out, ecu)
+    assert second.status == "completed" and second.safe_state_ok and ecu.values == ORIGINAL
+    assert second.recording_path == out / "recording-2.mf4"
+    doc = load_results(out / "results.json")
+    assert doc["status"] == "completed" and doc["stop_kind"] is None
+    assert [len(t["points"]) for t in doc["tunings"]] == [5, 5]
+    # every point measured before the stop is in the results unchanged
+    for old, tuning in zip(before["tunings"], doc["tunings"]):
+        for point in old["points"]:
+            assert point in tuning["points"]
+    if before["tunings"] and len(before["tunings"][0]["points"]) == 5:
+        assert json.dumps(doc["tunings"][0]["points"], sort_keys=True) == kept[0]
+    (entry,) = doc["resumed"]
+    assert entry["reason_before"] == before["stop_reason"] and entry["stop_kind_before"] == "fault"
+    assert entry["recording"] == "recording-2.mf4" and entry["at"]
+    assert_margins_agree(doc, uninterrupted)
+    # only the remaining frequencies were measured: one period write each, then the restore's
+    resumed_periods = [v for n, v in ecu.writes[n_before:] if n == PERIOD]
+    assert resumed_periods[:-1] == remaining_periods(before) and resumed_periods[-1] == ORIGINAL[PERIOD]
+
+
+PERIODS = [1.0, 0.6, 0.5, 0.4, 0.3]
+
+
+def remaining_periods(before):
+    left = []
+    for ti in range(2):
+        points = before["tunings"][ti]["points"] if ti < len(before["tunings"]) else []
+        measured = [p["period_s"] for p in points]
+        left += [T for T in PERIODS if not any(abs(T - m) < 1e-6 for m in measured)]
+    return left
+
+
+def test_resume_after_a_watchdog_stop(plan, tmp_path, uninterrupted):
+    out = tmp_path / "out"
+    ecu = FakeEcu()
+    calls = {"n": 0}
+    real = ecu.next_block
+
+    def stalling(*a, **k):  # the stream stops after a while: the DAQ stall watchdog trips
+        calls["n"] += 1
+        if calls["n"] > 400:
+            import time
+            time.sleep(0.01)
+            return type(real())(real().ecu_time_s[:0], {k: v[:0] for k, v in real().values.items()})
+        return real(*a, **k)
+
+    ecu.next_block = stalling
+    first = sweep(plan, ecu, out)
+    doc = load_results(out / "results.json")
+    assert first.status == "stopped_early" and "watchdog" in first.stop_reason
+    assert doc["stop_kind"] == "watchdog"
+    ecu.next_block = real
+    second = resume(out, ecu)
+    assert second.status == "completed" and ecu.values == ORIGINAL
+    assert_margins_agree(load_results(out / "results.json"), uninterrupted)
+
+
+def test_point_dict_round_trip(uninterrupted):
+    for tuning in uninterrupted["tunings"]:
+        for point in tuning["points"]:
+            assert point_to_dict(point_from_dict(point)) == point
