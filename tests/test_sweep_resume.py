@@ -126,25 +126,27 @@ def remaining_periods(before):
     return left
 
 
-def test_resume_after_a_watchdog_stop(plan, tmp_path, uninterrupted):
+def test_resume_after_a_watchdog_stop(tmp_path, uninterrupted):
+    path = tmp_path / "plan.yaml"
+    path.write_text(PLAN5.replace("  min_phase_margin_deg: null\n",
+                                  "  min_phase_margin_deg: null\n  watchdogs:\n    - {signal: Osc, max: 5}\n"))
+    plan = load_plan(path)
     out = tmp_path / "out"
     ecu = FakeEcu()
-    calls = {"n": 0}
-    real = ecu.next_block
+    real, calls = ecu.next_block, [0]
 
-    def stalling(*a, **k):  # the stream stops after a while: the DAQ stall watchdog trips
-        calls["n"] += 1
-        if calls["n"] > 400:
-            import time
-            time.sleep(0.01)
-            return type(real())(real().ecu_time_s[:0], {k: v[:0] for k, v in real().values.items()})
-        return real(*a, **k)
+    def spiking(*args, **kwargs):  # one wild Osc sample mid-sweep: the limit watchdog trips
+        block = real(*args, **kwargs)
+        calls[0] += 1
+        if calls[0] == 400:
+            block.values["Osc"][0] = 50.0
+        return block
 
-    ecu.next_block = stalling
+    ecu.next_block = spiking
     first = sweep(plan, ecu, out)
     doc = load_results(out / "results.json")
-    assert first.status == "stopped_early" and "watchdog" in first.stop_reason
-    assert doc["stop_kind"] == "watchdog"
+    assert first.status == "stopped_early" and doc["stop_kind"] == "watchdog", first.stop_reason
+    assert 0 < sum(len(t["points"]) for t in doc["tunings"]) < 10
     ecu.next_block = real
     second = resume(out, ecu)
     assert second.status == "completed" and ecu.values == ORIGINAL

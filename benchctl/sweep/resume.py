@@ -115,7 +115,7 @@ def new_sweep_header(plan: Plan, out_dir: Path, *, dry_run: bool) -> dict[str, A
             "mode": MODE_DRY_RUN if dry_run else MODE_RUN}
 
 
-def _now_utc() -> str:
+def now_utc() -> str:
     """Wall time of a bookkeeping entry (not a measurement: those use ECU time)."""
     return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
 
@@ -227,7 +227,7 @@ class ResumeState:
             return new_sweep_header(plan, out_dir, dry_run=dry_run)
         results.reopen(self.document)
         resumed = list(self.document.get("resumed") or [])
-        resumed.append(dict(self.entry, at=_now_utc()))
+        resumed.append(dict(self.entry, at=now_utc()))
         return {"resumed": resumed}
 
 
@@ -287,7 +287,8 @@ def check_ecu_state(port: EcuPort, calibration_initial: Mapping[str, float], pla
     return EcuCheck(readings, problems)
 
 
-def _load_plan_copy(out_dir: Path, document: Mapping[str, Any], plan_path: str | Path | None) -> Plan:
+def load_plan_copy(out_dir: Path, document: Mapping[str, Any], plan_path: str | Path | None) -> Plan:
+    """The sweep's plan: ``plan_path``, else its copy in ``out_dir`` (relative paths from the original's folder)."""
     if plan_path is not None:
         return load_plan(plan_path)
     copy = out_dir / str(document.get("plan_file") or PLAN_COPY)
@@ -299,7 +300,8 @@ def _load_plan_copy(out_dir: Path, document: Mapping[str, Any], plan_path: str |
     return load_plan(copy, base_dir=base if base is not None and base.is_dir() else None)
 
 
-def _check_plan(out_dir: Path, document: Mapping[str, Any], plan: Plan) -> None:
+def check_plan_unchanged(out_dir: Path, document: Mapping[str, Any], plan: Plan) -> None:
+    """Refuse unless ``plan``'s fingerprint is the one the sweep recorded."""
     recorded = document.get("plan_fingerprint")
     if not recorded:
         raise RefusedError(f"{out_dir}: results.json records no plan_fingerprint; cannot tell "
@@ -392,8 +394,8 @@ def prepare_resume(out_dir: str | Path, *, plan_path: str | Path | None = None) 
         raise RefusedError(f"{out}: not resumable: {why} ({document.get('stop_reason')})")
     if not document.get("calibration_initial"):
         raise RefusedError(f"{out}: results.json has no calibration_initial to verify the ECU against")
-    plan = _load_plan_copy(out, document, plan_path)
-    _check_plan(out, document, plan)
+    plan = load_plan_copy(out, document, plan_path)
+    check_plan_unchanged(out, document, plan)
     state = _state_of(out, document, plan)
     return ResumeRequest(out, plan, document, str(document.get("mode") or MODE_RUN), state)
 
@@ -456,6 +458,7 @@ def run_resume(request: ResumeRequest, *, speed: float | None = None,
     return wiring.run_on_bench(request.plan, request.out_dir, observer, resume=request)
 
 
-__all__ = ["EcuCheck", "PLAN_COPY", "ResumeRequest", "ResumeState", "check_ecu_state", "load_sweep",
-           "new_sweep_header", "next_recording_name", "plan_fingerprint", "point_from_dict",
+__all__ = ["EcuCheck", "PLAN_COPY", "ResumeRequest", "ResumeState", "check_ecu_state",
+           "check_plan_unchanged", "load_plan_copy", "load_sweep", "new_sweep_header",
+           "next_recording_name", "now_utc", "plan_fingerprint", "point_from_dict",
            "prepare_resume", "run_resume"]
