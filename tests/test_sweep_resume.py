@@ -157,3 +157,65 @@ def test_point_dict_round_trip(uninterrupted):
     for tuning in uninterrupted["tunings"]:
         for point in tuning["points"]:
             assert point_to_dict(point_from_dict(point)) == point
+
+
+# ----------------------------------------------------------------------------- refusals
+
+
+def refused(capsys, directory, *extra):
+    hashes = dir_hashes(directory) if directory.is_dir() else None
+    assert main(["resume", str(directory), *extra]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("benchctl: error: "), captured.err
+    assert captured.out == ""
+    if hashes is not None:
+        assert dir_hashes(directory) == hashes
+    return lines[0]
+
+
+def test_refusals_are_one_line_exit_2_and_touch_nothing(plan, tmp_path, capsys):
+    # no sweep
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert "holds no sweep" in refused(capsys, empty)
+    assert "no such directory" in refused(capsys, tmp_path / "nowhere")
+    # completed
+    done = tmp_path / "done"
+    sweep(plan, FakeEcu(), done)
+    assert "completed" in refused(capsys, done)
+    # stopped by a threshold
+    path = tmp_path / "strict.yaml"
+    path.write_text(PLAN5.replace("min_gain_margin_db: null", "min_gain_margin_db: 40"))
+    strict = tmp_path / "strict"
+    outcome = sweep(load_plan(path), FakeEcu(), strict)
+    assert outcome.status == "stopped_early" and load_results(strict / "results.json")["stop_kind"] == "threshold"
+    assert "threshold" in refused(capsys, strict)
+    # a fault-stopped sweep whose plan changed since (the copy, or a --plan given)
+    faulted = tmp_path / "faulted"
+    sweep(plan, FakeEcu(write_fails_after=WRITES_PER_TUNING + 4), faulted)
+    other = tmp_path / "other.yaml"
+    other.write_text(PLAN5.replace("periods_s: [1.0, 0.6", "periods_s: [1.0, 0.7"))
+    assert "plan changed" in refused(capsys, faulted, "--plan", str(other))
+    other.write_text(PLAN5.replace("{P: 1.0}", "{P: 1.5}"))
+    assert "plan changed" in refused(capsys, faulted, "--plan", str(other))
+    # thresholds are not part of the fingerprint: that plan resumes (checked below)
+    original = (faulted / "plan.yaml").read_bytes()
+    (faulted / "plan.yaml").write_text(PLAN5.replace("{P: 0.5}", "{P: 0.7}"))
+    assert "plan changed" in refused(capsys, faulted)
+    (faulted / "plan.yaml").write_bytes(original)
+    # still running (the host died)
+    text = (faulted / "results.json").read_text()
+    (faulted / "results.json").write_text(text.replace('"status": "failed"', '"status": "running"'))
+    assert "benchctl restore" in refused(capsys, faulted)
+    (faulted / "results.json").write_text(text)
+    # the ECU not in the initial state: refused before anything is written
+    ecu = FakeEcu()
+    ecu.values[GAIN] = 1.0
+    with pytest.raises(RefusedError, match="benchctl restore"):
+        prepare_resume(faulted).verify(ecu)
+    assert ecu.writes == []
+    # and with the ECU right, a changed threshold is no obstacle
+    other.write_text(PLAN5.replace("min_phase_margin_deg: null", "min_phase_margin_deg: 1"))
+    request = prepare_resume(faulted, plan_path=other)
+    assert sweep(request.plan, FakeEcu(), faulted, resume=request.verify(FakeEcu())).status == "completed"

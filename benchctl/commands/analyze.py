@@ -1,8 +1,12 @@
-"""``benchctl analyze RECORDING``: Bode points and stability margins from a recording.
+"""``benchctl analyze RECORDING...``: Bode points and stability margins from recordings.
 
 Each segment of constant nonzero oscillator period becomes one frequency point: its
 transient is detected and the rest of the segment is used. The points and the margins
 are printed as a table, and with ``--json OUT`` written (atomically) as JSON.
+
+Several recordings (or a sweep's results directory, whose ``recording.mf4``,
+``recording-2.mf4``, ... a resumed sweep wrote) are analysed each on its own time base
+and their points pooled (points at one frequency are merged by the margins).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from benchctl.estimation import (
 )
 from benchctl.estimation.types import Margins, PointEstimate
 from benchctl.recording.readers import THESIS_SIGNALS, Recording, parse_signal_map, read_recording
+from benchctl.recording.sweep_dir import recording_paths
 from benchctl.report.serialize import analysis_to_dict
 
 NAME = "analyze"
@@ -43,8 +48,9 @@ _SIGNALS_HELP = (
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``RECORDING``, ``--estimator``, ``--json`` and ``--signals``."""
-    parser.add_argument("recording", metavar="RECORDING",
-                        help="CSV (.csv, .csv.gz) or MDF4 (.mf4) recording")
+    parser.add_argument("recording", metavar="RECORDING", nargs="+",
+                        help="CSV (.csv, .csv.gz) or MDF4 (.mf4) recording(s), or a sweep's "
+                             "results directory (its recording.mf4, recording-2.mf4, ... together)")
     parser.add_argument("--estimator", choices=("default", "thesis"), default="default",
                         help="default: least-squares sine fit with confidence intervals; "
                              "thesis: the thesis's zero-crossing / absolute-value method")
@@ -61,8 +67,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Analyse ``args.recording``; return 0 (errors raise RecordingError, exit 2)."""
     signal_map = parse_signal_map(args.signals) if args.signals else None
-    recording = _select_tuning(read_recording(args.recording, signal_map), args.tuning)
-    estimated = _estimate(recording, args.estimator, skip_short=args.skip_short)
+    recordings = [read_recording(path, signal_map) for path in recording_paths(args.recording)]
+    parts = _select_tunings(recordings, args.tuning)
+    estimated = [p for part in parts for p in _estimate(part, args.estimator, skip_short=args.skip_short)]
+    recording = parts[0] if len(parts) == 1 else _pooled(parts)
     measured = unwrap_points(estimated)   # finite points: sorted, phase unwrapped
     if not measured:
         raise RecordingError("no segment gave a finite gain and phase (is the oscillator "
@@ -72,10 +80,34 @@ def run(args: argparse.Namespace) -> int:
     if args.json_out:
         write_json_atomic(Path(args.json_out), analysis_to_dict(args.estimator, points, margins))
     console = Console(highlight=False, soft_wrap=True)
-    _print(console, recording, args.estimator, points, margins)
+    _print(console, recording, args.estimator, points, margins, sum(p.n_samples for p in parts))
     if args.json_out:
         console.print(f"wrote {args.json_out}", markup=False)
     return EXIT_OK
+
+
+def _select_tunings(recordings: list[Recording], name: str | None) -> list[Recording]:
+    """Each recording's window of one tuning (a resumed tuning spans two segments)."""
+    if len(recordings) == 1:
+        return [_select_tuning(recordings[0], name)]
+    names = list(dict.fromkeys(w.name for r in recordings for w in r.tunings))
+    source = ", ".join(r.source for r in recordings)
+    if name is None and len(names) > 1:
+        raise RecordingError(f"the recordings hold {len(names)} tunings ({', '.join(names)}); "
+                             "choose one with --tuning NAME", file=source)
+    if name is None:
+        return [_select_tuning(r, None) for r in recordings]
+    if name not in names:
+        known = ", ".join(names) if names else "none: not benchctl sweep recordings"
+        raise RecordingError(f"no tuning {name!r} in the recordings (tunings: {known})", file=source)
+    return [_select_tuning(r, name) for r in recordings if any(w.name == name for w in r.tunings)]
+
+
+def _pooled(parts: list[Recording]) -> Recording:
+    """A stand-in naming every part, for the printed header (its arrays: the first part's)."""
+    from dataclasses import replace
+
+    return replace(parts[0], source=", ".join(dict.fromkeys(p.source for p in parts)))
 
 
 def _select_tuning(recording: Recording, name: str | None) -> Recording:
@@ -150,9 +182,9 @@ def _ci(value: float, half: float, spec: str) -> str:
 
 
 def _print(console: Console, recording: Recording, estimator: str,
-           points: list[PointEstimate], margins: Margins) -> None:
-    console.print(f"{recording.source}: {recording.n_samples} samples, {len(points)} points, "
-                  f"estimator {estimator}", markup=False)
+           points: list[PointEstimate], margins: Margins, n_samples: int | None = None) -> None:
+    console.print(f"{recording.source}: {n_samples if n_samples is not None else recording.n_samples} "
+                  f"samples, {len(points)} points, estimator {estimator}", markup=False)
     table = Table(show_edge=False, pad_edge=False)
     for title in ("period s", "ω rad/s", "gain dB (95%)", "phase deg (95%)", "periods",
                   "settled"):
