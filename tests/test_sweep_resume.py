@@ -209,6 +209,10 @@ def test_refusals_are_one_line_exit_2_and_touch_nothing(plan, tmp_path, capsys):
     (faulted / "results.json").write_text(text.replace('"status": "failed"', '"status": "running"'))
     assert "benchctl restore" in refused(capsys, faulted)
     (faulted / "results.json").write_text(text)
+    # stopped because the loop went unstable
+    (faulted / "results.json").write_text(text.replace('"stop_kind": "fault"', '"stop_kind": "instability"'))
+    assert "unstable" in refused(capsys, faulted)
+    (faulted / "results.json").write_text(text)
     # the ECU not in the initial state: refused before anything is written
     ecu = FakeEcu()
     ecu.values[GAIN] = 1.0
@@ -219,3 +223,16 @@ def test_refusals_are_one_line_exit_2_and_touch_nothing(plan, tmp_path, capsys):
     other.write_text(PLAN5.replace("min_phase_margin_deg: null", "min_phase_margin_deg: 1"))
     request = prepare_resume(faulted, plan_path=other)
     assert sweep(request.plan, FakeEcu(), faulted, resume=request.verify(FakeEcu())).status == "completed"
+
+
+def test_stop_kinds():
+    from benchctl.errors import EcuTimeoutError
+    from benchctl.sweep.engine import OutputFailed
+    from benchctl.sweep.signals import Interrupted
+    from benchctl.sweep.stops import InstabilityStop, ThresholdStop, stop_kind
+    from benchctl.sweep.watchers import StopSweep
+
+    kinds = [stop_kind(e) for e in (ThresholdStop("gm"), InstabilityStop("growth"), StopSweep("watchdog: stall"),
+                                    Interrupted("SIGTERM"), KeyboardInterrupt(), EcuTimeoutError("no answer"),
+                                    OutputFailed("disk full"), ZeroDivisionError())]
+    assert kinds == ["threshold", "instability", "watchdog", "signal", "signal", "fault", "output", "internal"]

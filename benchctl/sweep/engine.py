@@ -44,7 +44,7 @@ from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
 from benchctl.sweep.signals import Interrupted, interrupts_deferred, interrupts_raise
 from benchctl.sweep.sinks import RecordingSink, ResultsSink, SinkSet, SweepSink
-from benchctl.sweep.stops import ThresholdStop, stop_kind
+from benchctl.sweep.stops import InstabilityStop, ThresholdStop, stop_kind
 from benchctl.sweep.thresholds import threshold_breach
 from benchctl.sweep.watchdog import GrowthDetector
 from benchctl.sweep.watchers import StopSweep, block_watchers
@@ -321,7 +321,7 @@ class Sweep:
             sl = slice(i0, None)
             trip = self._growth.feed(t[sl], block.values[sig.ch][sl], period[sl])
             if trip is not None:
-                raise StopSweep(str(trip))
+                raise InstabilityStop(str(trip))
             tracker.feed(
                 t[sl],
                 block.values[sig.hw][sl],

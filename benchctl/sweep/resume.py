@@ -390,7 +390,8 @@ def prepare_resume(out_dir: str | Path, *, plan_path: str | Path | None = None) 
         raise RefusedError(f"{out}: the sweep completed; nothing to resume")
     kind = document.get("stop_kind")
     if kind not in RESUMABLE_STOP_KINDS:
-        why = "a threshold stopped it" if kind == "threshold" else f"its stop_kind is {kind!r}"
+        why = {"threshold": "a threshold stopped it", "instability": "the loop went unstable"}.get(
+            str(kind), f"its stop_kind is {kind!r}")
         raise RefusedError(f"{out}: not resumable: {why} ({document.get('stop_reason')})")
     if not document.get("calibration_initial"):
         raise RefusedError(f"{out}: results.json has no calibration_initial to verify the ECU against")

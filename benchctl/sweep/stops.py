@@ -1,8 +1,8 @@
 """Why a sweep stopped, in one machine-readable word (``results.json``'s ``stop_kind``).
 
 ``benchctl resume`` continues a sweep that a watchdog, a fault, a signal or an output
-failure stopped, never one a threshold stopped (the tuning is unsafe: measuring more of
-it is what the threshold forbids). The engine classifies its stop with :func:`stop_kind`
+failure stopped, never one a threshold or an instability stopped (the tuning is unsafe:
+measuring more of it is what the stop forbids). The engine classifies its stop with :func:`stop_kind`
 and records the word at the finish; a completed sweep records ``null``.
 """
 
@@ -12,7 +12,9 @@ from benchctl.errors import BenchError, SweepStopped
 from benchctl.sweep.signals import Interrupted
 
 THRESHOLD = "threshold"
-"""A margin fell below the plan's ``stop:`` threshold."""
+"""A margin fell below (or is predicted below) the plan's ``stop:`` threshold."""
+INSTABILITY = "instability"
+"""The loop's response grew (the growth watchdog, the instability detector): the tuning is unstable."""
 WATCHDOG = "watchdog"
 """A watcher tripped: a limit, growth, DAQ stalled or lost samples, an ECU time gap."""
 SIGNAL = "signal"
@@ -26,15 +28,22 @@ INTERNAL = "internal"
 HOST_DIED = "host_died"
 """The host process died mid-sweep; recorded by ``benchctl restore``."""
 
-STOP_KINDS = (THRESHOLD, WATCHDOG, SIGNAL, FAULT, OUTPUT, INTERNAL, HOST_DIED)
+STOP_KINDS = (THRESHOLD, INSTABILITY, WATCHDOG, SIGNAL, FAULT, OUTPUT, INTERNAL, HOST_DIED)
 RESUMABLE_STOP_KINDS = (WATCHDOG, SIGNAL, FAULT, OUTPUT, INTERNAL, HOST_DIED)
-"""Every stop but a threshold's can be resumed (the ECU's state is verified first)."""
+"""Every stop but a threshold's or an instability's can be resumed (the ECU's state is verified first):
+those say the tuning is unsafe, and measuring more of it is what they forbid."""
 
 
 class ThresholdStop(SweepStopped):
     """A margin threshold stopped the sweep (exit status 3, not resumable)."""
 
     stop_kind = THRESHOLD
+
+
+class InstabilityStop(SweepStopped):
+    """The loop went unstable (exit status 3, not resumable)."""
+
+    stop_kind = INSTABILITY
 
 
 def stop_kind(exc: BaseException) -> str:
@@ -63,4 +72,4 @@ def stop_kind(exc: BaseException) -> str:
     return INTERNAL
 
 
-__all__ = ["RESUMABLE_STOP_KINDS", "STOP_KINDS", "ThresholdStop", "stop_kind"]
+__all__ = ["RESUMABLE_STOP_KINDS", "STOP_KINDS", "InstabilityStop", "ThresholdStop", "stop_kind"]
