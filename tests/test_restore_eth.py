@@ -4,7 +4,8 @@ The ECU is ``python -m sim --eth udp:127.0.0.1:0`` in its own process, so it out
 the killed master exactly as a bench ECU does: the tuning written and the oscillator on.
 After ``benchctl restore DIR`` a fresh master reads every calibration back over XCP and
 finds exactly ``calibration_initial``, the oscillator off. A raw XCP read (no pyxcp, no
-benchctl) of ``loop_gain`` agrees.
+benchctl) of ``loop_gain`` agrees. And a ``run`` that an ECU fault stops (a lost answer)
+is completed by ``benchctl resume`` against the same simulator.
 """
 
 from __future__ import annotations
@@ -120,3 +121,31 @@ def test_restore_after_kill_9(tmp_path, capsys, moment):
     assert doc["status"] == "stopped_early" and doc["stop_reason"] == STOP_REASON
     assert doc["stop_kind"] == "host_died"
     assert doc["tunings"] == before["tunings"]
+
+
+def test_run_stopped_by_a_fault_then_resumed_over_ethernet(tmp_path, capsys):
+    # the 10th DOWNLOAD's answer is lost: tuning 2's first point cannot be written (an ECU fault)
+    config = dict(SIM, faults=[{"kind": "drop_answer", "command": "DOWNLOAD", "nth": 10}])
+    a2l = tmp_path / "sim.a2l"
+    with sim_process(tmp_path, "udp", config=config, args=("--a2l", str(a2l))) as sim:
+        plan = tmp_path / "plan.yaml"
+        plan.write_text(plan_text(sim.port, a2l.name), encoding="utf-8")
+        out = tmp_path / "out"
+        assert main(["run", str(plan), "--out", str(out), "--plain"]) == 1
+        capsys.readouterr()
+        before = load_results(out / "results.json")
+        assert before["status"] == "failed" and before["stop_kind"] == "fault", before["stop_reason"]
+        assert before["calibration_final"] == before["calibration_initial"]
+        assert [len(t["points"]) for t in before["tunings"]] == [2, 0]
+
+        assert main(["resume", str(out), "--plain"]) == 0, capsys.readouterr()
+        assert "recording-2.mf4" in capsys.readouterr().out
+        with EcuSession(load_plan(plan).ecu) as ecu:
+            after = {name: ecu.read(name) for name in before["calibration_initial"]}
+    doc = load_results(out / "results.json")
+    assert doc["status"] == "completed" and doc["stop_kind"] is None
+    assert doc["tunings"][0] == before["tunings"][0]  # the completed tuning, byte for byte
+    assert [len(t["points"]) for t in doc["tunings"]] == [2, 2]
+    assert doc["resumed"][0]["tunings_skipped"] == ["K=1.5"] and doc["resumed"][0]["stop_kind_before"] == "fault"
+    assert after == doc["calibration_initial"] == doc["calibration_final"]
+    assert (out / "recording.mf4").is_file() and (out / "recording-2.mf4").is_file()

@@ -21,6 +21,18 @@ Shape of the document::
                   "margins": {...} | None,       # fields of ``benchctl analyze`` margins
                   "truth": {"points": [...], "margins": {...}}}]}   # dry run only
 
+Fields a sweep adds (:mod:`benchctl.sweep.resume`, :mod:`benchctl.sweep.restore`)::
+
+    "plan_file": "plan.yaml",          # the plan's copy in the results directory
+    "plan_source": str,                # where the plan was when the sweep started
+    "plan_fingerprint": "sha256:...",  # tunings, frequencies, setup, oscillator, ECU, sim
+    "mode": "run" | "dry-run",
+    "stop_kind": null | "threshold" | "instability" | "watchdog" | "signal" | "fault"
+                 | "output" | "internal" | "host_died",
+    "resumed": [{"at", "reason_before", "status_before", "stop_kind_before",
+                 "bench_time_s_before", "recording", "tunings_skipped", "points_kept"}],
+    "restored": {"at", "ok", "calibration_final", "problems", "notes"}
+
 This module works on plain dicts only; turning estimation results into dicts is the job
 of :mod:`benchctl.report.serialize`.
 """
