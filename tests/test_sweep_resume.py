@@ -236,3 +236,87 @@ def test_stop_kinds():
                                     Interrupted("SIGTERM"), KeyboardInterrupt(), EcuTimeoutError("no answer"),
                                     OutputFailed("disk full"), ZeroDivisionError())]
     assert kinds == ["threshold", "instability", "watchdog", "signal", "signal", "fault", "output", "internal"]
+
+
+def test_a_resume_that_stops_again_is_resumed_again(plan, tmp_path, uninterrupted):
+    out = tmp_path / "out"
+    ecu = FakeEcu(write_fails_after=5)
+    assert sweep(plan, ecu, out).status == "failed"
+    ecu.write_fails_after = len(ecu.writes) + 12  # the resume fails too, further on
+    assert resume(out, ecu).status == "failed"
+    ecu.write_fails_after = None
+    assert resume(out, ecu).status == "completed" and ecu.values == ORIGINAL
+    doc = load_results(out / "results.json")
+    assert [e["recording"] for e in doc["resumed"]] == ["recording-2.mf4", "recording-3.mf4"]
+    assert all((out / name).is_file() for name in ("recording.mf4", "recording-2.mf4", "recording-3.mf4"))
+    assert [len(t["points"]) for t in doc["tunings"]] == [5, 5]
+    assert_margins_agree(doc, uninterrupted)
+
+
+class HostDied(BaseException):
+    """Stands for kill -9: nothing of benchctl runs after it."""
+
+
+def abandoned(plan, ecu, out, monkeypatch, n_points=3):
+    """A sweep whose host 'dies' after ``n_points`` points: results.json stays running."""
+    from contextlib import nullcontext
+
+    from benchctl.sweep.sinks import SweepSink
+
+    class Die(SweepSink):
+        name, critical, left = "die", False, n_points
+
+        def points(self, index, points, margins):
+            self.left -= 1
+            if self.left <= 0:
+                raise HostDied()
+
+    def no_safe_state(self):
+        raise HostDied()
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Sweep, "_safe_state", no_safe_state)
+        s = Sweep(plan, ecu, out_dir=out)
+        s.sinks._sinks.append(Die())
+        with pytest.raises(HostDied):
+            s.run()
+    return lambda _plan: nullcontext(ecu)
+
+
+def test_restore_against_the_fake_port(plan, tmp_path, monkeypatch):
+    from contextlib import nullcontext
+
+    from benchctl.sweep.restore import restore_directory
+
+    out = tmp_path / "out"
+    ecu = FakeEcu()
+    abandoned(plan, ecu, out, monkeypatch)
+    assert ecu.values[AMP] == 1.0 and ecu.values[ENA] == 1.0 and ecu.values[GAIN] == 0.5  # tuning 1
+    ecu.values[GAIN] = 3.0  # whatever the dead host left
+    fresh = FakeEcu()  # a new session on the same ECU: it wrote nothing, its own restore knows nothing
+    fresh.values = ecu.values
+    outcome = restore_directory(out, connect=lambda _plan: nullcontext(fresh), timeout_s=1.0)
+    assert outcome.ok and ecu.values == ORIGINAL and fresh.restores == 0
+    assert outcome.calibration_final == ORIGINAL
+    doc = load_results(out / "results.json")
+    assert doc["restored"]["ok"] and doc["status"] == "stopped_early" and doc["stop_kind"] == "host_died"
+    # now resumable: the rest is measured
+    request = prepare_resume(out)
+    assert sweep(request.plan, ecu, out, resume=request.verify(ecu)).status == "completed"
+
+
+def test_restore_that_cannot_write_keeps_the_sweep_running(plan, tmp_path, monkeypatch):
+    from benchctl.sweep.restore import restore_directory
+
+    out = tmp_path / "out"
+    ecu = FakeEcu()
+    connect = abandoned(plan, ecu, out, monkeypatch)
+    ecu.write_fails_after = 0  # every write times out
+    outcome = restore_directory(out, connect=connect, timeout_s=0.05)
+    assert not outcome.ok and outcome.problems
+    doc = load_results(out / "results.json")
+    assert doc["status"] == "running" and doc["restored"]["ok"] is False
+    with pytest.raises(RefusedError, match="benchctl restore"):
+        prepare_resume(out)
+    ecu.write_fails_after = None  # the link is back: a second restore succeeds
+    assert restore_directory(out, connect=connect, timeout_s=1.0).ok and ecu.values == ORIGINAL
