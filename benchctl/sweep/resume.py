@@ -183,6 +183,9 @@ class ResumeState:
         This run's recording segment.
     done : dict
         Plan tuning index -> plan point indices already measured.
+    finished : set of int
+        Tunings the earlier run finished (it had begun a later one); skipped whatever
+        points a planner chose for them.
     measured : dict
         Plan tuning index -> the measured points (in the order stored).
     entry : dict
@@ -192,12 +195,13 @@ class ResumeState:
     document: dict[str, Any] | None = None
     recording_name: str = RECORDING
     done: dict[int, set[int]] = field(default_factory=dict)
+    finished: set[int] = field(default_factory=set)
     measured: dict[int, list[PointEstimate]] = field(default_factory=dict)
     entry: dict[str, Any] = field(default_factory=dict)
 
     def tuning_done(self, index: int, n_points: int) -> bool:
-        """Every point of tuning ``index`` is measured: skip it."""
-        return len(self.done.get(index, ())) >= n_points
+        """Tuning ``index`` was finished, or every plan point of it is measured: skip it."""
+        return index in self.finished or len(self.done.get(index, ())) >= n_points
 
     def measured_points(self, index: int) -> list[PointEstimate]:
         """The points of tuning ``index`` measured before (a new list)."""
@@ -414,16 +418,16 @@ def _state_of(out: Path, document: dict[str, Any], plan: Plan) -> ResumeState:
             raise RefusedError(f"{out}: tuning {ti + 1} is {entry['name']!r} in results.json, "
                                f"{plan.tunings[ti].name!r} in the plan")
         taken: set[int] = set()
-        for point in entry["points"]:
+        for point in entry["points"]:  # a point off the plan's list (a planner's) is kept, not counted
             pi = _plan_index(point.get("period_s"), points, taken)
-            if pi is None:
-                raise RefusedError(f"{out}: tunings[{ti}] holds a point at T = {point.get('period_s')} s "
-                                   "that is not in the plan")
-            taken.add(pi)
+            if pi is not None:
+                taken.add(pi)
         done[ti] = taken
         measured[ti] = [point_from_dict(p) for p in entry["points"]]
         kept[entry["name"]] = len(taken)
-    skipped = [t.name for ti, t in enumerate(plan.tunings) if len(done.get(ti, ())) >= len(points)]
+    finished = set(range(len(tunings) - 1))  # the sweep begins a tuning only when the one before is done
+    skipped = [t.name for ti, t in enumerate(plan.tunings)
+               if ti in finished or len(done.get(ti, ())) >= len(points)]
     entry = {
         "reason_before": document.get("stop_reason"),
         "status_before": document.get("status"),
@@ -434,7 +438,7 @@ def _state_of(out: Path, document: dict[str, Any], plan: Plan) -> ResumeState:
         "points_kept": kept,
     }
     return ResumeState(document=document, recording_name=entry["recording"], done=done,
-                       measured=measured, entry=entry)
+                       finished=finished, measured=measured, entry=entry)
 
 
 def run_resume(request: ResumeRequest, *, speed: float | None = None,
