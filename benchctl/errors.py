@@ -200,3 +200,11 @@ class SweepStopped(BenchError):
 
 class ReportError(InputError):
     """A results directory cannot be reported (missing or damaged), or sweeps cannot be compared."""
+
+
+class RefusedError(InputError):
+    """benchctl will not do this to a results directory, and changed nothing in it (exit 2).
+
+    ``benchctl resume`` of a sweep that cannot be resumed, ``benchctl restore`` of one that
+    needs no restore, a run beside a sweep whose host died and was never restored.
+    """

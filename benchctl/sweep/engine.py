@@ -45,9 +45,11 @@ from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.planner import PlannedPoint, make_planner
 from benchctl.sweep.point import ResponseFit, point_criteria
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
+from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
 from benchctl.sweep.signals import Interrupted, interrupts_deferred, interrupts_raise
 from benchctl.sweep.sinks import RecordingSink, ResultsSink, SinkSet, SweepSink
+from benchctl.sweep.stops import InstabilityStop, ThresholdStop, stop_kind
 from benchctl.sweep.thresholds import threshold_breach
 from benchctl.sweep.watchdog import GrowthDetector
 from benchctl.sweep.watchers import OperatingPointWatch, StopSweep, block_watchers
@@ -74,6 +76,8 @@ EVENT_PERIOD_IN_EFFECT = "period in effect: "
 
 class OutputFailed(BenchError):
     """The recording or results.json can no longer be written: measuring on would lose data."""
+
+    stop_kind = "output"
 
 
 @dataclass(frozen=True)
@@ -120,7 +124,9 @@ class TuningState:
     index: int
     name: str
     measured: list[PointEstimate] = field(default_factory=list)
-    planned: list[PlannedPoint] = field(default_factory=list)
+    planned: list[PlannedPoint | None] = field(default_factory=list)
+    kept: dict[float, dict[str, Any]] = field(default_factory=dict)
+    """Resumed: the earlier run's entries of the points measured before, by start time."""
 
 
 class Sweep:
@@ -143,6 +149,8 @@ class Sweep:
         Outputs; default the recording and ``results.json`` in ``out_dir``.
     safe_state_timeout_s : float, optional
         How long the safe state keeps trying; default the plan's ``ecu.safe_state_timeout_s``.
+    resume : ResumeState, optional
+        Where to start (:mod:`benchctl.sweep.resume`); default a new sweep.
     """
 
     def __init__(
@@ -155,6 +163,7 @@ class Sweep:
         truth: Callable[[], Mapping[str, Any]] | None = None,
         sinks: list[SweepSink] | None = None,
         safe_state_timeout_s: float | None = None,
+        resume: ResumeState | None = None,
     ) -> None:
         self.plan = plan
         self.ecu = ecu
@@ -166,7 +175,8 @@ class Sweep:
         self._stream: DaqStreamPort | None = None
         self._clock = _Clock()
         self.results = ResultsFile(self.out_dir / "results.json")
-        self.recording_path = self.out_dir / "recording.mf4"
+        self._start = resume if resume is not None else ResumeState()
+        self.recording_path = self.out_dir / self._start.recording_name
         if sinks is None:
             sinks = [self._recording_sink(), ResultsSink(self.results)]
         self.sinks = SinkSet(sinks)
@@ -197,7 +207,7 @@ class Sweep:
     def run(self) -> SweepOutcome:
         """Run the sweep to its end; always leaves the ECU in the safe state."""
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        status, reason, exit_status = "failed", None, EXIT_FAILURE
+        status, reason, exit_status, kind = "failed", None, EXIT_FAILURE, None
         report: SafeStateReport | None = None
         with interrupts_raise():
             try:
@@ -205,15 +215,15 @@ class Sweep:
                 self._run_sweep()
                 status, exit_status = "completed", EXIT_OK
             except StopSweep as stop:
-                status, reason, exit_status = "stopped_early", str(stop), EXIT_STOPPED_EARLY
+                status, reason, exit_status, kind = "stopped_early", str(stop), EXIT_STOPPED_EARLY, stop_kind(stop)
             except Interrupted as exc:
-                status, reason = "stopped_early", f"interrupted by {exc.signal_name}"
-            except KeyboardInterrupt:
-                status, reason = "stopped_early", "interrupted by SIGINT"
+                status, reason, kind = "stopped_early", f"interrupted by {exc.signal_name}", stop_kind(exc)
+            except KeyboardInterrupt as exc:
+                status, reason, kind = "stopped_early", "interrupted by SIGINT", stop_kind(exc)
             except BenchError as exc:
-                status, reason = "failed", str(exc)
+                status, reason, kind = "failed", str(exc), stop_kind(exc)
             except Exception as exc:  # noqa: BLE001 - a bug must still end in the safe state
-                status, reason = "failed", f"internal error: {exc!r}"
+                status, reason, kind = "failed", f"internal error: {exc!r}", stop_kind(exc)
                 self._write_error_log()
             finally:
                 with interrupts_deferred() as late_signals:
@@ -225,6 +235,7 @@ class Sweep:
                     if not report.ok:
                         status, exit_status = "failed", EXIT_FAILURE
                         reason = "; ".join([r for r in [reason] if r] + report.problems)
+                    self.sinks.field("stop_kind", kind)
                     bode_path = self._finish(status, reason, report)
                     if late_signals:
                         log.warning("signals during the safe state ignored: %s", late_signals)
@@ -248,7 +259,8 @@ class Sweep:
         except BaseException:
             self.sinks.sweep_started(self.plan.name, None, {})
             raise
-        self.sinks.sweep_started(self.plan.name, initial, {})
+        header = self._start.begin(self.results, self.plan, self.out_dir, dry_run=self._truth is not None)
+        self.sinks.sweep_started(self.plan.name, initial, header)
         self._check_outputs()
 
     def _run_sweep(self) -> None:
@@ -256,6 +268,8 @@ class Sweep:
         self.observer.sweep_started(plan, len(plan.tunings), max(len(plan.frequencies.points), 1))
         self._stream = self.ecu.start_daq(plan.signals.recorded(), plan.signals.event, self._blocks.put)
         self._next_block()  # DAQ runs: time is known before anything is written
+        for text in self._start.events():
+            self._event(text)
         self._checkpoint("next: setup")
         for name, value in plan.setup.items():
             self._write(name, value)
@@ -265,13 +279,20 @@ class Sweep:
             self._instability.commit_baseline()
         previous: list[PointEstimate] | None = None
         for ti, tuning in enumerate(plan.tunings):
-            state = TuningState(ti, tuning.name)
+            if ti in self._start.finished:  # resumed: measured before; the forecast still learns it
+                previous = self._start.measured_points(ti)
+                self._forecast.tuning_measured(ti, compute_margins(previous) if previous else None)
+                continue
+            state = TuningState(ti, tuning.name, self._start.measured_points(ti))
+            state.planned = [None] * len(state.measured)
+            state.kept = self._start.kept_dicts(ti)
+            first_new = len(state.measured)
             forecast = self._forecast.before(ti)
             if forecast is not None:
                 self.sinks.field("forecast_next", {"tuning": tuning.name, **forecast.to_dict()})
                 if forecast.stop_reason is not None:
                     self.observer.note(forecast.stop_reason)
-                    raise StopSweep(forecast.stop_reason)
+                    raise ThresholdStop(forecast.stop_reason)
             self.sinks.tuning_started(ti, tuning.name, dict(tuning.calibration))
             if forecast is not None:
                 self.sinks.tuning_field(ti, "prediction", forecast.to_dict())
@@ -288,7 +309,7 @@ class Sweep:
             self._planner.start_tuning(ti, previous)
             while (fp := self._planner.next_point(state.measured)) is not None:
                 pi = len(state.measured)
-                point = self._measure_on_operating_point(ti, pi, fp, first=(pi == 0))
+                point = self._measure_on_operating_point(ti, pi, fp, first=(pi == first_new))
                 state.planned.append(fp)
                 self._point_done(state, pi, fp, point)
             previous = list(state.measured)
@@ -365,9 +386,10 @@ class Sweep:
         plan = self.plan
         state.measured.append(point)
         margins = compute_margins(state.measured)
-        planned_of = {id(p): pp for p, pp in zip(state.measured, state.planned)}
-        self.sinks.points(state.index, [point_to_dict(p, planned_of.get(id(p))) for p in bode_order(state.measured)],
-                          margins_to_dict(margins))
+        # bode_order returns unwrapped copies: points are matched by their ECU start time
+        planned_of = {p.t_start_s: pp for p, pp in zip(state.measured, state.planned)}
+        self.sinks.points(state.index, [state.kept.get(p.t_start_s) or point_to_dict(p, planned_of.get(p.t_start_s))
+                                        for p in bode_order(state.measured)], margins_to_dict(margins))
         self._record_link()
         self._check_outputs()
         self.observer.point_done(state.index, pi, point, margins)
@@ -379,7 +401,7 @@ class Sweep:
             min_phase_margin_deg=plan.stop.min_phase_margin_deg,
         )
         if reason is not None:
-            raise StopSweep(f"tuning {state.name}: {reason}")
+            raise ThresholdStop(f"tuning {state.name}: {reason}")
 
     def _measure_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
         plan = self.plan
@@ -423,7 +445,7 @@ class Sweep:
             sl = slice(i0, None)
             trip = self._growth.feed(t[sl], block.values[sig.ch][sl], period[sl])
             if trip is not None:
-                raise StopSweep(str(trip))
+                raise InstabilityStop(str(trip))
             tracker.feed(
                 t[sl],
                 block.values[sig.hw][sl],
@@ -481,7 +503,7 @@ class Sweep:
         unstable = self._instability.feed(block.ecu_time_s, block.values[sig.hw], block.values[sig.ch])
         if unstable is not None:
             self.sinks.field("instability_trip", unstable.to_dict())
-            raise StopSweep(unstable.reason)
+            raise InstabilityStop(unstable.reason)
         return block
 
     def _write(self, name: str, value: float) -> float | None:
