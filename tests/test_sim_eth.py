@@ -11,7 +11,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import numpy as np
@@ -75,13 +75,15 @@ def _entry(name: str) -> tuple[str, int, int, str]:
 
 
 @contextmanager
-def pyxcp_master(protocol: str, port: int, policy: Recorder | None = None) -> Iterator[Master]:
+def pyxcp_master(protocol: str, port: int, make_policy: Callable[[], Recorder] | None = None) -> Iterator[Master]:
+    """A pyxcp master on the simulator; the policy is made after the application is set
+    (made before, pyxcp would build its own application from sys.argv)."""
     app = create_application_from_config(
         {"Transport": {"Eth": {"host": "127.0.0.1", "port": port, "protocol": protocol.upper()}, "timeout": 2.0},
          "General": {"disable_error_handling": True}}
     )  # fmt: skip
     set_application(app)
-    master = Master("eth", config=app, policy=policy)
+    master = Master("eth", config=app, policy=make_policy() if make_policy else None)
     try:
         master.transport.connect()
         master.connect()
@@ -114,8 +116,14 @@ def test_pyxcp_daq_with_timestamps(tmp_path, protocol: str) -> None:
     daq = [DaqList("loop", 0, False, True, [_entry(HW), _entry(CH)]),
            DaqList("counter", 0, False, True, [_entry(LOOP_COUNTER)]),
            DaqList("fast", 1, False, True, [_entry(FAST_COUNTER)])]  # fmt: skip
-    recorder = Recorder(daq)
-    with sim_process(tmp_path, protocol, args=("--speed", "10")) as sim, pyxcp_master(protocol, sim.port, recorder):
+    made: list[Recorder] = []
+
+    def make() -> Recorder:
+        made.append(Recorder(daq))
+        return made[0]
+
+    with sim_process(tmp_path, protocol, args=("--speed", "10")) as sim, pyxcp_master(protocol, sim.port, make):
+        (recorder,) = made
         recorder.setup()
         recorder.start()
         recorder.wait_for(1, count)
