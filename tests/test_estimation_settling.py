@@ -88,9 +88,11 @@ def test_adaptive_goes_through_the_states_and_meets_the_targets():
     (0.0, 3.0, 3),      # never stationary: the cap (settle_periods)
 ])
 def test_transient_detection(deviation_deg, trend, expected):
+    # the per-period detection alone (no transient model): whole periods are discarded
     t, hw, ch = drifting_loop(40, deviation_deg=deviation_deg, trend_deg_per_period=trend,
                               noise=0.01, seed=1)
-    tracker = PointTracker(SettleCriteria(settle_periods=3, max_periods=None))
+    tracker = PointTracker(SettleCriteria(settle_periods=3, max_periods=None,
+                                          transient_taus_s=()))
     feed_in_blocks(tracker, t, hw, ch)
     assert tracker.first_period == expected
     assert tracker.point().first_period == expected

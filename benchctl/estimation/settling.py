@@ -43,6 +43,9 @@ MIN_HALF_PERIODS = 2
 therefore accepted after 4 measured periods at the earliest (seen: 3 periods accepted a
 slowly converging point 0.46 dB off with a CI of +/-0.08 dB)."""
 STATES = ("settling", "integrating", "done")
+DEFAULT_TRANSIENT_TAUS_S = (0.1, 0.3, 1.0)
+"""Time constants (s) of the decaying exponentials fitted as the transient after a
+period switch (adaptive mode, default estimator)."""
 _DB_PER_NEPER = 20.0 / math.log(10.0)
 
 
@@ -98,6 +101,7 @@ class SettleCriteria:
     critical_ci_factor: float = 1.0
     critical_phase_deg: float = 30.0
     critical_gain_db: float = 3.0
+    transient_taus_s: tuple[float, ...] = DEFAULT_TRANSIENT_TAUS_S
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -126,6 +130,12 @@ class SettleCriteria:
             value = getattr(self, name)
             if not isinstance(value, numbers.Real) or not value >= 0:
                 raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")
+        taus = self.transient_taus_s
+        if (not isinstance(taus, tuple)
+                or any(not isinstance(tau, numbers.Real) or isinstance(tau, bool)
+                       or not (math.isfinite(tau) and tau > 0.0) for tau in taus)):
+            raise CriteriaError(f"transient_taus_s must be a tuple of positive numbers, "
+                                f"not {taus!r}")
         if not 0.0 < self.stationarity_level < 1.0:
             raise CriteriaError(f"stationarity_level must lie in (0, 1), "
                                 f"not {self.stationarity_level!r}")
@@ -178,7 +188,11 @@ class PointTracker:
                 raise TypeError("estimator options given with an estimator instance")
             self.estimator = estimator
         else:
+            if (estimator == "default" and self.criteria.mode == "adaptive"
+                    and "transient_taus_s" not in estimator_options):
+                estimator_options["transient_taus_s"] = self.criteria.transient_taus_s
             self.estimator = make_estimator(estimator, **estimator_options)
+        self._models_transient = bool(getattr(self.estimator, "transient_taus_s", ()))
         self._state = "settling"
         self._first_period: int | None = None
         self._seen_complete = 0
@@ -355,6 +369,8 @@ class PointTracker:
 
     def _fallback_first_period(self, complete: int) -> int:
         """First period to use when the transient was not decided: skip what we can."""
+        if self._models_transient:
+            return 0
         cap = self.criteria.settle_periods
         return max(min(cap, complete - 1), 0)
 
@@ -363,7 +379,7 @@ class PointTracker:
         cap = c.settle_periods
         if c.mode == "fixed":
             return cap if complete >= cap else None
-        low = min(1, cap)
+        low = 0 if self._models_transient else min(1, cap)
         w = c.stationarity_periods
         if complete < low + 1 + w and complete < cap:
             return None

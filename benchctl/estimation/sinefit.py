@@ -35,6 +35,8 @@ the two channels is correlated.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import special
@@ -52,7 +54,28 @@ MIN_PERIODS_SCATTER = 10
 
 _AUTO_TEST_LEVEL = 0.01
 _CHUNK_SAMPLES = 1 << 16
+_TRANSIENT_ENERGY = 1e-6
+"""A transient regressor whose sum of squares over the fitted range is below this (a
+millionth of one sample at its peak) is left out of the fit."""
+_CIRCULAR_TEST_LEVEL = 0.01
 _DB_PER_NEPER = 20.0 / math.log(10.0)
+
+
+@dataclass(frozen=True)
+class _Fit:
+    """One global least-squares fit (internal)."""
+
+    n: float
+    dof: float
+    s_inv_sine: np.ndarray     # (2, 2) block of (Phi^T Phi)^-1 for cosine, sine
+    beta_h: np.ndarray         # Hw's coefficients of the active columns
+    beta_c: np.ndarray
+    rh: np.ndarray             # Phi^T yh, Phi^T yc of the active columns
+    rc: np.ndarray
+    quads: np.ndarray          # sum yh^2, sum yc^2, sum yh yc, n
+    gamma: np.ndarray          # (m, 2) transient coefficients (0 for left-out terms)
+    transient_terms: int
+    inflation: float           # variance of the sine coefficients with / without transient terms
 
 
 class SineFitEstimator(SineEstimator):
@@ -71,15 +94,20 @@ class SineFitEstimator(SineEstimator):
     name = "default"
 
     def __init__(self, *, drift: bool = False, ci_method: str = "auto",
-                 ci_level: float = 0.95) -> None:
+                 ci_level: float = 0.95, transient_taus_s: Sequence[float] = ()) -> None:
         if ci_method not in CI_METHODS:
             raise ValueError(f"ci_method must be one of {CI_METHODS}, not {ci_method!r}")
         if not 0.0 < ci_level < 1.0:
             raise ValueError(f"ci_level must lie in (0, 1), not {ci_level!r}")
+        taus = tuple(float(tau) for tau in transient_taus_s)
+        if any(not (math.isfinite(tau) and tau > 0.0) for tau in taus):
+            raise ValueError(f"transient_taus_s must be positive numbers, not {transient_taus_s!r}")
         self.drift = bool(drift)
         self.ci_method = ci_method
         self.ci_level = float(ci_level)
-        self._p = 4 if self.drift else 3
+        self.transient_taus_s = taus
+        self._p_base = 4 if self.drift else 3
+        self._p = self._p_base + len(taus)
         self._iu, self._ju = np.triu_indices(self._p)
         self._n_unique = self._iu.size
         super().__init__()
@@ -114,6 +142,7 @@ class SineFitEstimator(SineEstimator):
         columns = [np.ones_like(t), np.cos(angle), np.sin(angle)]
         if self.drift:
             columns.append(elapsed / period_s - (k + 0.5))
+        columns.extend(np.exp(-elapsed / tau) for tau in self.transient_taus_s)
         phi = np.stack(columns, axis=1)
         yh = hw - self._ref_hw
         yc = ch - self._ref_ch
@@ -158,15 +187,24 @@ class SineFitEstimator(SineEstimator):
         s[:, self._ju, self._iu] = rows[:, :self._n_unique]
         return s
 
-    def _period_fits(self, first: int, stop: int):
-        """Per-period phasors ``(K, 4)`` = (a_h, b_h, a_c, b_c), NaN for thin periods."""
+    def _period_fits(self, first: int, stop: int, gamma: np.ndarray | None = None):
+        """Per-period phasors ``(K, 4)`` = (a_h, b_h, a_c, b_c), NaN for thin periods.
+
+        Each period is fitted with the base regressors (offset, cosine, sine, drift) on
+        the data less the transient terms ``gamma`` (shape ``(m, 2)``: per transient
+        regressor, Hw's and Ch's coefficient) of a global fit, if given.
+        """
         rows = self._rows[first:stop]
+        b = self._p_base
         phasors = np.full((rows.shape[0], 4), np.nan)
-        ok = rows[:, self._col_n] >= self._p + 2
+        ok = rows[:, self._col_n] >= b + 2
         if np.any(ok):
             s = self._normal_matrices(rows[ok])
             rhs = np.stack((rows[ok, self._col_rh:self._col_rc],
                             rows[ok, self._col_rc:self._col_q]), axis=2)
+            if gamma is not None and gamma.size:
+                rhs = rhs - s[:, :, b:] @ gamma
+            s, rhs = s[:, :b, :b], rhs[:, :b]
             try:
                 beta = np.linalg.solve(s, rhs)
             except np.linalg.LinAlgError:
@@ -176,8 +214,17 @@ class SineFitEstimator(SineEstimator):
         return phasors
 
     def period_responses(self) -> np.ndarray:
-        """``L`` from each complete period alone (complex; NaN for thin periods)."""
-        phasors = self._period_fits(0, self.periods_complete)
+        """``L`` from each complete period alone (complex; NaN for thin periods).
+
+        With transient regressors, each period's data is first corrected by the
+        transient terms of the global fit over all complete periods.
+        """
+        complete = self.periods_complete
+        gamma = None
+        if self.transient_taus_s and complete > 0:
+            fit = self._global_fit(0, complete)
+            gamma = None if fit is None else fit.gamma
+        phasors = self._period_fits(0, complete, gamma)
         hw = phasors[:, 0] - 1j * phasors[:, 1]
         ch = phasors[:, 2] - 1j * phasors[:, 3]
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -199,6 +246,44 @@ class SineFitEstimator(SineEstimator):
         rc = np.einsum("kij,kj->i", a, rows[:, self._col_rc:self._col_q])
         return s, rh, rc, rows[:, self._col_q:].sum(axis=0)
 
+    def _global_fit(self, first: int, stop: int) -> _Fit | None:
+        """Least squares over periods ``[first, stop)``.
+
+        Transient regressors carrying next to nothing in the range (energy under
+        ``_TRANSIENT_ENERGY`` of a sample's) are left out; the rest is solved with the
+        columns scaled to unit norm and a pseudo-inverse (the exponentials of a bank
+        are nearly collinear; only the sine coefficients matter).
+        """
+        counts = self._rows[first:stop, self._col_n]
+        n = float(counts.sum())
+        s, rh, rc, quads = self._global_sums(first, stop)
+        b = self._p_base
+        diag = np.diag(s)
+        active = np.ones(self._p, dtype=bool)
+        active[b:] = diag[b:] > _TRANSIENT_ENERGY
+        idx = np.flatnonzero(active)
+        if n < idx.size + 1:
+            return None
+        sa = s[np.ix_(idx, idx)]
+        scale = 1.0 / np.sqrt(np.maximum(np.diag(sa), 1e-300))
+        try:
+            s_inv = scale[:, None] * np.linalg.pinv(sa * scale[:, None] * scale[None, :],
+                                                    rcond=1e-12, hermitian=True) * scale[None, :]
+        except np.linalg.LinAlgError:
+            return None
+        beta_h, beta_c = s_inv @ rh[idx], s_inv @ rc[idx]
+        gamma = np.zeros((self._p - b, 2))
+        gamma[active[b:]] = np.stack((beta_h[b:], beta_c[b:]), axis=1)
+        rank = int(np.linalg.matrix_rank(sa * scale[:, None] * scale[None, :], tol=1e-10))
+        if active[b:].any():
+            base_inv = np.linalg.pinv(s[:b, :b], hermitian=True)
+            inflation = float(np.trace(s_inv[1:3, 1:3]) / np.trace(base_inv[1:3, 1:3]))
+        else:
+            inflation = 1.0
+        return _Fit(n=n, dof=n - rank, s_inv_sine=s_inv[1:3, 1:3], beta_h=beta_h, beta_c=beta_c,
+                    rh=rh[idx], rc=rc[idx], quads=quads, gamma=gamma,
+                    transient_terms=int(active[b:].sum()), inflation=max(inflation, 1.0))
+
     def estimate(self, first_period: int = 0, stop_period: int | None = None
                  ) -> PointEstimate | None:
         first = max(int(first_period), 0)
@@ -207,14 +292,14 @@ class SineFitEstimator(SineEstimator):
             return None
         counts = self._rows[first:stop, self._col_n]
         n = float(counts.sum())
-        if n < self._p + 1:
+        if n < self._p_base + 1:
             return None
-        s, rh, rc, (yy_h, yy_c, yy_hc, _) = self._global_sums(first, stop)
-        try:
-            s_inv = np.linalg.inv(s)
-        except np.linalg.LinAlgError:
-            s_inv = np.linalg.pinv(s, hermitian=True)
-        beta_h, beta_c = s_inv @ rh, s_inv @ rc
+        fit = self._global_fit(first, stop)
+        if fit is None:
+            return None
+        beta_h, beta_c = fit.beta_h, fit.beta_c
+        rh, rc = fit.rh, fit.rc
+        yy_h, yy_c, yy_hc, _ = fit.quads
         hw = complex(beta_h[1], -beta_h[2])
         ch = complex(beta_c[1], -beta_c[2])
         used = np.flatnonzero(counts > 0) + first
@@ -225,6 +310,8 @@ class SineFitEstimator(SineEstimator):
                     t_start_s=float(self._t_first[used[0]]), t_end_s=float(self._t_last[used[-1]]),
                     gaps=gaps, estimator=self.name, first_period=first)
         notes = [f"{gaps} gap(s) in the data"] if gaps else []
+        if fit.transient_terms:
+            notes.append(f"transient modelled ({fit.transient_terms} decaying term(s))")
         if abs(hw) == 0.0 or not math.isfinite(abs(hw)):
             return PointEstimate(gain=math.nan, gain_db=math.nan, phase_deg=math.nan,
                                  gain_db_ci=None, phase_deg_ci=None,
@@ -234,20 +321,20 @@ class SineFitEstimator(SineEstimator):
         gain = abs(loop)
         gain_db = _DB_PER_NEPER * math.log(gain) if gain > 0 else -math.inf
         phase_deg = math.degrees(math.atan2(loop.imag, loop.real))
-        dof = n - self._p
+        dof = fit.dof
         noise = np.array([[yy_h - beta_h @ rh, yy_hc - beta_c @ rh],
                           [yy_hc - beta_c @ rh, yy_c - beta_c @ rc]]) / max(dof, 1.0)
         noise[0, 0], noise[1, 1] = max(noise[0, 0], 0.0), max(noise[1, 1], 0.0)
         jac = _log_ratio_jacobian(hw, ch)
-        cov_white = np.kron(noise, s_inv[1:3, 1:3])
+        cov_white = np.kron(noise, fit.s_inv_sine)
         var_white = np.einsum("ij,jk,ik->i", jac, cov_white, jac)
-        phasors = self._period_fits(first, stop)
+        phasors = self._period_fits(first, stop, fit.gamma)
         phasors = phasors[np.all(np.isfinite(phasors), axis=1)]
         k_local = phasors.shape[0]
         var_local = None
         if k_local >= 2:
             cov_local = np.cov(phasors, rowvar=False, ddof=1) / k_local
-            var_local = np.einsum("ij,jk,ik->i", jac, cov_local, jac)
+            var_local = fit.inflation * np.einsum("ij,jk,ik->i", jac, cov_local, jac)
         half, methods = self._half_widths(var_white, dof, var_local, k_local)
         gain_ci = None if half[0] is None else Interval(gain_db - _DB_PER_NEPER * half[0],
                                                         gain_db + _DB_PER_NEPER * half[0])
@@ -272,6 +359,10 @@ class SineFitEstimator(SineEstimator):
             # chi-square quantiles at level/2 and 1 - level/2 (chdtri inverts the survival)
             bounds = special.chdtri(k_local - 1, [1.0 - 0.5 * _AUTO_TEST_LEVEL,
                                                   0.5 * _AUTO_TEST_LEVEL]) / (k_local - 1)
+        if var_local is not None and k_local >= 2 and _circular(var_local, k_local):
+            # circular noise: ln|L| and arg L have one variance; pooling doubles the dof
+            var_local = np.full(2, 0.5 * float(var_local[0] + var_local[1]))
+            q_local = float(special.stdtrit(2 * (k_local - 1), p))
         half: list[float | None] = []
         methods: list[str] = []
         for i in range(2):
@@ -290,6 +381,17 @@ class SineFitEstimator(SineEstimator):
             half.append(value if math.isfinite(value) else None)
             methods.append("periods" if use_local else "white")
         return half, methods
+
+
+def _circular(var_local: np.ndarray, k_local: int) -> bool:
+    """Whether the per-period scatter of ln|L| and arg L is consistent with one variance
+    (two-sided F test, ``K - 1`` and ``K - 1`` dof, level 1 %)."""
+    g, ph = float(var_local[0]), float(var_local[1])
+    if not (g > 0.0 and ph > 0.0):
+        return False
+    dof = k_local - 1
+    low = special.fdtri(dof, dof, 0.5 * _CIRCULAR_TEST_LEVEL)
+    return bool(low <= g / ph <= 1.0 / low)
 
 
 def _log_ratio_jacobian(hw: complex, ch: complex) -> np.ndarray:
