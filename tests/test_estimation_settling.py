@@ -246,19 +246,26 @@ def test_critical_factor_is_validated():
         SettleCriteria(critical_ci_factor=1.5)
 
 
-def test_a_slow_transient_is_dropped_by_the_split_half_check():
-    # phase deviation decaying over ~6 periods: too slow for the period-by-period test
+@pytest.mark.parametrize("taus, ci_method, fraction", [
+    ((), "auto", 0.3),                  # the former defaults: whole periods discarded
+    ((0.1, 0.3, 1.0), "periods", 0.5),  # the defaults: measured from the switch
+])
+def test_a_slow_transient_is_dropped_by_the_split_half_check(taus, ci_method, fraction):
+    # phase deviation of L itself decaying over ~6 periods: too slow for the
+    # period-by-period test, and not an additive transient the exponentials capture
     t, hw, ch = drifting_loop(200, deviation_deg=6.0, decay_periods=6.0, noise=0.002)
     tracker = PointTracker(SettleCriteria(min_periods=5, max_periods=150, ci_gain_db=0.5,
-                                          ci_phase_deg=1.0))
+                                          ci_phase_deg=1.0, transient_taus_s=taus,
+                                          ci_method=ci_method))
     feed_in_blocks(tracker, t, hw, ch)
     point = tracker.point()
     assert point.settled
     assert tracker.transient_drops >= 1
-    # the point accepted without the check (5 periods after the 3 discarded) carried
-    # the transient; the accepted one carries a fraction of it
-    naive = tracker.estimator.estimate(3, 3 + 5)
-    assert abs(point.phase_deg + 120.0) < 0.3 * abs(naive.phase_deg + 120.0)
+    # the point accepted without the check (5 periods from where integration started)
+    # carried the transient; the accepted one carries a fraction of it
+    start = 3 if not taus else 0
+    naive = tracker.estimator.estimate(start, start + 5)
+    assert abs(point.phase_deg + 120.0) < fraction * abs(naive.phase_deg + 120.0)
 
 
 def test_a_stationary_point_is_not_dropped():

@@ -6,7 +6,11 @@ through ``"settling"`` (the transient after a period switch) -> ``"integrating"`
 block is used whole (offline analysis feeds a whole segment as one block).
 
 Adaptive mode
-    The transient is over at the first period ``k`` (at least 1, at most
+    With the default estimator the transient is modelled: decaying exponentials
+    ``exp(-(t - t0) / tau)`` for each ``tau`` in ``transient_taus_s`` (``t0`` = the first
+    sample fed, i.e. the period switch) are fitted with the sine, and the per-period
+    responses below are corrected by them, so the first period may be period 0.
+    Otherwise the transient is over at the first period ``k`` (at least 1, at most
     ``settle_periods``) whose per-period response agrees with the mean of the next
     ``stationarity_periods`` periods: with ``v_j = ln L_j`` (complex: log-gain and
     phase), ``|v_k - mean(v_{k+1..k+w})|^2 / (s^2 (1 + 1/w))`` must stay below the
@@ -86,6 +90,18 @@ class SettleCriteria:
         between such points, so their errors become the margins' errors. 1 = off.
     critical_phase_deg, critical_gain_db : float
         Adaptive: what counts as near the -180 deg and the 0 dB crossing.
+    transient_taus_s : tuple of float
+        Adaptive, default estimator: time constants (s) of the decaying exponentials
+        ``exp(-(t - t0) / tau)`` (``t0`` the first sample fed, right after the period
+        switch) fitted with the sine, so that measuring starts at the switch instead
+        of after whole discarded periods; ``()`` for the per-period detection alone.
+        The per-period stationarity test then may accept period 0, and the split-half
+        check still drops a transient the terms do not capture.
+    ci_method : {"periods", "auto", "white"}
+        Adaptive, default estimator: how the intervals are obtained (see
+        :mod:`benchctl.estimation.sinefit`). ``"periods"`` (per-period scatter) by
+        default: the closed loop colours the noise, and the white-noise interval that
+        ``"auto"`` picks below 10 periods covered 34-43 % in ``benchmarks/settling.py``.
     """
 
     mode: str = "adaptive"
@@ -102,6 +118,7 @@ class SettleCriteria:
     critical_phase_deg: float = 30.0
     critical_gain_db: float = 3.0
     transient_taus_s: tuple[float, ...] = DEFAULT_TRANSIENT_TAUS_S
+    ci_method: str = "periods"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -130,6 +147,9 @@ class SettleCriteria:
             value = getattr(self, name)
             if not isinstance(value, numbers.Real) or not value >= 0:
                 raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")
+        if self.ci_method not in ("auto", "white", "periods"):
+            raise CriteriaError(f"ci_method must be 'auto', 'white' or 'periods', "
+                                f"not {self.ci_method!r}")
         taus = self.transient_taus_s
         if (not isinstance(taus, tuple)
                 or any(not isinstance(tau, numbers.Real) or isinstance(tau, bool)
@@ -188,9 +208,11 @@ class PointTracker:
                 raise TypeError("estimator options given with an estimator instance")
             self.estimator = estimator
         else:
-            if (estimator == "default" and self.criteria.mode == "adaptive"
-                    and "transient_taus_s" not in estimator_options):
-                estimator_options["transient_taus_s"] = self.criteria.transient_taus_s
+            if estimator == "default" and self.criteria.mode == "adaptive":
+                estimator_options.setdefault("transient_taus_s", self.criteria.transient_taus_s)
+                # closed-loop noise is coloured: the white-noise interval (chosen by "auto"
+                # below 10 periods) is too narrow, and stopping on it accepts points early
+                estimator_options.setdefault("ci_method", self.criteria.ci_method)
             self.estimator = make_estimator(estimator, **estimator_options)
         self._models_transient = bool(getattr(self.estimator, "transient_taus_s", ()))
         self._state = "settling"
