@@ -19,9 +19,10 @@ Adaptive mode
     ``s^2 = mean |v_{j+1} - v_j|^2 / 4``, floored at a tenth of the CI targets (a
     deviation that small does not matter). When no period passes, integration starts at
     ``settle_periods``. Then the
-    estimate runs from that period until the 95 % CI half-widths are below
-    ``ci_gain_db`` AND ``ci_phase_deg`` with at least ``min_periods`` periods
-    (``settled=True``), or ``max_periods`` measured periods or ``max_time_s`` at this
+    estimate runs from that period until the 95 % CI half-widths, times the factor
+    of their upper bound at ``STOP_CONFIDENCE`` (the per-period scatter's few degrees
+    of freedom; see ``_width_bound_factor``), are below ``ci_gain_db`` AND
+    ``ci_phase_deg`` with at least ``min_periods`` periods (``settled=True``), or ``max_periods`` measured periods or ``max_time_s`` at this
     frequency are reached (``settled=False``, ``reason`` names the limit).
 Fixed mode (the thesis protocol)
     Discard ``settle_periods``, measure ``measure_periods`` (``settled=True``), unless
@@ -175,6 +176,28 @@ def _projected_periods(est: PointEstimate, c: SettleCriteria) -> float:
     ratio = max(est.gain_ci_half_width_db / c.ci_gain_db,
                 est.phase_ci_half_width_deg / c.ci_phase_deg)
     return est.periods_used * ratio * ratio
+
+
+STOP_CONFIDENCE = 0.8
+"""A point stops when the CI targets hold for its half-widths' upper bound at this
+confidence (the variance estimate's chi-square law), not for the half-widths alone."""
+
+
+def _width_bound_factor(est: PointEstimate) -> float:
+    """Upper bound factor on the CI half-widths (from the per-period scatter's dof).
+
+    Stopping at the first period whose interval happens to be narrow enough selects
+    narrow intervals: with the few degrees of freedom of a few periods' scatter, points
+    stopped after 4-8 periods covered 0.70 (gain) and 0.82 (phase) in
+    benchmarks/settling.py. Asking the targets of the width's upper bound
+    ``sqrt(dof / chi2_dof(1 - STOP_CONFIDENCE))`` (1.5 at 4 periods, 1.2 at 20) leaves
+    the selection to points whose width is below the target anyway. The interval
+    reported is the estimate's own. 1 for the white-noise interval (its dof are many).
+    """
+    if not est.ci_method.startswith("periods") and "/periods" not in est.ci_method:
+        return 1.0
+    dof = max(est.periods_used - 1, 1)
+    return math.sqrt(dof / float(special.chdtri(dof, STOP_CONFIDENCE)))
 
 
 def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
@@ -358,13 +381,15 @@ class PointTracker:
             return
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
         enough = max(c.min_periods, 2 * MIN_HALF_PERIODS)  # the split-half check needs them
-        if (used >= enough and est.gain_ci_half_width_db <= scale * c.ci_gain_db
-                and est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
+        sure = _width_bound_factor(est)
+        if (used >= enough and sure * est.gain_ci_half_width_db <= scale * c.ci_gain_db
+                and sure * est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
             if self._transient_left(est):
                 return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
             self._finish(True, f"{what} met after {used} periods ({_ci_text(est)})")
-        elif (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
+            return
+        if (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
               and _projected_periods(est, c) > FUTILITY_FACTOR * c.max_periods):
             self._finish(False, f"CI targets out of reach: after {used} periods "
                                 f"({_ci_text(est)}) they would need about "
