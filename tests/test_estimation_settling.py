@@ -98,18 +98,23 @@ def test_transient_detection(deviation_deg, trend, expected):
     assert tracker.point().first_period == expected
 
 
-def test_transient_of_a_real_closed_loop_is_skipped():
+@pytest.mark.parametrize("taus", [(), (0.1, 0.3, 1.0)])
+def test_transient_of_a_real_closed_loop_is_skipped(taus):
     loop = DiscreteLoop.from_continuous([1.0], [0.02, 0.3, 1.0], TS, delay_samples=2)
     period = 0.25
     data = simulate_closed_loop(loop, period, 2000, measurement_noise_std=0.01,
                                 rng=np.random.default_rng(4))
-    tracker = PointTracker(SettleCriteria(settle_periods=4, max_periods=None))
+    tracker = PointTracker(SettleCriteria(settle_periods=4, max_periods=None,
+                                          transient_taus_s=taus))
     for i in range(0, 2000, 25):
         sl = slice(i, i + 25)
         tracker.feed(data.t_s[sl], data.hw[sl], data.ch[sl], period, data.osc[sl])
     truth = loop.response(2 * math.pi / period)[0]
     point = tracker.point()
-    assert 1 <= tracker.first_period <= 4
+    if taus:   # modelled: measured from the switch (or from a split-half drop)
+        assert tracker.first_period == 0 or tracker.transient_drops >= 1
+    else:      # detected: whole periods discarded
+        assert 1 <= tracker.first_period <= 4
     assert point.gain_db_ci.contains(20 * math.log10(abs(truth)))
     assert point.phase_deg_ci.contains(math.degrees(np.angle(truth)))
 
@@ -156,8 +161,9 @@ def test_fixed_mode_obeys_max_time():
 
 
 def test_point_before_done_and_feeding_after_done():
+    # the per-period detection (no transient model), which has a settling state to end in
     t, hw, ch = drifting_loop(40, noise=0.05)
-    tracker = PointTracker(SettleCriteria(max_periods=None))
+    tracker = PointTracker(SettleCriteria(max_periods=None, transient_taus_s=()))
     with pytest.raises(EstimationError, match="no whole"):
         tracker.point()
     tracker.feed(t[:2 * SPP + 5], hw[:2 * SPP + 5], ch[:2 * SPP + 5], PERIOD)
@@ -190,7 +196,9 @@ def test_settle_periods_zero_discards_nothing():
 
 @pytest.mark.parametrize("estimator", ["default", "thesis"])
 def test_trackers_work_with_both_estimators(estimator):
-    t, hw, ch = drifting_loop(60, noise=0.02)
+    # 100 periods: +/-0.3 deg is met around period 60 since a point stops on the upper
+    # bound of its CI half-width (STOP_CONFIDENCE)
+    t, hw, ch = drifting_loop(100, noise=0.02)
     osc = np.sin(2 * math.pi * t / PERIOD)
     tracker = PointTracker(SettleCriteria(ci_phase_deg=0.3, max_periods=None),
                            estimator=estimator)
@@ -210,7 +218,8 @@ def test_estimator_instance_or_name_with_options():
 
 def test_max_time_while_settling():
     t, hw, ch = drifting_loop(20, deviation_deg=0.0, trend_deg_per_period=5.0, noise=0.001)
-    tracker = PointTracker(SettleCriteria(settle_periods=10, max_periods=None, max_time_s=0.5))
+    tracker = PointTracker(SettleCriteria(settle_periods=10, max_periods=None, max_time_s=0.5,
+                                          transient_taus_s=()))
     states = feed_in_blocks(tracker, t, hw, ch)
     assert "integrating" not in states and tracker.done
     point = tracker.point()

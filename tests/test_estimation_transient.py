@@ -87,10 +87,8 @@ def test_tracker_measures_from_the_switch():
                          period_s)
     old, new = trackers[()].point(), trackers[DEFAULT_TRANSIENT_TAUS_S].point()
     assert old.settled and new.settled
-    assert new.first_period <= 1 and old.first_period >= 1
-    # here the per-period test still rejects period 0 (its corrected response is
-    # noisier): no period is gained at this SNR (see the report)
-    assert new.first_period + new.periods_used <= old.first_period + old.periods_used
+    assert new.first_period == 0 and old.first_period >= 1
+    assert new.first_period + new.periods_used < old.first_period + old.periods_used
     true_db, true_deg = _truth(period_s)
     assert new.gain_db_ci.contains(true_db) and new.phase_deg_ci.contains(true_deg)
     assert new.ci_method == "periods"

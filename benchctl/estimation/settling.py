@@ -8,8 +8,8 @@ block is used whole (offline analysis feeds a whole segment as one block).
 Adaptive mode
     With the default estimator the transient is modelled: decaying exponentials
     ``exp(-(t - t0) / tau)`` for each ``tau`` in ``transient_taus_s`` (``t0`` = the first
-    sample fed, i.e. the period switch) are fitted with the sine, and the per-period
-    responses below are corrected by them, so the first period may be period 0.
+    sample fed, i.e. the period switch) are fitted with the sine and the point is
+    measured from period 0; the split-half check (below) drops what they miss.
     Otherwise the transient is over at the first period ``k`` (at least 1, at most
     ``settle_periods``) whose per-period response agrees with the mean of the next
     ``stationarity_periods`` periods: with ``v_j = ln L_j`` (complex: log-gain and
@@ -22,8 +22,9 @@ Adaptive mode
     estimate runs from that period until the 95 % CI half-widths, times the factor
     of their upper bound at ``STOP_CONFIDENCE`` (the per-period scatter's few degrees
     of freedom; see ``_width_bound_factor``), are below ``ci_gain_db`` AND
-    ``ci_phase_deg`` with at least ``min_periods`` periods (``settled=True``), or ``max_periods`` measured periods or ``max_time_s`` at this
-    frequency are reached (``settled=False``, ``reason`` names the limit).
+    ``ci_phase_deg`` with at least ``min_periods`` periods (``settled=True``), or
+    ``max_periods`` measured periods or ``max_time_s`` at this frequency are reached
+    (``settled=False``, ``reason`` names the limit).
 Fixed mode (the thesis protocol)
     Discard ``settle_periods``, measure ``measure_periods`` (``settled=True``), unless
     ``max_time_s`` comes first.
@@ -47,6 +48,10 @@ MIN_HALF_PERIODS = 2
 """Fewest periods in each half for the split-half transient check; an adaptive point is
 therefore accepted after 4 measured periods at the earliest (seen: 3 periods accepted a
 slowly converging point 0.46 dB off with a CI of +/-0.08 dB)."""
+MIN_HALF_PERIODS_MODELLED = 1
+"""The same with the transient modelled (the exponentials absorb the slow additive
+transient that needed two periods per half): a point may be accepted after 2 periods
+from the switch; a one-period later half takes the whole's noise level."""
 STATES = ("settling", "integrating", "done")
 DEFAULT_TRANSIENT_TAUS_S = (0.1, 0.3, 1.0)
 """Time constants (s) of the decaying exponentials fitted as the transient after a
@@ -238,6 +243,8 @@ class PointTracker:
                 estimator_options.setdefault("ci_method", self.criteria.ci_method)
             self.estimator = make_estimator(estimator, **estimator_options)
         self._models_transient = bool(getattr(self.estimator, "transient_taus_s", ()))
+        self._min_half_periods = (MIN_HALF_PERIODS_MODELLED if self._models_transient
+                                  else MIN_HALF_PERIODS)
         self._state = "settling"
         self._first_period: int | None = None
         self._seen_complete = 0
@@ -351,15 +358,24 @@ class PointTracker:
         goes on. Under stationarity this fires in about 0.6 % of points.
         """
         used = est.periods_used
-        if used < 2 * MIN_HALF_PERIODS:
+        if used < 2 * self._min_half_periods:
             return False
         late_first = self._first_period + used // 2
         late = self.estimator.estimate(late_first)
-        if late is None or late.gain_db_ci is None or late.phase_deg_ci is None:
+        if late is None or late.periods_used == 0:
+            return False
+        # a later half too short for its own interval (one period) takes the whole's
+        # noise level, scaled to its length
+        widen = math.sqrt(used / late.periods_used)
+        half_gain = (late.gain_ci_half_width_db if late.gain_db_ci is not None
+                     else widen * est.gain_ci_half_width_db)
+        half_phase = (late.phase_ci_half_width_deg if late.phase_deg_ci is not None
+                      else widen * est.phase_ci_half_width_deg)
+        if not (math.isfinite(half_gain) and math.isfinite(half_phase)):
             return False
         d_gain = abs(late.gain_db - est.gain_db)
         d_phase = abs((late.phase_deg - est.phase_deg + 180.0) % 360.0 - 180.0)
-        if d_gain <= late.gain_ci_half_width_db and d_phase <= late.phase_ci_half_width_deg:
+        if d_gain <= half_gain and d_phase <= half_phase:
             return False
         self._first_period = late_first
         self._current = late
@@ -380,7 +396,7 @@ class PointTracker:
                                     f"{c.measure_periods} periods")
             return
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
-        enough = max(c.min_periods, 2 * MIN_HALF_PERIODS)  # the split-half check needs them
+        enough = max(c.min_periods, 2 * self._min_half_periods)  # the split-half check
         sure = _width_bound_factor(est)
         if (used >= enough and sure * est.gain_ci_half_width_db <= scale * c.ci_gain_db
                 and sure * est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
@@ -426,7 +442,12 @@ class PointTracker:
         cap = c.settle_periods
         if c.mode == "fixed":
             return cap if complete >= cap else None
-        low = 0 if self._models_transient else min(1, cap)
+        if self._models_transient:
+            # measured from the switch: the exponentials carry the transient and the
+            # split-half check drops what they miss (the per-period test below rejected
+            # period 0 too often: its transient-corrected response is noisier)
+            return 0
+        low = min(1, cap)
         w = c.stationarity_periods
         if complete < low + 1 + w and complete < cap:
             return None
