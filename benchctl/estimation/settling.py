@@ -195,13 +195,13 @@ def _width_bound_factor(est: PointEstimate) -> float:
     narrow intervals: with the few degrees of freedom of a few periods' scatter, points
     stopped after 4-8 periods covered 0.70 (gain) and 0.82 (phase) in
     benchmarks/settling.py. Asking the targets of the width's upper bound
-    ``sqrt(dof / chi2_dof(1 - STOP_CONFIDENCE))`` (1.5 at 4 periods, 1.2 at 20) leaves
+    ``sqrt(dof / chi2_dof(1 - STOP_CONFIDENCE))`` (``PointEstimate.ci_dof``: 1.4 at 4
+    periods pooled, 1.1 at 20) leaves
     the selection to points whose width is below the target anyway. The interval
-    reported is the estimate's own. 1 for the white-noise interval (its dof are many).
+    reported is the estimate's own. About 1 for the white-noise interval (many dof).
     """
-    if not est.ci_method.startswith("periods") and "/periods" not in est.ci_method:
-        return 1.0
-    dof = max(est.periods_used - 1, 1)
+    dof = est.ci_dof if est.ci_dof is not None else est.periods_used - 1
+    dof = max(float(dof), 1.0)
     return math.sqrt(dof / float(special.chdtri(dof, STOP_CONFIDENCE)))
 
 

@@ -68,6 +68,8 @@ class _Fit:
     n: float
     dof: float
     s_inv_sine: np.ndarray     # (2, 2) block of (Phi^T Phi)^-1 for cosine, sine
+    s_inv: np.ndarray          # (Phi^T Phi)^-1 of the active columns
+    active: np.ndarray         # indices of the active columns
     beta_h: np.ndarray         # Hw's coefficients of the active columns
     beta_c: np.ndarray
     rh: np.ndarray             # Phi^T yh, Phi^T yc of the active columns
@@ -75,7 +77,6 @@ class _Fit:
     quads: np.ndarray          # sum yh^2, sum yc^2, sum yh yc, n
     gamma: np.ndarray          # (m, 2) transient coefficients (0 for left-out terms)
     transient_terms: int
-    inflation: float           # variance of the sine coefficients with / without transient terms
 
 
 class SineFitEstimator(SineEstimator):
@@ -275,14 +276,41 @@ class SineFitEstimator(SineEstimator):
         gamma = np.zeros((self._p - b, 2))
         gamma[active[b:]] = np.stack((beta_h[b:], beta_c[b:]), axis=1)
         rank = int(np.linalg.matrix_rank(sa * scale[:, None] * scale[None, :], tol=1e-10))
-        if active[b:].any():
-            base_inv = np.linalg.pinv(s[:b, :b], hermitian=True)
-            inflation = float(np.trace(s_inv[1:3, 1:3]) / np.trace(base_inv[1:3, 1:3]))
-        else:
-            inflation = 1.0
-        return _Fit(n=n, dof=n - rank, s_inv_sine=s_inv[1:3, 1:3], beta_h=beta_h, beta_c=beta_c,
+        return _Fit(n=n, dof=n - rank, s_inv_sine=s_inv[1:3, 1:3], s_inv=s_inv, active=idx,
+                    beta_h=beta_h, beta_c=beta_c,
                     rh=rh[idx], rc=rc[idx], quads=quads, gamma=gamma,
-                    transient_terms=int(active[b:].sum()), inflation=max(inflation, 1.0))
+                    transient_terms=int(active[b:].sum()))
+
+    def _period_scores(self, first: int, stop: int, fit: _Fit) -> np.ndarray:
+        """Each period's share of the error of (a_h, b_h, a_c, b_c), ``(K, 4)``.
+
+        ``S^-1 Phi_k^T e_k`` (rows of the cosine and sine coefficients) with ``e_k`` the
+        period's residuals: the global coefficients' error is their sum, so
+        ``sum_k d_k d_k^T K / (K - 1)`` estimates their covariance for noise that is
+        independent from period to period, coloured within a period or not (the
+        sandwich, clustered by period). With no transient terms, one sample pattern per
+        period and no drift it is the per-period phasors' scatter / K; with transient
+        terms it also carries what they take from the first periods.
+        """
+        rows = self._rows[first:stop]
+        keep = rows[:, self._col_n] > 0
+        rows = rows[keep]
+        mats = self._normal_matrices(rows)
+        rh = rows[:, self._col_rh:self._col_rc]
+        rc = rows[:, self._col_rc:self._col_q]
+        if self.drift:
+            shift = (np.arange(first, stop) + 0.5 - 0.5 * (first + stop))[keep]
+            a = np.broadcast_to(np.eye(self._p), (rows.shape[0], self._p, self._p)).copy()
+            a[:, 3, 0] = shift
+            mats = np.einsum("kij,kjl,kml->kim", a, mats, a)
+            rh = np.einsum("kij,kj->ki", a, rh)
+            rc = np.einsum("kij,kj->ki", a, rc)
+        idx = fit.active
+        mats = mats[:, idx][:, :, idx]
+        gh = rh[:, idx] - mats @ fit.beta_h
+        gc = rc[:, idx] - mats @ fit.beta_c
+        rows_sine = fit.s_inv[1:3]            # (2, pa)
+        return np.concatenate((gh @ rows_sine.T, gc @ rows_sine.T), axis=1)
 
     def estimate(self, first_period: int = 0, stop_period: int | None = None
                  ) -> PointEstimate | None:
@@ -328,14 +356,13 @@ class SineFitEstimator(SineEstimator):
         jac = _log_ratio_jacobian(hw, ch)
         cov_white = np.kron(noise, fit.s_inv_sine)
         var_white = np.einsum("ij,jk,ik->i", jac, cov_white, jac)
-        phasors = self._period_fits(first, stop, fit.gamma)
-        phasors = phasors[np.all(np.isfinite(phasors), axis=1)]
-        k_local = phasors.shape[0]
+        scores = self._period_scores(first, stop, fit)
+        k_local = scores.shape[0]
         var_local = None
         if k_local >= 2:
-            cov_local = np.cov(phasors, rowvar=False, ddof=1) / k_local
-            var_local = fit.inflation * np.einsum("ij,jk,ik->i", jac, cov_local, jac)
-        half, methods = self._half_widths(var_white, dof, var_local, k_local)
+            cov_local = scores.T @ scores * (k_local / (k_local - 1.0))
+            var_local = np.einsum("ij,jk,ik->i", jac, cov_local, jac)
+        half, methods, dofs = self._half_widths(var_white, dof, var_local, k_local)
         gain_ci = None if half[0] is None else Interval(gain_db - _DB_PER_NEPER * half[0],
                                                         gain_db + _DB_PER_NEPER * half[0])
         phase_ci = None if half[1] is None else Interval(phase_deg - math.degrees(half[1]),
@@ -344,14 +371,16 @@ class SineFitEstimator(SineEstimator):
         return PointEstimate(gain=gain, gain_db=gain_db, phase_deg=phase_deg,
                              gain_db_ci=gain_ci, phase_deg_ci=phase_ci, reason="; ".join(notes),
                              snr_hw_db=_snr_db(hw, noise[0, 0]), snr_ch_db=_snr_db(ch, noise[1, 1]),
-                             ci_method=method, **base)
+                             ci_method=method, ci_dof=min(dofs), **base)
 
     def _half_widths(self, var_white: np.ndarray, dof: float, var_local: np.ndarray | None,
-                     k_local: int) -> tuple[list[float | None], list[str]]:
-        """CI half-widths of (ln|L|, arg L) in nepers / radians and the method of each."""
+                     k_local: int) -> tuple[list[float | None], list[str], list[float]]:
+        """CI half-widths of (ln|L|, arg L) in nepers / radians, the method and the
+        degrees of freedom of each."""
         p = 0.5 + 0.5 * self.ci_level
         q_white = float(special.stdtrit(dof, p)) if dof >= 1 else math.nan
         q_local = float(special.stdtrit(k_local - 1, p)) if k_local >= 2 else math.nan
+        dof_local = float(k_local - 1)
         bounds = None
         always_local = self.ci_method == "periods" or (
             self.ci_method == "auto" and k_local >= MIN_PERIODS_SCATTER)
@@ -362,9 +391,11 @@ class SineFitEstimator(SineEstimator):
         if var_local is not None and k_local >= 2 and _circular(var_local, k_local):
             # circular noise: ln|L| and arg L have one variance; pooling doubles the dof
             var_local = np.full(2, 0.5 * float(var_local[0] + var_local[1]))
-            q_local = float(special.stdtrit(2 * (k_local - 1), p))
+            dof_local = 2.0 * (k_local - 1)
+            q_local = float(special.stdtrit(dof_local, p))
         half: list[float | None] = []
         methods: list[str] = []
+        dofs: list[float] = []
         for i in range(2):
             use_local = always_local
             if bounds is not None and var_local is not None:
@@ -380,7 +411,8 @@ class SineFitEstimator(SineEstimator):
                 value = q_white * math.sqrt(max(var_white[i], 0.0))
             half.append(value if math.isfinite(value) else None)
             methods.append("periods" if use_local else "white")
-        return half, methods
+            dofs.append(dof_local if use_local else float(dof))
+        return half, methods, dofs
 
 
 def _circular(var_local: np.ndarray, k_local: int) -> bool:

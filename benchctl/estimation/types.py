@@ -82,6 +82,10 @@ class PointEstimate:
         gain/phase when they differ, ``"period scatter"``, or ``""`` if none).
     first_period : int
         Index (from 0, counted from the first sample fed) of the first period used.
+    ci_dof : float or None
+        Degrees of freedom of the intervals' noise estimate (the smaller of gain's and
+        phase's): ``K - 1`` or, pooled, ``2 (K - 1)`` for the per-period scatter of
+        ``K`` periods, ``n - p`` for the white-noise interval; ``None`` if unknown.
     """
 
     period_s: float
@@ -103,6 +107,7 @@ class PointEstimate:
     estimator: str = ""
     ci_method: str = ""
     first_period: int = 0
+    ci_dof: float | None = None
 
     @property
     def response(self) -> complex:
