@@ -33,6 +33,10 @@ from benchctl.estimation.synthetic import (
     sine_pair,
 )
 
+TABLE_4 = {"cVcAesCt_B_ThrCtrlFbSel": 1, "cVcAesCt_tc_ImcCorrnCyl": 0.05,
+           "cVcAesMo_t_CylPresPredAdj": 0.03, "tVcAesCt_Z_ThrCtrlDEst": 0,
+           "tVcAesMo_rt_MafCorrnDynLvl": 1}
+
 TS_S = 0.01
 LOOP = DiscreteLoop.from_continuous([1.5 * 0.5, 1.5], [0.5 * 0.2, 0.5, 0.0], TS_S,
                                     delay_samples=4)
@@ -122,6 +126,57 @@ def main() -> None:
         new = efficiency(snr_db, periods, CRITERIA.transient_taus_s, 1000)
         print(f"  SNR {snr_db:4.0f} dB, {periods:3d} periods of 0.2 s: without transient terms "
               f"{old[0]:.3f} {old[1]:.3f}, with {new[0]:.3f} {new[1]:.3f}")
+    throttle_transient_bias()
+
+
+def throttle_loop(p_gain: float) -> DiscreteLoop:
+    """The simulated throttle loop's exact linear ``L`` (sim.truth) as a DiscreteLoop."""
+    from scipy import signal
+
+    from sim.config import SimConfig
+    from sim.ecu import SimulatedEcu
+    from sim.truth import linearise
+
+    ecu = SimulatedEcu(SimConfig.default())
+    model = ecu._model_cls(ecu.config, linear=True)
+    model.apply_calibration({**ecu.calibration_values(), **TABLE_4,
+                             "tVcAesCt_fac_ThrCtrlPCmp": p_gain})
+    ticks = ecu.config.ticks_per_task
+
+    def step(hw: float) -> float:
+        for _ in range(ticks):
+            model.fast_task(hw)
+        return model.loop_task()
+
+    ss = linearise(model.get_state, model.set_state, step, model.hw_operating_point,
+                   ecu.config.task_period_s)
+    num, den = signal.ss2tf(ss.a, ss.b, ss.c, ss.d)
+    # Ch/Hw = z^-1 (C (zI - A)^-1 B + D), L = -Ch/Hw, in powers of z^-1
+    b = -np.concatenate(([0.0], np.atleast_1d(np.squeeze(num))))
+    return DiscreteLoop(b, np.concatenate((np.atleast_1d(den), [0.0])), ss.period_s)
+
+
+def throttle_transient_bias() -> None:
+    print()
+    print("transient bias on the throttle loop (linear, noiseless, from rest): error of "
+          "gain dB / phase deg estimated from the switch")
+    for p_gain in (0.2, 2.1):
+        loop = throttle_loop(p_gain)
+        for period_s in (5.0, 4.0, 0.5, 0.25):
+            spp = int(round(period_s / loop.sample_interval_s))
+            data = simulate_closed_loop(loop, period_s, 4 * spp)
+            truth = loop.response(2 * math.pi / period_s)[0]
+            true_db, true_deg = 20 * math.log10(abs(truth)), math.degrees(np.angle(truth))
+            cells = []
+            for name, taus in (("none", ()), ("new", CRITERIA.transient_taus_s)):
+                for periods in (1, 2, 4):
+                    est = make_estimator("default", transient_taus_s=taus)
+                    n = periods * spp
+                    est.feed(data.t_s[:n], data.hw[:n], data.ch[:n], period_s)
+                    point = est.estimate(0)
+                    cells.append(f"{name} {periods}: {point.gain_db - true_db:+.3f}/"
+                                 f"{math.remainder(point.phase_deg - true_deg, 360.0):+.2f}")
+            print(f"  P={p_gain:g} T={period_s:g} s: " + "  ".join(cells))
 
 
 if __name__ == "__main__":

@@ -98,23 +98,18 @@ def test_transient_detection(deviation_deg, trend, expected):
     assert tracker.point().first_period == expected
 
 
-@pytest.mark.parametrize("taus", [(), (0.1, 0.3, 1.0)])
-def test_transient_of_a_real_closed_loop_is_skipped(taus):
+def test_transient_of_a_real_closed_loop_is_skipped():
     loop = DiscreteLoop.from_continuous([1.0], [0.02, 0.3, 1.0], TS, delay_samples=2)
     period = 0.25
     data = simulate_closed_loop(loop, period, 2000, measurement_noise_std=0.01,
                                 rng=np.random.default_rng(4))
-    tracker = PointTracker(SettleCriteria(settle_periods=4, max_periods=None,
-                                          transient_taus_s=taus))
+    tracker = PointTracker(SettleCriteria(settle_periods=4, max_periods=None))
     for i in range(0, 2000, 25):
         sl = slice(i, i + 25)
         tracker.feed(data.t_s[sl], data.hw[sl], data.ch[sl], period, data.osc[sl])
     truth = loop.response(2 * math.pi / period)[0]
     point = tracker.point()
-    if taus:   # modelled: measured from the switch (or from a split-half drop)
-        assert tracker.first_period == 0 or tracker.transient_drops >= 1
-    else:      # detected: whole periods discarded
-        assert 1 <= tracker.first_period <= 4
+    assert 1 <= tracker.first_period <= 4   # 0.25 s: too short to model the transient
     assert point.gain_db_ci.contains(20 * math.log10(abs(truth)))
     assert point.phase_deg_ci.contains(math.degrees(np.angle(truth)))
 

@@ -22,7 +22,7 @@ def _truth(period_s: float) -> tuple[float, float]:
     return 20 * math.log10(abs(response)), math.degrees(np.angle(response))
 
 
-@pytest.mark.parametrize("period_s, periods", [(5.0, 2), (2.0, 2), (1.0, 4)])
+@pytest.mark.parametrize("period_s, periods", [(5.0, 2), (3.0, 2), (2.0, 3)])
 def test_fit_from_the_switch_is_unbiased_with_the_transient_modelled(period_s, periods):
     """Noiseless loop from rest: the first periods carry the whole transient."""
     n = int(round(periods * period_s / TS))
@@ -41,17 +41,31 @@ def test_fit_from_the_switch_is_unbiased_with_the_transient_modelled(period_s, p
 
 
 def test_transient_terms_are_left_out_where_the_transient_is_gone():
-    data = simulate_closed_loop(LOOP, 0.5, 4000)
+    data = simulate_closed_loop(LOOP, 2.0, 6000)
     est = make_estimator("default", transient_taus_s=DEFAULT_TRANSIENT_TAUS_S)
-    est.feed(data.t_s, data.hw, data.ch, 0.5)
+    est.feed(data.t_s, data.hw, data.ch, 2.0)
+    assert est.models_transient
     assert "transient modelled (3" in est.estimate(0).reason
-    assert "transient" not in est.estimate(60).reason     # 30 s = 30 tau after the switch
+    assert "transient" not in est.estimate(15).reason     # 30 s = 30 tau after the switch
+
+
+def test_short_periods_are_not_modelled():
+    """Under twice the longest time constant the transient spans several periods."""
+    data = simulate_closed_loop(LOOP, 0.5, 2000)
+    est = make_estimator("default", transient_taus_s=DEFAULT_TRANSIENT_TAUS_S)
+    assert est.models_transient           # no period known yet
+    est.feed(data.t_s, data.hw, data.ch, 0.5)
+    assert not est.models_transient
+    assert "transient" not in est.estimate(0).reason
+    tracker = PointTracker(SettleCriteria(max_periods=None))
+    tracker.feed(data.t_s, data.hw, data.ch, 0.5)
+    assert tracker.first_period >= 1      # the per-period detection discards periods
 
 
 def test_closed_loop_coverage_from_the_switch():
     """95 % intervals of points measured from the switch (transient modelled) in a loop
     with coloured, correlated noise: 400 segments, coverage within 3 binomial sigma."""
-    trials, period_s, periods = 400, 1.0, 8
+    trials, period_s, periods = 400, 2.0, 6
     n = int(round(periods * period_s / TS))
     data = simulate_closed_loop(LOOP, period_s, n, trials=trials, process_noise_std=0.3,
                                 process_noise_tau_s=0.2, measurement_noise_std=0.1,
@@ -68,10 +82,10 @@ def test_closed_loop_coverage_from_the_switch():
         cover_g += point.gain_db_ci.contains(true_db)
         cover_p += abs(d_deg) <= point.phase_ci_half_width_deg
         errors.append(point.gain_db - true_db)
-    # measured 0.915-0.94 here (target 0.95): the per-period scatter still
-    # underestimates the variance by about 10 % in this loop (see the report)
-    assert 0.90 <= cover_g / trials <= 0.99
-    assert 0.90 <= cover_p / trials <= 0.99
+    print(f"coverage gain {cover_g / trials:.3f}, phase {cover_p / trials:.3f}")
+    sigma = math.sqrt(0.95 * 0.05 / trials)
+    assert abs(cover_g / trials - 0.95) <= 3 * sigma
+    assert abs(cover_p / trials - 0.95) <= 3 * sigma
     assert abs(np.mean(errors)) < 4 * np.std(errors) / math.sqrt(trials)
 
 

@@ -6,10 +6,11 @@ through ``"settling"`` (the transient after a period switch) -> ``"integrating"`
 block is used whole (offline analysis feeds a whole segment as one block).
 
 Adaptive mode
-    With the default estimator the transient is modelled: decaying exponentials
-    ``exp(-(t - t0) / tau)`` for each ``tau`` in ``transient_taus_s`` (``t0`` = the first
-    sample fed, i.e. the period switch) are fitted with the sine and the point is
-    measured from period 0; the split-half check (below) drops what they miss.
+    With the default estimator, at periods of at least twice the longest of
+    ``transient_taus_s``, the transient is modelled: decaying exponentials
+    ``exp(-(t - t0) / tau)`` (``t0`` = the first sample fed, i.e. the period switch)
+    are fitted with the sine and the point is measured from period 0; the split-half
+    check (below, with one-period halves allowed) drops what they miss.
     Otherwise the transient is over at the first period ``k`` (at least 1, at most
     ``settle_periods``) whose per-period response agrees with the mean of the next
     ``stationarity_periods`` periods: with ``v_j = ln L_j`` (complex: log-gain and
@@ -100,9 +101,10 @@ class SettleCriteria:
         Adaptive, default estimator: time constants (s) of the decaying exponentials
         ``exp(-(t - t0) / tau)`` (``t0`` the first sample fed, right after the period
         switch) fitted with the sine, so that measuring starts at the switch instead
-        of after whole discarded periods; ``()`` for the per-period detection alone.
-        The per-period stationarity test then may accept period 0, and the split-half
-        check still drops a transient the terms do not capture.
+        of after whole discarded periods, at periods of at least twice the longest
+        time constant (``sinefit.TRANSIENT_MIN_PERIOD_FACTOR``; 2 s by default);
+        shorter periods, and ``()``, use the per-period detection. The split-half check
+        drops what the terms do not capture.
     ci_method : {"periods", "auto", "white"}
         Adaptive, default estimator: how the intervals are obtained (see
         :mod:`benchctl.estimation.sinefit`). ``"periods"`` (per-period scatter) by
@@ -242,9 +244,6 @@ class PointTracker:
                 # below 10 periods) is too narrow, and stopping on it accepts points early
                 estimator_options.setdefault("ci_method", self.criteria.ci_method)
             self.estimator = make_estimator(estimator, **estimator_options)
-        self._models_transient = bool(getattr(self.estimator, "transient_taus_s", ()))
-        self._min_half_periods = (MIN_HALF_PERIODS_MODELLED if self._models_transient
-                                  else MIN_HALF_PERIODS)
         self._state = "settling"
         self._first_period: int | None = None
         self._seen_complete = 0
@@ -255,6 +254,15 @@ class PointTracker:
         self._live_key = -1
 
     # ------------------------------------------------------------------ state
+
+    @property
+    def _models_transient(self) -> bool:
+        """Whether the estimator models the transient at this point's period."""
+        return bool(getattr(self.estimator, "models_transient", False))
+
+    @property
+    def _min_half_periods(self) -> int:
+        return MIN_HALF_PERIODS_MODELLED if self._models_transient else MIN_HALF_PERIODS
 
     @property
     def state(self) -> str:

@@ -27,6 +27,16 @@ largely the same signal: ``Hw = Ch + osc``):
   for gain and phase. Under white noise both are valid; ``"periods"`` costs a slightly
   wider interval (t quantile with ``K - 1`` dof: +15 % at 10 periods, +4 % at 30).
 
+``"periods"`` is the sandwich clustered by period (each period's share of the
+coefficients' error, from its residuals), which equals the per-period phasors' scatter
+without transient terms; when ln|L| and arg L scatter alike (F test at 1 %, circular
+noise), their variances are pooled, with ``2 (K - 1)`` dof. ``PointEstimate.ci_dof``
+gives the dof used.
+
+Transient terms (``transient_taus_s``): decaying exponentials counted from the first
+sample fed (the period switch) are fitted in both channels with the sine, so that a
+point can be measured from the switch; per-period responses are corrected by them.
+
 The ratio of two least-squares phasors is unbiased in the log domain for circular noise
 (white, or coloured but smooth around ``w``) at any usable SNR, also when the noise of
 the two channels is correlated.
@@ -58,6 +68,14 @@ _TRANSIENT_ENERGY = 1e-6
 """A transient regressor whose sum of squares over the fitted range is below this (a
 millionth of one sample at its peak) is left out of the fit."""
 _CIRCULAR_TEST_LEVEL = 0.01
+
+TRANSIENT_MIN_PERIOD_FACTOR = 2.0
+"""Transient terms are fitted only at periods of at least this many times their longest
+time constant (2 s with the default 0.1, 0.3, 1 s). At shorter periods the transient
+spans several periods and carries the loop's resonant modes, which decaying
+exponentials do not fit (the throttle loop at 0.25 s kept -1.9 dB / +4 deg after 4
+periods, and the honest interval grew with it), while discarding a whole period costs
+little."""
 _DB_PER_NEPER = 20.0 / math.log(10.0)
 
 
@@ -90,6 +108,11 @@ class SineFitEstimator(SineEstimator):
         How the confidence intervals are obtained (see the module docstring).
     ci_level : float
         Confidence level of the intervals, default 0.95.
+    transient_taus_s : sequence of float
+        Time constants (s) of decaying exponentials ``exp(-(t - t0) / tau)``, ``t0`` the
+        first sample fed, fitted with the sine in each channel (the loop's transient
+        after a period switch); left out where they carry next to nothing and at
+        periods under ``TRANSIENT_MIN_PERIOD_FACTOR`` times the longest. Default none.
     """
 
     name = "default"
@@ -112,6 +135,17 @@ class SineFitEstimator(SineEstimator):
         self._iu, self._ju = np.triu_indices(self._p)
         self._n_unique = self._iu.size
         super().__init__()
+
+    @property
+    def models_transient(self) -> bool:
+        """Whether the transient terms are fitted: some are given and the period is at
+        least ``TRANSIENT_MIN_PERIOD_FACTOR`` times the longest time constant (``True``
+        before the first sample)."""
+        if not self.transient_taus_s:
+            return False
+        period_s = self.period_s
+        return period_s is None or (
+            period_s >= TRANSIENT_MIN_PERIOD_FACTOR * max(self.transient_taus_s))
 
     # ------------------------------------------------------------------ accumulation
 
@@ -222,7 +256,7 @@ class SineFitEstimator(SineEstimator):
         """
         complete = self.periods_complete
         gamma = None
-        if self.transient_taus_s and complete > 0:
+        if self.models_transient and complete > 0:
             fit = self._global_fit(0, complete)
             gamma = None if fit is None else fit.gamma
         phasors = self._period_fits(0, complete, gamma)
@@ -261,7 +295,7 @@ class SineFitEstimator(SineEstimator):
         b = self._p_base
         diag = np.diag(s)
         active = np.ones(self._p, dtype=bool)
-        active[b:] = diag[b:] > _TRANSIENT_ENERGY
+        active[b:] = (diag[b:] > _TRANSIENT_ENERGY) & self.models_transient
         idx = np.flatnonzero(active)
         if n < idx.size + 1:
             return None
