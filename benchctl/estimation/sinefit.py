@@ -18,7 +18,8 @@ largely the same signal: ``Hw = Ch + osc``):
   correct for white noise; t quantile with ``n - p`` degrees of freedom.
 - ``"periods"``: covariance from the scatter of the per-period phasors (a local noise
   estimate at the oscillator frequency, right for coloured noise, e.g. noise filtered
-  by the loop); t quantile with ``K - 1`` degrees of freedom for ``K`` periods.
+  by the loop); t quantile with ``K - 1`` degrees of freedom for ``K`` periods; with a
+  single period, the white-noise interval (the only one there is).
 - ``"auto"`` (default): ``"periods"`` from 10 periods on (in a closed loop the
   residuals are coloured, and the white-noise interval can be far too narrow: 53 %
   coverage instead of 95 % in ``tests/test_estimation_sinefit.py``'s loop); below 10,
@@ -431,7 +432,7 @@ class SineFitEstimator(SineEstimator):
         methods: list[str] = []
         dofs: list[float] = []
         for i in range(2):
-            use_local = always_local
+            use_local = always_local and var_local is not None  # one period: white only
             if bounds is not None and var_local is not None:
                 if var_white[i] > 0.0:
                     ratio = var_local[i] / var_white[i]
