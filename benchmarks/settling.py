@@ -81,7 +81,7 @@ def run_case(period_s: float, noise: dict, criteria: SettleCriteria, trials: int
 
 
 def efficiency(snr_db: float, periods: int, taus: tuple[float, ...], trials: int) -> tuple:
-    period_s = 0.2
+    period_s = 2.0   # the transient terms are fitted from 2 s on
     n = periods * int(round(period_s / TS_S))
     truth = 0.5 * np.exp(-2.6j)
     data = sine_pair(truth, period_s, n, TS_S, snr_db=snr_db, trials=trials,
@@ -104,13 +104,14 @@ def main() -> None:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"Python {platform.python_version()}, numpy {np.__version__}")
     print(f"closed loop from rest, {args.trials} segments per case; criteria: min 4 periods, "
-          f"+/-0.5 dB, +/-3 deg, max 60; old = transient_taus_s=(), ci_method='auto' "
+          f"+/-0.5 dB, +/-3 deg, max 60; old = transient_taus_s=(), ci_method='auto', "
+          f"stop_confidence=None "
           f"(whole periods discarded), new = transient_taus_s={CRITERIA.transient_taus_s}")
     header = (f"{'T s':>5} {'noise':<44} | {'':<3} {'cover g':>7} {'cover p':>7} "
               f"{'periods':>7} {'settled':>7} {'bias dB':>8} {'bias deg':>8}")
     print(header)
     print("-" * len(header))
-    old_crit = replace(CRITERIA, transient_taus_s=(), ci_method="auto")
+    old_crit = replace(CRITERIA, transient_taus_s=(), ci_method="auto", stop_confidence=None)
     for k, (period_s, noise) in enumerate(CASES):
         text = ", ".join(f"{key.replace('_noise', '').replace('_std', '')}={value:g}"
                          for key, value in noise.items())
@@ -121,10 +122,10 @@ def main() -> None:
                   f"{r['bias_p']:+8.2f}")
     print()
     print("efficiency on stationary sines in white noise (no transient), std / CRB gain, phase")
-    for snr_db, periods in ((0.0, 5), (10.0, 5), (10.0, 20), (20.0, 50)):
+    for snr_db, periods in ((0.0, 2), (0.0, 5), (10.0, 5), (10.0, 20)):
         old = efficiency(snr_db, periods, (), 1000)
         new = efficiency(snr_db, periods, CRITERIA.transient_taus_s, 1000)
-        print(f"  SNR {snr_db:4.0f} dB, {periods:3d} periods of 0.2 s: without transient terms "
+        print(f"  SNR {snr_db:4.0f} dB, {periods:3d} periods of 2 s: without transient terms "
               f"{old[0]:.3f} {old[1]:.3f}, with {new[0]:.3f} {new[1]:.3f}")
     throttle_transient_bias()
 

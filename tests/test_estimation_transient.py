@@ -115,5 +115,8 @@ def test_criteria_check_the_transient_options():
         SettleCriteria(transient_taus_s=[0.1])   # a tuple: the criteria stay hashable
     with pytest.raises(CriteriaError, match="ci_method"):
         SettleCriteria(ci_method="magic")
+    with pytest.raises(CriteriaError, match="stop_confidence"):
+        SettleCriteria(stop_confidence=1.0)
+    assert SettleCriteria(stop_confidence=None).stop_confidence is None
     with pytest.raises(ValueError, match="transient_taus_s"):
         make_estimator("default", transient_taus_s=(0.0,))

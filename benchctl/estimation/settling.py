@@ -54,6 +54,10 @@ MIN_HALF_PERIODS_MODELLED = 1
 transient that needed two periods per half): a point may be accepted after 2 periods
 from the switch; a one-period later half takes the whole's noise level."""
 STATES = ("settling", "integrating", "done")
+STOP_CONFIDENCE = 0.8
+"""A point stops when the CI targets hold for its half-widths' upper bound at this
+confidence (the variance estimate's chi-square law), not for the half-widths alone."""
+
 DEFAULT_TRANSIENT_TAUS_S = (0.1, 0.3, 1.0)
 """Time constants (s) of the decaying exponentials fitted as the transient after a
 period switch (adaptive mode, default estimator)."""
@@ -105,6 +109,10 @@ class SettleCriteria:
         time constant (``sinefit.TRANSIENT_MIN_PERIOD_FACTOR``; 2 s by default);
         shorter periods, and ``()``, use the per-period detection. The split-half check
         drops what the terms do not capture.
+    stop_confidence : float or None
+        Adaptive: a point stops when the CI targets hold for the half-widths' upper
+        bound at this confidence (default ``STOP_CONFIDENCE``, 0.8; see
+        ``_width_bound_factor``); ``None`` stops on the half-widths themselves.
     ci_method : {"periods", "auto", "white"}
         Adaptive, default estimator: how the intervals are obtained (see
         :mod:`benchctl.estimation.sinefit`). ``"periods"`` (per-period scatter) by
@@ -127,6 +135,7 @@ class SettleCriteria:
     critical_gain_db: float = 3.0
     transient_taus_s: tuple[float, ...] = DEFAULT_TRANSIENT_TAUS_S
     ci_method: str = "periods"
+    stop_confidence: float | None = STOP_CONFIDENCE
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -158,6 +167,11 @@ class SettleCriteria:
         if self.ci_method not in ("auto", "white", "periods"):
             raise CriteriaError(f"ci_method must be 'auto', 'white' or 'periods', "
                                 f"not {self.ci_method!r}")
+        if self.stop_confidence is not None and not (
+                isinstance(self.stop_confidence, numbers.Real)
+                and 0.5 <= self.stop_confidence < 1.0):
+            raise CriteriaError(f"stop_confidence must lie in [0.5, 1) or be None, "
+                                f"not {self.stop_confidence!r}")
         taus = self.transient_taus_s
         if (not isinstance(taus, tuple)
                 or any(not isinstance(tau, numbers.Real) or isinstance(tau, bool)
@@ -185,12 +199,7 @@ def _projected_periods(est: PointEstimate, c: SettleCriteria) -> float:
     return est.periods_used * ratio * ratio
 
 
-STOP_CONFIDENCE = 0.8
-"""A point stops when the CI targets hold for its half-widths' upper bound at this
-confidence (the variance estimate's chi-square law), not for the half-widths alone."""
-
-
-def _width_bound_factor(est: PointEstimate) -> float:
+def _width_bound_factor(est: PointEstimate, confidence: float | None) -> float:
     """Upper bound factor on the CI half-widths (from the per-period scatter's dof).
 
     Stopping at the first period whose interval happens to be narrow enough selects
@@ -202,9 +211,11 @@ def _width_bound_factor(est: PointEstimate) -> float:
     the selection to points whose width is below the target anyway. The interval
     reported is the estimate's own. About 1 for the white-noise interval (many dof).
     """
+    if confidence is None:
+        return 1.0
     dof = est.ci_dof if est.ci_dof is not None else est.periods_used - 1
     dof = max(float(dof), 1.0)
-    return math.sqrt(dof / float(special.chdtri(dof, STOP_CONFIDENCE)))
+    return math.sqrt(dof / float(special.chdtri(dof, confidence)))
 
 
 def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
@@ -405,7 +416,7 @@ class PointTracker:
             return
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
         enough = max(c.min_periods, 2 * self._min_half_periods)  # the split-half check
-        sure = _width_bound_factor(est)
+        sure = _width_bound_factor(est, c.stop_confidence)
         if (used >= enough and sure * est.gain_ci_half_width_db <= scale * c.ci_gain_db
                 and sure * est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
             if self._transient_left(est):
