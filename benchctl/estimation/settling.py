@@ -147,14 +147,14 @@ class SettleCriteria:
                 continue
             low = 0 if name == "settle_periods" else 1
             if (not isinstance(value, (int, np.integer)) or isinstance(value, bool)
-                    or value < low):
+                    or int(value) < low):
                 raise CriteriaError(f"{name} must be an integer >= {low}, not {value!r}")
         for name in ("ci_gain_db", "ci_phase_deg", "max_time_s"):
             value = getattr(self, name)
             if value is None and name == "max_time_s":
                 continue
             if (not isinstance(value, numbers.Real) or isinstance(value, bool)
-                    or not value > 0 or math.isnan(value)):
+                    or not float(value) > 0 or math.isnan(value)):
                 raise CriteriaError(f"{name} must be a positive number, not {value!r}")
         if not (isinstance(self.critical_ci_factor, numbers.Real)
                 and 0.0 < self.critical_ci_factor <= 1.0):
@@ -312,7 +312,7 @@ class PointTracker:
             self._first_period = self._find_first_period(complete)
             if self._first_period is not None:
                 self._state = "integrating"
-        if self._state == "integrating":
+        if self._state == "integrating" and self._first_period is not None:
             self._current = self.estimator.estimate(self._first_period)
             self._judge()
         if self._state == "settling" and self._time_up():
@@ -377,7 +377,7 @@ class PointTracker:
         goes on. Under stationarity this fires in about 0.6 % of points.
         """
         used = est.periods_used
-        if used < 2 * self._min_half_periods:
+        if used < 2 * self._min_half_periods or self._first_period is None:
             return False
         late_first = self._first_period + used // 2
         late = self.estimator.estimate(late_first)
@@ -440,14 +440,16 @@ class PointTracker:
                                 f"+/-{c.ci_phase_deg:g} deg)")
 
     def _finish(self, settled: bool, why: str) -> None:
+        assert self._current is not None  # only called with an estimate in hand
         self._final = _with_outcome(self._current, settled, why)
         self._state = "done"
 
     def _time_up(self) -> bool:
         limit = self.criteria.max_time_s
-        if limit is None or self.estimator.start_time_s is None:
+        start_s, last_s = self.estimator.start_time_s, self.estimator.last_time_s
+        if limit is None or start_s is None or last_s is None:
             return False
-        return self.estimator.last_time_s - self.estimator.start_time_s >= limit
+        return last_s - start_s >= limit
 
     def _fallback_first_period(self, complete: int) -> int:
         """First period to use when the transient was not decided: skip what we can."""

@@ -48,6 +48,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import special
@@ -172,8 +173,9 @@ class SineFitEstimator(SineEstimator):
             self._accumulate(block.t_s[sl], block.hw[sl], block.ch[sl], block.period_index[sl])
 
     def _accumulate(self, t: np.ndarray, hw: np.ndarray, ch: np.ndarray, k: np.ndarray) -> None:
-        period_s = self.period_s
-        elapsed = t - self.start_time_s
+        period_s, start_s = self.period_s, self.start_time_s
+        assert period_s is not None and start_s is not None  # set by feed() before this
+        elapsed = t - start_s
         angle = (2.0 * math.pi / period_s) * elapsed
         columns = [np.ones_like(t), np.cos(angle), np.sin(angle)]
         if self.drift:
@@ -366,9 +368,11 @@ class SineFitEstimator(SineEstimator):
         hw = complex(beta_h[1], -beta_h[2])
         ch = complex(beta_c[1], -beta_c[2])
         used = np.flatnonzero(counts > 0) + first
-        omega = 2.0 * math.pi / self.period_s
+        period_s = self.period_s
+        assert period_s is not None  # a period was fed
+        omega = 2.0 * math.pi / period_s
         gaps = self.gaps_in(first, stop)
-        base = dict(period_s=self.period_s, omega_rad_s=omega, periods_used=int(used.size),
+        base: dict[str, Any] = dict(period_s=period_s, omega_rad_s=omega, periods_used=int(used.size),
                     samples_used=int(n), settled=False,
                     t_start_s=float(self._t_first[used[0]]), t_end_s=float(self._t_last[used[-1]]),
                     gaps=gaps, estimator=self.name, first_period=first)
