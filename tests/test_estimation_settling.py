@@ -88,9 +88,11 @@ def test_adaptive_goes_through_the_states_and_meets_the_targets():
     (0.0, 3.0, 3),      # never stationary: the cap (settle_periods)
 ])
 def test_transient_detection(deviation_deg, trend, expected):
+    # the per-period detection alone (no transient model): whole periods are discarded
     t, hw, ch = drifting_loop(40, deviation_deg=deviation_deg, trend_deg_per_period=trend,
                               noise=0.01, seed=1)
-    tracker = PointTracker(SettleCriteria(settle_periods=3, max_periods=None))
+    tracker = PointTracker(SettleCriteria(settle_periods=3, max_periods=None,
+                                          transient_taus_s=()))
     feed_in_blocks(tracker, t, hw, ch)
     assert tracker.first_period == expected
     assert tracker.point().first_period == expected
@@ -107,7 +109,7 @@ def test_transient_of_a_real_closed_loop_is_skipped():
         tracker.feed(data.t_s[sl], data.hw[sl], data.ch[sl], period, data.osc[sl])
     truth = loop.response(2 * math.pi / period)[0]
     point = tracker.point()
-    assert 1 <= tracker.first_period <= 4
+    assert 1 <= tracker.first_period <= 4   # 0.25 s: too short to model the transient
     assert point.gain_db_ci.contains(20 * math.log10(abs(truth)))
     assert point.phase_deg_ci.contains(math.degrees(np.angle(truth)))
 
@@ -154,8 +156,9 @@ def test_fixed_mode_obeys_max_time():
 
 
 def test_point_before_done_and_feeding_after_done():
+    # the per-period detection (no transient model), which has a settling state to end in
     t, hw, ch = drifting_loop(40, noise=0.05)
-    tracker = PointTracker(SettleCriteria(max_periods=None))
+    tracker = PointTracker(SettleCriteria(max_periods=None, transient_taus_s=()))
     with pytest.raises(EstimationError, match="no whole"):
         tracker.point()
     tracker.feed(t[:2 * SPP + 5], hw[:2 * SPP + 5], ch[:2 * SPP + 5], PERIOD)
@@ -188,7 +191,9 @@ def test_settle_periods_zero_discards_nothing():
 
 @pytest.mark.parametrize("estimator", ["default", "thesis"])
 def test_trackers_work_with_both_estimators(estimator):
-    t, hw, ch = drifting_loop(60, noise=0.02)
+    # 100 periods: +/-0.3 deg is met around period 60 since a point stops on the upper
+    # bound of its CI half-width (STOP_CONFIDENCE)
+    t, hw, ch = drifting_loop(100, noise=0.02)
     osc = np.sin(2 * math.pi * t / PERIOD)
     tracker = PointTracker(SettleCriteria(ci_phase_deg=0.3, max_periods=None),
                            estimator=estimator)
@@ -208,7 +213,8 @@ def test_estimator_instance_or_name_with_options():
 
 def test_max_time_while_settling():
     t, hw, ch = drifting_loop(20, deviation_deg=0.0, trend_deg_per_period=5.0, noise=0.001)
-    tracker = PointTracker(SettleCriteria(settle_periods=10, max_periods=None, max_time_s=0.5))
+    tracker = PointTracker(SettleCriteria(settle_periods=10, max_periods=None, max_time_s=0.5,
+                                          transient_taus_s=()))
     states = feed_in_blocks(tracker, t, hw, ch)
     assert "integrating" not in states and tracker.done
     point = tracker.point()
@@ -244,19 +250,26 @@ def test_critical_factor_is_validated():
         SettleCriteria(critical_ci_factor=1.5)
 
 
-def test_a_slow_transient_is_dropped_by_the_split_half_check():
-    # phase deviation decaying over ~6 periods: too slow for the period-by-period test
+@pytest.mark.parametrize("taus, ci_method, fraction", [
+    ((), "auto", 0.3),                  # the former defaults: whole periods discarded
+    ((0.1, 0.3, 1.0), "periods", 0.5),  # the defaults: measured from the switch
+])
+def test_a_slow_transient_is_dropped_by_the_split_half_check(taus, ci_method, fraction):
+    # phase deviation of L itself decaying over ~6 periods: too slow for the
+    # period-by-period test, and not an additive transient the exponentials capture
     t, hw, ch = drifting_loop(200, deviation_deg=6.0, decay_periods=6.0, noise=0.002)
     tracker = PointTracker(SettleCriteria(min_periods=5, max_periods=150, ci_gain_db=0.5,
-                                          ci_phase_deg=1.0))
+                                          ci_phase_deg=1.0, transient_taus_s=taus,
+                                          ci_method=ci_method))
     feed_in_blocks(tracker, t, hw, ch)
     point = tracker.point()
     assert point.settled
     assert tracker.transient_drops >= 1
-    # the point accepted without the check (5 periods after the 3 discarded) carried
-    # the transient; the accepted one carries a fraction of it
-    naive = tracker.estimator.estimate(3, 3 + 5)
-    assert abs(point.phase_deg + 120.0) < 0.3 * abs(naive.phase_deg + 120.0)
+    # the point accepted without the check (5 periods from where integration started)
+    # carried the transient; the accepted one carries a fraction of it
+    start = 3 if not taus else 0
+    naive = tracker.estimator.estimate(start, start + 5)
+    assert abs(point.phase_deg + 120.0) < fraction * abs(naive.phase_deg + 120.0)
 
 
 def test_a_stationary_point_is_not_dropped():

@@ -6,7 +6,12 @@ through ``"settling"`` (the transient after a period switch) -> ``"integrating"`
 block is used whole (offline analysis feeds a whole segment as one block).
 
 Adaptive mode
-    The transient is over at the first period ``k`` (at least 1, at most
+    With the default estimator, at periods of at least twice the longest of
+    ``transient_taus_s``, the transient is modelled: decaying exponentials
+    ``exp(-(t - t0) / tau)`` (``t0`` = the first sample fed, i.e. the period switch)
+    are fitted with the sine and the point is measured from period 0; the split-half
+    check (below, with one-period halves allowed) drops what they miss.
+    Otherwise the transient is over at the first period ``k`` (at least 1, at most
     ``settle_periods``) whose per-period response agrees with the mean of the next
     ``stationarity_periods`` periods: with ``v_j = ln L_j`` (complex: log-gain and
     phase), ``|v_k - mean(v_{k+1..k+w})|^2 / (s^2 (1 + 1/w))`` must stay below the
@@ -15,10 +20,12 @@ Adaptive mode
     ``s^2 = mean |v_{j+1} - v_j|^2 / 4``, floored at a tenth of the CI targets (a
     deviation that small does not matter). When no period passes, integration starts at
     ``settle_periods``. Then the
-    estimate runs from that period until the 95 % CI half-widths are below
-    ``ci_gain_db`` AND ``ci_phase_deg`` with at least ``min_periods`` periods
-    (``settled=True``), or ``max_periods`` measured periods or ``max_time_s`` at this
-    frequency are reached (``settled=False``, ``reason`` names the limit).
+    estimate runs from that period until the 95 % CI half-widths, times the factor
+    of their upper bound at ``STOP_CONFIDENCE`` (the per-period scatter's few degrees
+    of freedom; see ``_width_bound_factor``), are below ``ci_gain_db`` AND
+    ``ci_phase_deg`` with at least ``min_periods`` periods (``settled=True``), or
+    ``max_periods`` measured periods or ``max_time_s`` at this frequency are reached
+    (``settled=False``, ``reason`` names the limit).
 Fixed mode (the thesis protocol)
     Discard ``settle_periods``, measure ``measure_periods`` (``settled=True``), unless
     ``max_time_s`` comes first.
@@ -42,7 +49,18 @@ MIN_HALF_PERIODS = 2
 """Fewest periods in each half for the split-half transient check; an adaptive point is
 therefore accepted after 4 measured periods at the earliest (seen: 3 periods accepted a
 slowly converging point 0.46 dB off with a CI of +/-0.08 dB)."""
+MIN_HALF_PERIODS_MODELLED = 1
+"""The same with the transient modelled (the exponentials absorb the slow additive
+transient that needed two periods per half): a point may be accepted after 2 periods
+from the switch; a one-period later half takes the whole's noise level."""
 STATES = ("settling", "integrating", "done")
+STOP_CONFIDENCE = 0.8
+"""A point stops when the CI targets hold for its half-widths' upper bound at this
+confidence (the variance estimate's chi-square law), not for the half-widths alone."""
+
+DEFAULT_TRANSIENT_TAUS_S = (0.1, 0.3, 1.0)
+"""Time constants (s) of the decaying exponentials fitted as the transient after a
+period switch (adaptive mode, default estimator)."""
 _DB_PER_NEPER = 20.0 / math.log(10.0)
 
 
@@ -83,6 +101,23 @@ class SettleCriteria:
         between such points, so their errors become the margins' errors. 1 = off.
     critical_phase_deg, critical_gain_db : float
         Adaptive: what counts as near the -180 deg and the 0 dB crossing.
+    transient_taus_s : tuple of float
+        Adaptive, default estimator: time constants (s) of the decaying exponentials
+        ``exp(-(t - t0) / tau)`` (``t0`` the first sample fed, right after the period
+        switch) fitted with the sine, so that measuring starts at the switch instead
+        of after whole discarded periods, at periods of at least twice the longest
+        time constant (``sinefit.TRANSIENT_MIN_PERIOD_FACTOR``; 2 s by default);
+        shorter periods, and ``()``, use the per-period detection. The split-half check
+        drops what the terms do not capture.
+    stop_confidence : float or None
+        Adaptive: a point stops when the CI targets hold for the half-widths' upper
+        bound at this confidence (default ``STOP_CONFIDENCE``, 0.8; see
+        ``_width_bound_factor``); ``None`` stops on the half-widths themselves.
+    ci_method : {"periods", "auto", "white"}
+        Adaptive, default estimator: how the intervals are obtained (see
+        :mod:`benchctl.estimation.sinefit`). ``"periods"`` (per-period scatter) by
+        default: the closed loop colours the noise, and the white-noise interval that
+        ``"auto"`` picks below 10 periods covered 34-43 % in ``benchmarks/settling.py``.
     """
 
     mode: str = "adaptive"
@@ -98,6 +133,9 @@ class SettleCriteria:
     critical_ci_factor: float = 1.0
     critical_phase_deg: float = 30.0
     critical_gain_db: float = 3.0
+    transient_taus_s: tuple[float, ...] = DEFAULT_TRANSIENT_TAUS_S
+    ci_method: str = "periods"
+    stop_confidence: float | None = STOP_CONFIDENCE
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -109,14 +147,14 @@ class SettleCriteria:
                 continue
             low = 0 if name == "settle_periods" else 1
             if (not isinstance(value, (int, np.integer)) or isinstance(value, bool)
-                    or value < low):
+                    or int(value) < low):
                 raise CriteriaError(f"{name} must be an integer >= {low}, not {value!r}")
         for name in ("ci_gain_db", "ci_phase_deg", "max_time_s"):
             value = getattr(self, name)
             if value is None and name == "max_time_s":
                 continue
             if (not isinstance(value, numbers.Real) or isinstance(value, bool)
-                    or not value > 0 or math.isnan(value)):
+                    or not float(value) > 0 or math.isnan(value)):
                 raise CriteriaError(f"{name} must be a positive number, not {value!r}")
         if not (isinstance(self.critical_ci_factor, numbers.Real)
                 and 0.0 < self.critical_ci_factor <= 1.0):
@@ -126,6 +164,20 @@ class SettleCriteria:
             value = getattr(self, name)
             if not isinstance(value, numbers.Real) or not value >= 0:
                 raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")
+        if self.ci_method not in ("auto", "white", "periods"):
+            raise CriteriaError(f"ci_method must be 'auto', 'white' or 'periods', "
+                                f"not {self.ci_method!r}")
+        if self.stop_confidence is not None and not (
+                isinstance(self.stop_confidence, numbers.Real)
+                and 0.5 <= self.stop_confidence < 1.0):
+            raise CriteriaError(f"stop_confidence must lie in [0.5, 1) or be None, "
+                                f"not {self.stop_confidence!r}")
+        taus = self.transient_taus_s
+        if (not isinstance(taus, tuple)
+                or any(not isinstance(tau, numbers.Real) or isinstance(tau, bool)
+                       or not (math.isfinite(tau) and tau > 0.0) for tau in taus)):
+            raise CriteriaError(f"transient_taus_s must be a tuple of positive numbers, "
+                                f"not {taus!r}")
         if not 0.0 < self.stationarity_level < 1.0:
             raise CriteriaError(f"stationarity_level must lie in (0, 1), "
                                 f"not {self.stationarity_level!r}")
@@ -145,6 +197,25 @@ def _projected_periods(est: PointEstimate, c: SettleCriteria) -> float:
     ratio = max(est.gain_ci_half_width_db / c.ci_gain_db,
                 est.phase_ci_half_width_deg / c.ci_phase_deg)
     return est.periods_used * ratio * ratio
+
+
+def _width_bound_factor(est: PointEstimate, confidence: float | None) -> float:
+    """Upper bound factor on the CI half-widths (from the per-period scatter's dof).
+
+    Stopping at the first period whose interval happens to be narrow enough selects
+    narrow intervals: with the few degrees of freedom of a few periods' scatter, points
+    stopped after 4-8 periods covered 0.70 (gain) and 0.82 (phase) in
+    benchmarks/settling.py. Asking the targets of the width's upper bound
+    ``sqrt(dof / chi2_dof(1 - STOP_CONFIDENCE))`` (``PointEstimate.ci_dof``: 1.4 at 4
+    periods pooled, 1.1 at 20) leaves
+    the selection to points whose width is below the target anyway. The interval
+    reported is the estimate's own. About 1 for the white-noise interval (many dof).
+    """
+    if confidence is None:
+        return 1.0
+    dof = est.ci_dof if est.ci_dof is not None else est.periods_used - 1
+    dof = max(float(dof), 1.0)
+    return math.sqrt(dof / float(special.chdtri(dof, confidence)))
 
 
 def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
@@ -178,6 +249,11 @@ class PointTracker:
                 raise TypeError("estimator options given with an estimator instance")
             self.estimator = estimator
         else:
+            if estimator == "default" and self.criteria.mode == "adaptive":
+                estimator_options.setdefault("transient_taus_s", self.criteria.transient_taus_s)
+                # closed-loop noise is coloured: the white-noise interval (chosen by "auto"
+                # below 10 periods) is too narrow, and stopping on it accepts points early
+                estimator_options.setdefault("ci_method", self.criteria.ci_method)
             self.estimator = make_estimator(estimator, **estimator_options)
         self._state = "settling"
         self._first_period: int | None = None
@@ -189,6 +265,15 @@ class PointTracker:
         self._live_key = -1
 
     # ------------------------------------------------------------------ state
+
+    @property
+    def _models_transient(self) -> bool:
+        """Whether the estimator models the transient at this point's period."""
+        return bool(getattr(self.estimator, "models_transient", False))
+
+    @property
+    def _min_half_periods(self) -> int:
+        return MIN_HALF_PERIODS_MODELLED if self._models_transient else MIN_HALF_PERIODS
 
     @property
     def state(self) -> str:
@@ -227,7 +312,7 @@ class PointTracker:
             self._first_period = self._find_first_period(complete)
             if self._first_period is not None:
                 self._state = "integrating"
-        if self._state == "integrating":
+        if self._state == "integrating" and self._first_period is not None:
             self._current = self.estimator.estimate(self._first_period)
             self._judge()
         if self._state == "settling" and self._time_up():
@@ -292,15 +377,24 @@ class PointTracker:
         goes on. Under stationarity this fires in about 0.6 % of points.
         """
         used = est.periods_used
-        if used < 2 * MIN_HALF_PERIODS:
+        if used < 2 * self._min_half_periods or self._first_period is None:
             return False
         late_first = self._first_period + used // 2
         late = self.estimator.estimate(late_first)
-        if late is None or late.gain_db_ci is None or late.phase_deg_ci is None:
+        if late is None or late.periods_used == 0:
+            return False
+        # a later half too short for its own interval (one period) takes the whole's
+        # noise level, scaled to its length
+        widen = math.sqrt(used / late.periods_used)
+        half_gain = (late.gain_ci_half_width_db if late.gain_db_ci is not None
+                     else widen * est.gain_ci_half_width_db)
+        half_phase = (late.phase_ci_half_width_deg if late.phase_deg_ci is not None
+                      else widen * est.phase_ci_half_width_deg)
+        if not (math.isfinite(half_gain) and math.isfinite(half_phase)):
             return False
         d_gain = abs(late.gain_db - est.gain_db)
         d_phase = abs((late.phase_deg - est.phase_deg + 180.0) % 360.0 - 180.0)
-        if d_gain <= late.gain_ci_half_width_db and d_phase <= late.phase_ci_half_width_deg:
+        if d_gain <= half_gain and d_phase <= half_phase:
             return False
         self._first_period = late_first
         self._current = late
@@ -321,14 +415,16 @@ class PointTracker:
                                     f"{c.measure_periods} periods")
             return
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
-        enough = max(c.min_periods, 2 * MIN_HALF_PERIODS)  # the split-half check needs them
-        if (used >= enough and est.gain_ci_half_width_db <= scale * c.ci_gain_db
-                and est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
+        enough = max(c.min_periods, 2 * self._min_half_periods)  # the split-half check
+        sure = _width_bound_factor(est, c.stop_confidence)
+        if (used >= enough and sure * est.gain_ci_half_width_db <= scale * c.ci_gain_db
+                and sure * est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
             if self._transient_left(est):
                 return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
             self._finish(True, f"{what} met after {used} periods ({_ci_text(est)})")
-        elif (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
+            return
+        if (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
               and _projected_periods(est, c) > FUTILITY_FACTOR * c.max_periods):
             self._finish(False, f"CI targets out of reach: after {used} periods "
                                 f"({_ci_text(est)}) they would need about "
@@ -344,17 +440,21 @@ class PointTracker:
                                 f"+/-{c.ci_phase_deg:g} deg)")
 
     def _finish(self, settled: bool, why: str) -> None:
+        assert self._current is not None  # only called with an estimate in hand
         self._final = _with_outcome(self._current, settled, why)
         self._state = "done"
 
     def _time_up(self) -> bool:
         limit = self.criteria.max_time_s
-        if limit is None or self.estimator.start_time_s is None:
+        start_s, last_s = self.estimator.start_time_s, self.estimator.last_time_s
+        if limit is None or start_s is None or last_s is None:
             return False
-        return self.estimator.last_time_s - self.estimator.start_time_s >= limit
+        return last_s - start_s >= limit
 
     def _fallback_first_period(self, complete: int) -> int:
         """First period to use when the transient was not decided: skip what we can."""
+        if self._models_transient:
+            return 0
         cap = self.criteria.settle_periods
         return max(min(cap, complete - 1), 0)
 
@@ -363,6 +463,11 @@ class PointTracker:
         cap = c.settle_periods
         if c.mode == "fixed":
             return cap if complete >= cap else None
+        if self._models_transient:
+            # measured from the switch: the exponentials carry the transient and the
+            # split-half check drops what they miss (the per-period test below rejected
+            # period 0 too often: its transient-corrected response is noisier)
+            return 0
         low = min(1, cap)
         w = c.stationarity_periods
         if complete < low + 1 + w and complete < cap:
