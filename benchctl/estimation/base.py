@@ -190,7 +190,8 @@ class SineEstimator(ABC):
         """
         if self._last_period < 0:
             return 0
-        if self._nominal_dt_s is not None and self._period_s is not None:
+        if (self._nominal_dt_s is not None and self._period_s is not None
+                and self._last_t_s is not None and self._t0_s is not None):
             offset = self._boundary_offset_s or 0.0
             next_t = self._last_t_s + self._nominal_dt_s - self._t0_s + offset
             if next_t >= (self._last_period + 1) * self._period_s:

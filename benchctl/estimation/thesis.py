@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal, special
 
+from benchctl.errors import EstimationError
 from benchctl.estimation.base import Block, SineEstimator
 from benchctl.estimation.types import Interval, PointEstimate, wrap_deg
 
@@ -199,12 +200,19 @@ class ThesisEstimator(SineEstimator):
 
     # ------------------------------------------------------------------ processing
 
+    def _known_period_s(self) -> float:
+        """The oscillator period (known once a sample was fed, which processing needs)."""
+        period_s = self.period_s
+        if period_s is None:
+            raise EstimationError("no oscillator period yet: nothing was fed")
+        return period_s
+
     def _buffer(self) -> Block:
         if len(self._blocks) > 1:
             b = self._blocks
             osc = None if b[0].osc is None else np.concatenate([x.osc for x in b])
-            self._blocks = [Block(*(np.concatenate([getattr(x, f) for x in b])
-                                    for f in ("t_s", "hw", "ch")), osc,
+            self._blocks = [Block(np.concatenate([x.t_s for x in b]), np.concatenate([x.hw for x in b]),
+                                  np.concatenate([x.ch for x in b]), osc,
                                   np.concatenate([x.period_index for x in b]),
                                   np.concatenate([x.run_start for x in b]))]
         return self._blocks[0]
@@ -228,7 +236,7 @@ class ThesisEstimator(SineEstimator):
         starts = np.flatnonzero(buf.run_start[sel])
         bounds = np.concatenate(([0], starts[starts > 0], [t.size]))
         dt = self._nominal_dt_s or (float(np.median(np.diff(t))) if t.size > 1 else 1.0)
-        tau = self.tau_s if self.tau_s is not None else self.period_s / (4.0 * math.pi)
+        tau = self.tau_s if self.tau_s is not None else self._known_period_s() / (4.0 * math.pi)
         u_amp, y_amp = u.copy(), y.copy()
         phases = []
         for a, b in zip(bounds[:-1], bounds[1:]):
@@ -267,7 +275,7 @@ class ThesisEstimator(SineEstimator):
             phase_deg = wrap_deg(float(np.mean(_wrap_around(proc.phase_deg, ref))))
             omega = float(np.mean(proc.omega_rad_s))
         else:
-            phase_deg, omega = math.nan, 2.0 * math.pi / self.period_s
+            phase_deg, omega = math.nan, 2.0 * math.pi / self._known_period_s()
             notes.append("no usable zero crossings")
         gain_k, phase_k = proc.per_period(ref_deg=phase_deg)
         gain_ci, phase_ci = self._intervals(gain, phase_deg, gain_k, phase_k)

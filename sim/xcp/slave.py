@@ -50,6 +50,10 @@ _BLOCK_COMMANDS = frozenset((Command.DOWNLOAD, Command.DOWNLOAD_NEXT))  # check 
 _MEMORY_ERRORS = MappingProxyType({"unmapped": ErrorCode.ERR_OUT_OF_RANGE, "read_only": ErrorCode.ERR_ACCESS_DENIED})
 
 
+COMMANDS_BY_CODE: dict[int, Command] = {int(c): c for c in Command}
+"""The commands this slave implements, by command code."""
+
+
 @dataclass
 class _DownloadBlock:
     """An open master-block DOWNLOAD: bytes collected so far."""
@@ -160,9 +164,8 @@ class XcpSlave:
         was_connected = self.connected
         if not was_connected and code != Command.CONNECT:
             return []
-        try:
-            command = Command(code)
-        except ValueError:
+        command = COMMANDS_BY_CODE.get(code)
+        if command is None:
             self._block = None
             return [_err(XcpCommandError(ErrorCode.ERR_CMD_UNKNOWN, f"0x{code:02X}"))]
         if command is not Command.DOWNLOAD_NEXT and not (command is Command.DOWNLOAD and self._block is not None):
