@@ -10,8 +10,11 @@ channels (``ecu.events``), so the A2L and the simulator can never disagree:
 * one RECORD_LAYOUT per calibration data type;
 * MEMORY_SEGMENTs for calibration and measurement RAM;
 * the XCP IF_DATA (protocol layer, dynamic DAQ with 4-byte 1 us timestamps, one EVENT
-  per ECU event channel, XCP_ON_CAN with the CAN ids), preceded by the A2ML that
-  declares it, so parsers (pya2ldb, INCA, CANape) can read it.
+  per ECU event channel, XCP_ON_CAN with the CAN ids and, on CAN FD, a ``CAN_FD``
+  block: ``MAX_DLC``, ``CAN_FD_DATA_TRANSFER_BAUDRATE`` and ``MAX_DLC_REQUIRED`` if
+  set), preceded by the A2ML that declares it, so parsers (pya2ldb, INCA, CANape) can
+  read it. PROTOCOL_LAYER announces the session's MAX_CTO / MAX_DTO (8 on classic CAN,
+  up to 64 on CAN FD) and DAQ's MAX_ODT_ENTRY_SIZE follows MAX_DTO.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from types import MappingProxyType
 from typing import Protocol
 
 from sim.xcp import constants as c
-from sim.xcp.can_transport import CAN_EXTENDED_FLAG, CanIds
+from sim.xcp.can_transport import CAN_EXTENDED_FLAG, CLASSIC_CAN, CanFrameFormat, CanIds
 
 A2L_DATATYPES: Mapping[str, str] = MappingProxyType(
     {
@@ -102,7 +105,21 @@ _A2ML = """\
           "CAN_ID_MASTER" ulong;
           "CAN_ID_SLAVE" ulong;
           "BAUDRATE" ulong;
+          "SAMPLE_POINT" uchar;
           "MAX_DLC_REQUIRED";
+          block "CAN_FD" struct {
+            taggedstruct {
+              "MAX_DLC" uint;
+              "CAN_FD_DATA_TRANSFER_BAUDRATE" ulong;
+              "SAMPLE_POINT" uchar;
+              "BTL_CYCLES" uchar;
+              "SJW" uchar;
+              "SYNC_EDGE" enum { "SINGLE" = 1, "DUAL" = 2 };
+              "MAX_DLC_REQUIRED";
+              "SECONDARY_SAMPLE_POINT" uchar;
+              "TRANSCEIVER_DELAY_COMPENSATION" enum { "OFF" = 0, "ON" = 1 };
+            };
+          };
         };
       };
       taggedstruct Common_Parameters {
@@ -239,7 +256,20 @@ def _can_id(value: int, extended: bool) -> str:
     return f"0x{(value | CAN_EXTENDED_FLAG) if extended else value:X}"
 
 
-def _if_data(events: Sequence[_EventLike], can_ids: CanIds, bitrate: int) -> str:
+def _can_fd_block(frame_format: CanFrameFormat) -> str:
+    if not frame_format.fd:
+        return "        MAX_DLC_REQUIRED\n" if frame_format.max_dlc_required else ""
+    return (
+        "        /begin CAN_FD\n"
+        f"          MAX_DLC {frame_format.max_dlc}\n"
+        f"          CAN_FD_DATA_TRANSFER_BAUDRATE {frame_format.data_bitrate}\n"
+        + ("          MAX_DLC_REQUIRED\n" if frame_format.max_dlc_required else "")
+        + "        /end CAN_FD\n"
+    )
+
+
+def _if_data(events: Sequence[_EventLike], can_ids: CanIds, bitrate: int, frame_format: CanFrameFormat,
+             max_cto: int, max_dto: int) -> str:
     commands = " ".join(f"OPTIONAL_CMD {command.name}" for command in c.Command if command.value not in (0xFF, 0xFE, 0xFD, 0xFC))
     event_blocks = "".join(
         f"        /begin EVENT {_string(event.name)} {_string(event.name[:_SHORT_NAME_CHARS])} {event.channel} DAQ 0xFF "
@@ -249,13 +279,13 @@ def _if_data(events: Sequence[_EventLike], can_ids: CanIds, bitrate: int) -> str
     timeouts = " ".join([str(_TIMEOUT_MS)] * 7)
     return (
         "    /begin IF_DATA XCP\n"
-        f"      /begin PROTOCOL_LAYER 0x0100 {timeouts} {c.MAX_CTO} {c.MAX_DTO}"
+        f"      /begin PROTOCOL_LAYER 0x0100 {timeouts} {max_cto} {max_dto}"
         " BYTE_ORDER_MSB_LAST ADDRESS_GRANULARITY_BYTE\n"
         f"        {commands}\n"
         f"        COMMUNICATION_MODE_SUPPORTED BLOCK SLAVE MASTER {c.MAX_BS} {c.MIN_ST_100US}\n"
         "      /end PROTOCOL_LAYER\n"
         f"      /begin DAQ DYNAMIC 16 {len(events)} 0 OPTIMISATION_TYPE_DEFAULT ADDRESS_EXTENSION_FREE"
-        f" IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {c.MAX_ODT_ENTRY_SIZE}"
+        f" IDENTIFICATION_FIELD_TYPE_ABSOLUTE GRANULARITY_ODT_ENTRY_SIZE_DAQ_BYTE {max_dto - 1}"
         " NO_OVERLOAD_INDICATION\n"
         "        PRESCALER_SUPPORTED\n"
         f"        /begin TIMESTAMP_SUPPORTED {c.TIMESTAMP_TICKS} SIZE_DWORD UNIT_1US\n        /end TIMESTAMP_SUPPORTED\n"
@@ -265,6 +295,7 @@ def _if_data(events: Sequence[_EventLike], can_ids: CanIds, bitrate: int) -> str
         f"        CAN_ID_MASTER {_can_id(can_ids.master, can_ids.extended)}\n"
         f"        CAN_ID_SLAVE {_can_id(can_ids.slave, can_ids.extended)}\n"
         f"        BAUDRATE {bitrate}\n"
+        f"{_can_fd_block(frame_format)}"
         "      /end XCP_ON_CAN\n"
         "    /end IF_DATA\n"
     )
@@ -277,6 +308,9 @@ def render_a2l(
     bitrate: int = 500_000,
     project_name: str = "benchctl_sim",
     module_name: str = "SIM_ECU",
+    frame_format: CanFrameFormat = CLASSIC_CAN,
+    max_cto: int = c.MAX_CTO,
+    max_dto: int = c.MAX_DTO,
 ) -> str:
     """Render the A2L text of an ECU.
 
@@ -290,6 +324,10 @@ def render_a2l(
         Announced CAN bit rate in bit/s.
     project_name, module_name : str
         A2L PROJECT and MODULE names.
+    frame_format : CanFrameFormat
+        Classic CAN (default) or CAN FD: the ``CAN_FD`` block of XCP_ON_CAN.
+    max_cto, max_dto : int
+        MAX_CTO / MAX_DTO of PROTOCOL_LAYER (the slave's; 8 on classic CAN).
 
     Returns
     -------
@@ -316,7 +354,7 @@ def render_a2l(
         '    /begin MOD_COMMON ""\n      BYTE_ORDER MSB_LAST\n      ALIGNMENT_BYTE 1\n      ALIGNMENT_WORD 2\n'
         "      ALIGNMENT_LONG 4\n      ALIGNMENT_FLOAT32_IEEE 4\n      ALIGNMENT_FLOAT64_IEEE 8\n    /end MOD_COMMON\n",
         _memory_segments(memory),
-        _if_data(ecu.events, ids, bitrate),
+        _if_data(ecu.events, ids, bitrate, frame_format, max_cto, max_dto),
         *(_compu_method(s) for s in memory.symbols),
         _record_layouts(s.dtype for s in calibrations),
         *(_measurement(s, channels) for s in measurements),
@@ -335,6 +373,9 @@ def write_a2l(
     bitrate: int = 500_000,
     project_name: str = "benchctl_sim",
     module_name: str = "SIM_ECU",
+    frame_format: CanFrameFormat = CLASSIC_CAN,
+    max_cto: int = c.MAX_CTO,
+    max_dto: int = c.MAX_DTO,
 ) -> Path:
     """Write :func:`render_a2l` output to ``path`` (latin-1, as A2L tools expect).
 
@@ -344,7 +385,7 @@ def write_a2l(
         The ECU to describe.
     path : str or Path
         Output file.
-    can_ids, bitrate, project_name, module_name
+    can_ids, bitrate, project_name, module_name, frame_format, max_cto, max_dto
         As for :func:`render_a2l`.
 
     Returns
@@ -353,6 +394,7 @@ def write_a2l(
         The file written.
     """
     target = Path(path)
-    text = render_a2l(ecu, can_ids=can_ids, bitrate=bitrate, project_name=project_name, module_name=module_name)
+    text = render_a2l(ecu, can_ids=can_ids, bitrate=bitrate, project_name=project_name, module_name=module_name,
+                      frame_format=frame_format, max_cto=max_cto, max_dto=max_dto)
     target.write_text(text, encoding="latin-1", errors="replace")
     return target

@@ -35,7 +35,7 @@ import can
 from sim.a2l import write_a2l
 from sim.config import SimConfig
 from sim.ecu import SimulatedEcu
-from sim.xcp.can_transport import CanIds, CanSlaveTransport
+from sim.xcp.can_transport import CLASSIC_CAN, CanFrameFormat, CanIds, CanSlaveTransport
 from sim.xcp.options import SlaveOptions
 from sim.xcp.slave import XcpSlave
 
@@ -107,6 +107,10 @@ class SimulatedBench:
     clock_offset_us : int
         Test hook: offset added to the ECU clock in DAQ timestamps and GET_DAQ_CLOCK
         (e.g. ``2**32 - 5_000_000`` to see the 4-byte timestamp wrap after 5 s).
+    frame_format : CanFrameFormat
+        Classic CAN (default: MAX_CTO = MAX_DTO = 8) or CAN FD
+        (``CanFrameFormat.can_fd()``: MAX_CTO = MAX_DTO = ``max_dlc``, 64 by default,
+        frames padded to the discrete FD lengths, bit-rate switch).
 
     Raises
     ------
@@ -127,6 +131,7 @@ class SimulatedBench:
         extended_id: bool = False,
         seed_key_required: bool | None = None,
         clock_offset_us: int = 0,
+        frame_format: CanFrameFormat = CLASSIC_CAN,
     ) -> None:
         if math.isnan(speed) or speed < 0:
             raise ValueError(f"speed must be > 0 (or 0/inf for as fast as possible), not {speed}")
@@ -137,9 +142,12 @@ class SimulatedBench:
         self.ids = CanIds(master=can_id_master, slave=can_id_slave, extended=extended_id)
         self.ecu = SimulatedEcu(self.config)
         locked = self.config.seed_key if seed_key_required is None else seed_key_required
+        self.frame_format = frame_format
+        packet_bytes = frame_format.max_dlc
         self.slave = XcpSlave(
             self.ecu,
             SlaveOptions(seed_key_required=bool(locked), rng_seed=self.config.seed, clock_offset_us=clock_offset_us),
+            max_cto=packet_bytes, max_dto=packet_bytes,
         )
         self._given_bus = bus
         self._bus: can.BusABC | None = None
@@ -168,9 +176,10 @@ class SimulatedBench:
             raise RuntimeError("SimulatedBench already started")
         bus = self._given_bus
         if bus is None:
-            bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False)
+            fd_options = {"fd": True} if self.frame_format.fd else {}
+            bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False, **fd_options)
         self._bus = bus
-        self._transport = CanSlaveTransport(bus, self.ids)
+        self._transport = CanSlaveTransport(bus, self.ids, frame_format=self.frame_format)
         self._stop_event.clear()
         self._thread = threading.Thread(target=self._run, name=f"sim-bench-{self.channel}", daemon=True)
         self._thread.start()
@@ -194,14 +203,15 @@ class SimulatedBench:
 
     # -- queries ----------------------------------------------------------------------
     def write_a2l(self, path: str | Path) -> Path:
-        """Write the A2L describing this ECU (memory map, events, CAN ids).
+        """Write the A2L describing this ECU (memory map, events, CAN ids, CAN FD).
 
         Returns
         -------
         pathlib.Path
             The file written.
         """
-        return write_a2l(self.ecu, path, can_ids=self.ids)
+        return write_a2l(self.ecu, path, can_ids=self.ids, frame_format=self.frame_format,
+                         max_cto=self.slave.max_cto, max_dto=self.slave.max_dto)
 
     def truth(self) -> Truth:
         """Exact frequency response and margins for the current calibration (thread-safe).

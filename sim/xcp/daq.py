@@ -9,8 +9,8 @@ configuration::
 
 A step out of order is ERR_SEQUENCE; asking for more lists, ODTs or entries than
 :class:`DaqLimits` allows is ERR_MEMORY_OVERFLOW; starting a list that cannot be
-sent (no event channel, an entry never written, an ODT too big for a CAN frame) is
-ERR_DAQ_CONFIG. Changing a running list is ERR_DAQ_ACTIVE.
+sent (no event channel, an entry never written, an ODT too big for one DTO of
+``max_dto`` bytes: 8 on classic CAN, up to 64 on CAN FD) is ERR_DAQ_CONFIG. Changing a running list is ERR_DAQ_ACTIVE.
 
 Identification field: absolute ODT numbers. Each DAQ list's FIRST_PID is the number
 of ODTs of all lists before it, so PIDs are unique over the whole configuration. A
@@ -31,7 +31,6 @@ from sim.xcp.constants import (
     DAQ_MODE_TIMESTAMP,
     MAX_DAQ_PID,
     MAX_DTO,
-    MAX_ODT_ENTRY_SIZE,
     TIMESTAMP_MODULUS,
     TIMESTAMP_SIZE_BYTES,
     ErrorCode,
@@ -136,6 +135,8 @@ class DaqEngine:
         Memory read used when sampling.
     limits : DaqLimits
         DAQ memory capacity.
+    max_dto : int
+        MAX_DTO of the session: the longest DTO frame (PID + timestamp + data).
     """
 
     def __init__(
@@ -145,7 +146,10 @@ class DaqEngine:
         is_readable: Callable[[int, int], bool],
         read: Callable[[int, int], bytes],
         limits: DaqLimits | None = None,
+        max_dto: int = MAX_DTO,
     ) -> None:
+        self.max_dto = max_dto
+        self.max_odt_entry_bytes = min(max_dto - 1, 0xFF)  # MAX_ODT_ENTRY_SIZE_DAQ
         self._event_channels = frozenset(event_channels)
         self._is_readable = is_readable
         self._read = read
@@ -243,16 +247,16 @@ class DaqEngine:
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"bit offset {bit_offset} not supported")
         if address_extension != 0:
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"address extension {address_extension}")
-        if not 1 <= size_bytes <= MAX_ODT_ENTRY_SIZE:
+        if not 1 <= size_bytes <= self.max_odt_entry_bytes:
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"entry size {size_bytes} bytes")
         if not self._is_readable(address, size_bytes):
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"{size_bytes} bytes at 0x{address:08X} not mapped")
         entry = odt.entries[pointer.entry]
         previous = entry.size_bytes
         entry.address, entry.size_bytes = address, size_bytes
-        if odt.payload_bytes > MAX_DTO - 1:
+        if odt.payload_bytes > self.max_dto - 1:
             entry.size_bytes = previous
-            raise XcpCommandError(ErrorCode.ERR_DAQ_CONFIG, f"ODT {pointer.odt} would exceed {MAX_DTO - 1} bytes")
+            raise XcpCommandError(ErrorCode.ERR_DAQ_CONFIG, f"ODT {pointer.odt} would exceed {self.max_dto - 1} bytes")
         pointer.entry += 1
 
     def set_list_mode(self, list_number: int, mode: int, event_channel: int, prescaler: int, priority: int) -> None:
@@ -283,7 +287,7 @@ class DaqEngine:
             if any(entry.size_bytes == 0 for entry in odt.entries):
                 raise XcpCommandError(ErrorCode.ERR_DAQ_CONFIG, f"ODT {odt_number} of list {list_number} not written")
             frame_bytes = 1 + odt.payload_bytes + (TIMESTAMP_SIZE_BYTES if daq_list.timestamp and odt_number == 0 else 0)
-            if frame_bytes > MAX_DTO:
+            if frame_bytes > self.max_dto:
                 raise XcpCommandError(ErrorCode.ERR_DAQ_CONFIG, f"ODT {odt_number} of list {list_number}: {frame_bytes} bytes")
 
     def start_stop_list(self, mode: int, list_number: int) -> int:

@@ -42,9 +42,7 @@ _LOG = logging.getLogger(__name__)
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _SUPPORTED_RESOURCES = Resource.CAL_PAG | Resource.DAQ
-_DOWNLOAD_PAYLOAD_BYTES = c.MAX_CTO - 2
-_UPLOAD_PAYLOAD_BYTES = c.MAX_CTO - 1
-_MAX_BLOCK_BYTES = min(c.MAX_BS * _DOWNLOAD_PAYLOAD_BYTES, 255)
+MAX_PACKET_BYTES = 64  # the longest CTO/DTO here: one CAN FD frame
 
 _BLOCK_COMMANDS = frozenset((Command.DOWNLOAD, Command.DOWNLOAD_NEXT))  # check their lock themselves
 _MEMORY_ERRORS = MappingProxyType({"unmapped": ErrorCode.ERR_OUT_OF_RANGE, "read_only": ErrorCode.ERR_ACCESS_DENIED})
@@ -90,11 +88,35 @@ class XcpSlave:
         The ECU: its memory, event channels and clock.
     options : SlaveOptions
         Behaviour (seed & key, identification, test hooks).
+    max_cto, max_dto : int
+        MAX_CTO and MAX_DTO announced at CONNECT (8..64; classic CAN: 8). Command
+        payloads, UPLOAD/DOWNLOAD/GET_SEED parts and ODT sizes follow them. A received
+        command may be longer than MAX_CTO (padding to a CAN FD frame length); the
+        bytes past ``max_request_bytes`` are refused.
+    max_request_bytes : int or None
+        Longest command frame accepted (default ``max_cto``: the transport pads to
+        at most the next frame length, so give the frame length of MAX_CTO there).
+
+    Raises
+    ------
+    ValueError
+        If ``max_cto`` or ``max_dto`` is outside 8..64.
     """
 
-    def __init__(self, ecu: EcuLike, options: SlaveOptions | None = None) -> None:
+    def __init__(self, ecu: EcuLike, options: SlaveOptions | None = None, *,
+                 max_cto: int = c.MAX_CTO, max_dto: int = c.MAX_DTO,
+                 max_request_bytes: int | None = None) -> None:
+        for name, value in (("max_cto", max_cto), ("max_dto", max_dto)):
+            if not c.MAX_CTO <= value <= MAX_PACKET_BYTES:
+                raise ValueError(f"{name} must be in {c.MAX_CTO}..{MAX_PACKET_BYTES}, not {value}")
         self.ecu = ecu
         self.options = options or SlaveOptions()
+        self.max_cto = max_cto
+        self.max_dto = max_dto
+        self.max_request_bytes = max(max_cto, max_request_bytes or max_cto)
+        self._download_part_bytes = max_cto - 2
+        self._upload_part_bytes = max_cto - 1
+        self._max_block_bytes = min(c.MAX_BS * self._download_part_bytes, 255)
         self.connected = False
         self.protection = Resource.NONE
         self._rng = random.Random(self.options.rng_seed)
@@ -108,6 +130,7 @@ class XcpSlave:
             is_readable=self._is_readable,
             read=ecu.memory.read,
             limits=self.options.daq_limits,
+            max_dto=max_dto,
         )
         self._handlers: dict[Command, Callable[[bytes], list[bytes]]] = {
             Command.CONNECT: self._connect,
@@ -145,7 +168,7 @@ class XcpSlave:
         Parameters
         ----------
         request : bytes
-            The CTO as received (may be padded to 8 bytes).
+            The CTO as received (may be padded: to 8 bytes, or to a CAN FD frame length).
 
         Returns
         -------
@@ -167,9 +190,10 @@ class XcpSlave:
         if command is not Command.DOWNLOAD_NEXT and not (command is Command.DOWNLOAD and self._block is not None):
             self._block = None  # any other command abandons an open download block
         try:
-            if not command.min_length <= len(request) <= c.MAX_CTO:
+            if not command.min_length <= len(request) <= self.max_request_bytes:
                 raise XcpCommandError(
-                    ErrorCode.ERR_CMD_SYNTAX, f"{command.name}: {len(request)} bytes, not {command.min_length}..{c.MAX_CTO}"
+                    ErrorCode.ERR_CMD_SYNTAX,
+                    f"{command.name}: {len(request)} bytes, not {command.min_length}..{self.max_request_bytes}",
                 )
             if command.resource & self.protection and command not in _BLOCK_COMMANDS:
                 raise XcpCommandError(ErrorCode.ERR_ACCESS_LOCKED, f"{command.name} needs {command.resource!r} unlocked")
@@ -244,7 +268,7 @@ class XcpSlave:
             self._mta_buffer = None
             self._mta_address = 0
         return [
-            _res(int(_SUPPORTED_RESOURCES), c.COMM_MODE_BASIC, c.MAX_CTO, *_U16.pack(c.MAX_DTO),
+            _res(int(_SUPPORTED_RESOURCES), c.COMM_MODE_BASIC, self.max_cto, *_U16.pack(self.max_dto),
                  c.PROTOCOL_LAYER_VERSION, c.TRANSPORT_LAYER_VERSION)
         ]  # fmt: skip
 
@@ -300,7 +324,7 @@ class XcpSlave:
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"GET_SEED mode {mode}")
         pending = self._seed_request
         remaining = pending.seed[pending.sent_bytes :]
-        part = remaining[:_DOWNLOAD_PAYLOAD_BYTES]
+        part = remaining[: self._download_part_bytes]
         pending.sent_bytes += len(part)
         return [_res(len(remaining), *part)]
 
@@ -315,7 +339,7 @@ class XcpSlave:
         if remaining != expected_remaining or remaining == 0:
             self._seed_request = None
             raise XcpCommandError(ErrorCode.ERR_SEQUENCE, f"UNLOCK length {remaining}, expected {expected_remaining}")
-        pending.key += request[2 : 2 + min(remaining, _DOWNLOAD_PAYLOAD_BYTES)]
+        pending.key += request[2 : 2 + min(remaining, self._download_part_bytes)]
         if len(pending.key) < pending.key_total_bytes:
             return [_res(int(self.protection))]
         self._seed_request = None
@@ -338,12 +362,12 @@ class XcpSlave:
         if length == 0:
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, "UPLOAD of 0 bytes")
         data = self._read_at_mta(length)
-        step = _UPLOAD_PAYLOAD_BYTES
+        step = self._upload_part_bytes
         return [bytes((c.PID_RES,)) + data[i : i + step] for i in range(0, length, step)]  # slave block mode
 
     def _short_upload(self, request: bytes) -> list[bytes]:
         length, extension = request[1], request[3]
-        if not 1 <= length <= _UPLOAD_PAYLOAD_BYTES:
+        if not 1 <= length <= self._upload_part_bytes:
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"SHORT_UPLOAD of {length} bytes")
         if extension != 0:
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"address extension {extension}")
@@ -357,11 +381,11 @@ class XcpSlave:
     def _download(self, request: bytes) -> list[bytes]:
         length = request[1]
         block = self._block
-        if block is not None and length == block.missing_bytes and length <= _DOWNLOAD_PAYLOAD_BYTES:
+        if block is not None and length == block.missing_bytes and length <= self._download_part_bytes:
             return self._continue_block(block, request)  # pyxcp 0.29 compatibility, see module docstring
         self._block = None
         error = self._download_error(length)
-        if length <= _DOWNLOAD_PAYLOAD_BYTES:
+        if length <= self._download_part_bytes:
             if error is not None:
                 raise error
             if len(request) < 2 + length:
@@ -369,7 +393,7 @@ class XcpSlave:
             self._write_memory(self._mta_address, request[2 : 2 + length])
             self._mta_address += length
             return [_res()]
-        if error is None and len(request) < c.MAX_CTO:
+        if error is None and len(request) < self.max_cto:
             error = XcpCommandError(ErrorCode.ERR_CMD_SYNTAX, "first frame of a DOWNLOAD block must be full")
         # Master block mode: one answer, after the block's last frame - also for an error,
         # so a master that does not read between block frames stays in step.
@@ -379,7 +403,7 @@ class XcpSlave:
     def _download_error(self, length: int) -> XcpCommandError | None:
         if Resource.CAL_PAG & self.protection:
             return XcpCommandError(ErrorCode.ERR_ACCESS_LOCKED, "DOWNLOAD needs CAL/PAG unlocked")
-        if length == 0 or length > _MAX_BLOCK_BYTES:
+        if length == 0 or length > self._max_block_bytes:
             return XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"DOWNLOAD of {length} bytes")
         if self._mta_buffer is not None:
             return XcpCommandError(ErrorCode.ERR_ACCESS_DENIED, "MTA points at an identification, not memory")
@@ -401,7 +425,7 @@ class XcpSlave:
         return self._continue_block(block, request)
 
     def _continue_block(self, block: _DownloadBlock, request: bytes) -> list[bytes]:
-        part_bytes = min(block.missing_bytes, _DOWNLOAD_PAYLOAD_BYTES)
+        part_bytes = min(block.missing_bytes, self._download_part_bytes)
         if len(request) < 2 + part_bytes and block.error is None:
             block.error = XcpCommandError(ErrorCode.ERR_CMD_SYNTAX, f"block frame carries {len(request) - 2} bytes")
         block.data += request[2 : 2 + part_bytes].ljust(part_bytes, b"\0")
@@ -423,7 +447,7 @@ class XcpSlave:
 
     def _get_daq_resolution_info(self, request: bytes) -> list[bytes]:
         return [
-            _res(c.GRANULARITY_ODT_ENTRY_SIZE, c.MAX_ODT_ENTRY_SIZE, c.GRANULARITY_ODT_ENTRY_SIZE, 0,
+            _res(c.GRANULARITY_ODT_ENTRY_SIZE, self.daq.max_odt_entry_bytes, c.GRANULARITY_ODT_ENTRY_SIZE, 0,
                  c.TIMESTAMP_MODE, *_U16.pack(c.TIMESTAMP_TICKS))
         ]  # fmt: skip
 
