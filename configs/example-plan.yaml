@@ -31,6 +31,9 @@ ecu:
     can_id_master: 0x7E0         # master -> ECU (commands), without the 29-bit flag (default 0x7E0)
     can_id_slave: 0x7E1          # ECU -> master (responses, DAQ) (default 0x7E1)
     extended_id: false           # 29-bit ids; 11-bit ids must be <= 0x7FF (default false)
+    max_dlc_required: false      # the ECU wants master frames padded to MAX_DLC (A2L MAX_DLC_REQUIRED);
+                                 # CAN FD frames are always padded to the next FD length (default false)
+    padding_value: 0             # fill byte of padded frames, 0..255 (default 0)
     # For XCP on Ethernet instead:
     #   {type: eth, protocol: tcp, host: 192.168.1.10, port: 5555}   # protocol tcp | udp
   timeout_s: 2.0                 # XCP response timeout per command, s (default 2.0)

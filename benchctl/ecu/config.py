@@ -37,6 +37,12 @@ class CanTransport:
         CAN identifier of slave -> master frames (responses, DAQ).
     extended_id : bool
         29-bit identifiers.
+    max_dlc_required : bool
+        The ECU wants every master -> slave frame padded to its MAX_DLC (the A2L's
+        ``MAX_DLC_REQUIRED``): pyxcp then pads classic frames to 8 bytes; CAN FD frames
+        are always padded to the next discrete FD length (12, 16, 20, 24, 32, 48, 64).
+    padding_value : int
+        The fill byte of padded frames (0..255).
     """
 
     interface: str
@@ -47,6 +53,8 @@ class CanTransport:
     can_id_master: int = 0x7E0
     can_id_slave: int = 0x7E1
     extended_id: bool = False
+    max_dlc_required: bool = False
+    padding_value: int = 0x00
 
     kind: Literal["can"] = "can"
 

@@ -121,6 +121,10 @@ def build_pyxcp_settings(config: EcuConfig, seed_key: SeedKeyFunction | None = N
         }
         if transport.fd and transport.data_bitrate is not None:
             can["data_bitrate"] = int(transport.data_bitrate)
+        if transport.max_dlc_required:
+            can["max_dlc_required"] = True
+        if transport.padding_value:
+            can["padding_value"] = int(transport.padding_value)
         return PyxcpSettings("CAN", "can", float(config.timeout_s), {"Transport": {"CAN": can}, "General": general})
     if isinstance(transport, EthTransport):
         eth = {"host": transport.host, "port": int(transport.port), "protocol": transport.protocol.upper()}

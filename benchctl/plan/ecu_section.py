@@ -4,7 +4,7 @@ Keys (see ``configs/example-plan.yaml``)::
 
     ecu:
       transport: {type: can, interface, channel, bitrate, fd, data_bitrate,
-                  can_id_master, can_id_slave, extended_id}
+                  can_id_master, can_id_slave, extended_id, max_dlc_required, padding_value}
                | {type: eth, protocol: tcp|udp, host, port}
       timeout_s, connect_retries, seed_key, a2l, symbols: [...], limits: {name: [lo, hi]}
 
@@ -129,6 +129,8 @@ def read_transport(section: Section) -> CanTransport | EthTransport | None:
     bitrate = section.integer("bitrate", default=500_000, gt=0)
     fd = section.boolean("fd", default=False)
     data_bitrate = section.get("data_bitrate", _positive_int, nullable=True)
+    max_dlc_required = section.boolean("max_dlc_required", default=False)
+    padding_value = section.integer("padding_value", default=0, ge=0, le=255)
     extended = section.boolean("extended_id", default=False)
     check_id = _can_id_check(bool(extended))
     master = section.get("can_id_master", to_int, default=0x7E0, check=check_id)
@@ -140,12 +142,13 @@ def read_transport(section: Section) -> CanTransport | EthTransport | None:
     if data_bitrate is not None and bitrate is not None and data_bitrate < bitrate:
         section.log.add(section.where("data_bitrate"), f"must be >= bitrate ({bitrate}), got {data_bitrate}")
         return None
-    if None in (interface, channel, bitrate, fd, extended, master, slave):
+    if None in (interface, channel, bitrate, fd, extended, master, slave, max_dlc_required, padding_value):
         return None
     return CanTransport(
         interface=interface, channel=channel, bitrate=bitrate, fd=fd,  # type: ignore[arg-type]
         data_bitrate=data_bitrate, can_id_master=master, can_id_slave=slave,  # type: ignore[arg-type]
-        extended_id=extended,  # type: ignore[arg-type]
+        extended_id=extended, max_dlc_required=max_dlc_required,  # type: ignore[arg-type]
+        padding_value=padding_value,  # type: ignore[arg-type]
     )
 
 
