@@ -15,6 +15,7 @@ sim:
   speed: 20.0                # simulated seconds per wall second (threaded runner)
   seed: 20240601             # measurement noise seed: same seed, same run
   seed_key: false            # true: CAL/PAG and DAQ locked until seed & key unlock
+  can_fd: true               # dry run over XCP on CAN FD (64-byte frames); false: classic CAN
 
   noise:                     # std of white measurement noise, times `scale`
     hw: 0.02                 # on the reported Hw, %

@@ -26,6 +26,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -228,6 +229,24 @@ class SimulatedBench:
             for name, value in calibration.items():
                 self._shadow_ecu.memory.set(name, value)
             return self._shadow_ecu.truth()
+
+    def calibration(self) -> dict[str, float]:
+        """The calibration values the ECU's tasks use now, by name (thread-safe)."""
+        with self._lock:
+            return self.ecu.calibration_values()
+
+    def truth_df(self, amplitude: float, omegas: Sequence[float]) -> Truth:
+        """Describing-function truth of the current calibration at oscillator ``amplitude``.
+
+        The noise-free nonlinear plant driven at each of ``omegas`` (and at the -180 deg
+        and 0 dB crossings between them) until periodic, its fundamental response taken:
+        see :func:`sim.describing_function.describing_function_truth`. Thread-safe; runs
+        in the caller's thread (``sim.truth_service.TruthService`` runs it ahead).
+        """
+        from sim.describing_function import describing_function_truth
+
+        calibration = self.calibration()
+        return describing_function_truth(self.config, calibration, amplitude, omegas, linear=self.truth())
 
     def status(self) -> BenchStatus:
         """A snapshot of the runner's state (thread-safe)."""

@@ -21,6 +21,8 @@ Keys (see ``configs/sim-throttle.yaml`` for a commented example):
 ``gain_calibration`` name of the loop model's gain calibration (``loop_gain``)
 ``calibration``      boot values overriding the ECU's defaults, by calibration name
 ``seed_key``         CAL/PAG and DAQ locked until unlocked by seed & key (false)
+``can_fd``           the dry run's XCP transport: CAN FD, MAX_CTO/MAX_DTO 64, one DAQ frame
+                     per sample (true, default), or classic CAN, 8-byte frames (false)
 """
 
 from __future__ import annotations
@@ -222,6 +224,7 @@ class SimConfig:
     gain_calibration: str = "loop_gain"
     calibration: Mapping[str, float] = field(default_factory=dict)
     seed_key: bool = False
+    can_fd: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:

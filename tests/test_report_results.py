@@ -88,6 +88,25 @@ def test_a_whole_sweep_round_trips_through_the_file(tmp_path: Path) -> None:
     assert entry["margins"] == MARGINS and entry["truth"]["margins"] == MARGINS
 
 
+@pytest.mark.parametrize("step", range(9))
+def test_every_write_is_byte_for_byte_dumps_strict(results: ResultsFile, step: int) -> None:
+    # the writer keeps each tuning's text until that tuning changes; the file must not notice
+    changes: list[Callable[[], Any]] = [
+        lambda: results.add_point("P=1", POINT),
+        lambda: results.set_truth(0, {"points": [{"omega_rad_s": 1.0, "gain_db": float("nan")}], "margins": {}}),
+        lambda: results.add_point("P=2", {**POINT, "gain": np.float32(0.25)}),
+        lambda: results.set_margins("P=1", MARGINS),
+        lambda: results.set_points(1, [POINT, POINT]),
+        lambda: results.begin_tuning("P=3 é", {}),
+        lambda: results.set_margins(-1, None),
+        lambda: results.add_point(0, {**POINT, "settled": False}),
+        lambda: results.finish("completed", bench_time_s=12.5, calibration_final={"P": 2.0}),
+    ]
+    for change in changes[: step + 1]:
+        change()
+    assert results.path.read_text(encoding="utf-8") == dumps_strict(results.document)
+
+
 def test_the_document_property_is_a_copy(results: ResultsFile) -> None:
     results.document["tunings"].clear()
     assert [t["name"] for t in results.document["tunings"]] == ["P=1", "P=2"]

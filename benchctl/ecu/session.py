@@ -54,6 +54,13 @@ _LOG = logging.getLogger(__name__)
 #: Host-side DAQ buffer: this many seconds of samples at the event's rate (at least).
 DAQ_BUFFER_S = 2.0
 
+#: ... and at least this many samples (a fast dry run fills 2 s of ECU time in ~30 ms).
+DAQ_BUFFER_MIN_SAMPLES = 2048
+
+#: A DAQ block holds at most this much ECU time by default: the sweep sees a sample
+#: within it, and at a dry run's speed within a few ms of wall time.
+DAQ_BLOCK_ECU_S = 0.5
+
 
 @dataclass(frozen=True)
 class WriteRecord:
@@ -314,7 +321,7 @@ class EcuSession:
 
     # -- DAQ --------------------------------------------------------------------------
     def start_daq(self, signals: Sequence[str], event: int | str, sink: DaqSink, *,
-                  flush_interval_s: float = 0.05, block_samples: int = 256) -> DaqStream:
+                  flush_interval_s: float = 0.05, block_samples: int | None = None) -> DaqStream:
         """Stream ``signals`` on one XCP event, with ECU timestamps, to ``sink``.
 
         Parameters
@@ -327,8 +334,11 @@ class EcuSession:
             Called with each :class:`~benchctl.ecu.daq.DaqBlock` on the stream's consumer thread.
         flush_interval_s : float
             Longest time a sample waits on the host before it is handed over.
-        block_samples : int
-            Hand over as soon as this many samples are waiting.
+        block_samples : int, optional
+            Hand over as soon as this many samples are waiting; default
+            ``DAQ_BLOCK_ECU_S`` of ECU time at the event's rate, so a block never holds
+            more than that, however fast the ECU's clock runs (a dry run's simulator
+            runs it many times faster than the host's ``flush_interval_s``).
 
         Returns
         -------
@@ -356,7 +366,10 @@ class EcuSession:
         daq_list = daq_stim.DaqList("benchctl", info.channel, False, True,
                                     [(s.name, s.address, s.extension, s.dtype) for s in symbols])
         rate_hz = 1.0 / info.cycle_s if info.cycle_s else 1000.0
-        buffer = SampleBuffer(len(symbols), max(8 * block_samples, int(DAQ_BUFFER_S * rate_hz)), block_samples)
+        if block_samples is None:
+            block_samples = max(1, round(DAQ_BLOCK_ECU_S * rate_hz))
+        capacity = max(DAQ_BUFFER_MIN_SAMPLES, 8 * block_samples, int(DAQ_BUFFER_S * rate_hz))
+        buffer = SampleBuffer(len(symbols), capacity, block_samples)
         policy = daq_policy_class(daq_stim.DaqOnlinePolicy)([daq_list], buffer)
         previous = link.swap_policy(policy)
         try:

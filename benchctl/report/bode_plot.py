@@ -144,6 +144,8 @@ def render_bode(
         _draw_response(ax_gain, ax_phase, tuning["name"], response, style)
         truth = _response((tuning.get("truth") or {}).get("points", []))
         _draw_truth(ax_gain, ax_phase, tuning["name"], truth, omega_lim, colours[i])
+        df_truth = _response(((tuning.get("truth") or {}).get("describing_function") or {}).get("points", []))
+        _draw_truth(ax_gain, ax_phase, tuning["name"], df_truth, omega_lim, colours[i], kind="truth-df")
         _draw_margins(ax_gain, ax_phase, tuning["name"], tuning.get("margins") or {},
                       response, colours[i])
         label = f"{tuning['name']}: {margins_text(tuning.get('margins'))}"
@@ -157,7 +159,9 @@ def render_bode(
     figure.legend(handles=handles, loc="outside right upper", fontsize=8,
                   title="tuning: margins", title_fontsize=9)
     has_truth = any((t.get("truth") or {}).get("points") for t in tunings)
-    figure.legend(handles=_key_handles(has_truth), loc="outside right lower", fontsize=8)
+    df_amplitudes = sorted({(t.get("truth") or {}).get("describing_function", {}).get("amplitude")
+                            for t in tunings if ((t.get("truth") or {}).get("describing_function") or {}).get("points")})
+    figure.legend(handles=_key_handles(has_truth, df_amplitudes), loc="outside right lower", fontsize=8)
     figure.suptitle(title or results.get("plan") or "benchctl sweep", fontsize=13)
     status = results["status"]
     ax_gain.set_title(status_text(results), fontsize=9, loc="left",
@@ -309,15 +313,18 @@ def _draw_response(ax_gain: Any, ax_phase: Any, name: str, response: _Response,
                         markeredgewidth=1.2, zorder=4, gid=f"{key}-{kind}:{name}")
 
 
+_TRUTH_LINES = {"truth": "--", "truth-df": ":"}  # linear truth dashed, describing function dotted
+
+
 def _draw_truth(ax_gain: Any, ax_phase: Any, name: str, truth: _Response,
-                omega_lim: tuple[float, float], colour: Any) -> None:
-    """The true response inside the x range, thin and dashed."""
+                omega_lim: tuple[float, float], colour: Any, kind: str = "truth") -> None:
+    """A true response inside the x range, thin: the linear one dashed, the describing function dotted."""
     visible = (truth.omega_rad_s >= omega_lim[0]) & (truth.omega_rad_s <= omega_lim[1])
     for ax, key, values in ((ax_gain, "gain", truth.gain_db), (ax_phase, "phase", truth.phase_deg)):
         mask = visible & np.isfinite(values)
         if mask.any():
-            ax.plot(truth.omega_rad_s[mask], values[mask], color=colour, linewidth=0.8,
-                    linestyle="--", alpha=0.9, zorder=2, gid=f"truth-{key}:{name}")
+            ax.plot(truth.omega_rad_s[mask], values[mask], color=colour, linewidth=0.9,
+                    linestyle=_TRUTH_LINES[kind], alpha=0.9, zorder=2, gid=f"{kind}-{key}:{name}")
 
 
 def _draw_margins(ax_gain: Any, ax_phase: Any, name: str, margins: Mapping[str, Any],
@@ -367,7 +374,7 @@ def _style_axes(ax_gain: Any, ax_phase: Any, omega_lim: tuple[float, float]) -> 
     ax_gain.tick_params(labelbottom=False)
 
 
-def _key_handles(has_truth: bool) -> list[Line2D]:
+def _key_handles(has_truth: bool, df_amplitudes: Sequence[float] = ()) -> list[Line2D]:
     """Legend entries explaining the symbols, in neutral grey."""
     grey = "0.35"
     handles = [
@@ -377,6 +384,10 @@ def _key_handles(has_truth: bool) -> list[Line2D]:
         Line2D([], [], color=grey, linestyle=":", linewidth=2.4, label="GM / PM"),
     ]
     if has_truth:
-        handles.insert(2, Line2D([], [], color=grey, linestyle="--", linewidth=0.8,
-                                 label="truth (dry run)"))
+        handles.insert(2, Line2D([], [], color=grey, linestyle="--", linewidth=0.9,
+                                 label="truth, linearised (dry run)"))
+    if df_amplitudes:
+        amplitudes = ", ".join(f"{a:g}" for a in df_amplitudes)
+        handles.insert(3 if has_truth else 2, Line2D([], [], color=grey, linestyle=":", linewidth=0.9,
+                                                     label=f"truth, describing function at A = {amplitudes}"))
     return handles

@@ -180,6 +180,7 @@ class ResultsFile:
         self._path = Path(path)
         self._document: dict[str, Any] = _empty_document(None, None)
         self._started = False
+        self._encoded: dict[int, str] = {}  # tuning index -> its JSON text (see _write)
 
     @property
     def path(self) -> Path:
@@ -212,6 +213,7 @@ class ResultsFile:
             str(plan_name), to_json_value(calibration_initial, "calibration_initial")
         )
         self._started = True
+        self._encoded.clear()
         self._write()
 
     def begin_tuning(self, name: str, calibration: Mapping[str, Any] | None = None) -> int:
@@ -260,6 +262,7 @@ class ResultsFile:
         """
         self._check_open()
         index = self._tuning_index(tuning)
+        self._encoded.pop(index, None)
         points = self._document["tunings"][index]["points"]
         points.append(to_json_value(point, f"tunings[{index}].points[{len(points)}]"))
         self._write()
@@ -277,6 +280,7 @@ class ResultsFile:
         """
         self._check_open()
         index = self._tuning_index(tuning)
+        self._encoded.pop(index, None)
         self._document["tunings"][index]["points"] = [
             to_json_value(point, f"tunings[{index}].points[{i}]") for i, point in enumerate(points)
         ]
@@ -286,6 +290,7 @@ class ResultsFile:
         """Set (or replace) a tuning's margins (``benchctl analyze`` margin fields, or None)."""
         self._check_open()
         index = self._tuning_index(tuning)
+        self._encoded.pop(index, None)
         self._document["tunings"][index]["margins"] = to_json_value(
             margins, f"tunings[{index}].margins"
         )
@@ -295,6 +300,7 @@ class ResultsFile:
         """Set a tuning's true response (dry run only): ``{"points": [...], "margins": {...}}``."""
         self._check_open()
         index = self._tuning_index(tuning)
+        self._encoded.pop(index, None)
         self._document["tunings"][index]["truth"] = to_json_value(truth, f"tunings[{index}].truth")
         self._write()
 
@@ -357,7 +363,35 @@ class ResultsFile:
         return int(tuning) % len(tunings)
 
     def _write(self) -> None:
-        atomic_write_bytes(self._path, dumps_strict(self._document).encode("utf-8"))
+        """Write the document; the same bytes as ``dumps_strict(document)``, but faster.
+
+        The document holds strict-JSON values already (every setter converts), and each
+        tuning's text is kept until that tuning changes: a sweep rewrites the file after
+        every point, and re-encoding every earlier tuning (with its dry-run truth of
+        hundreds of points) each time cost seconds over a sweep.
+        """
+        parts = []
+        for key, value in self._document.items():
+            text = self._tunings_text() if key == "tunings" else _dumps_nested(value, "  ")
+            parts.append(f"  {json.dumps(key, ensure_ascii=False)}: {text}")
+        atomic_write_bytes(self._path, ("{\n" + ",\n".join(parts) + "\n}\n").encode("utf-8"))
+
+    def _tunings_text(self) -> str:
+        tunings = self._document["tunings"]
+        if not tunings:
+            return "[]"
+        items = []
+        for index, tuning in enumerate(tunings):
+            text = self._encoded.get(index)
+            if text is None:
+                text = self._encoded[index] = _dumps_nested(tuning, "    ")
+            items.append("    " + text)
+        return "[\n" + ",\n".join(items) + "\n  ]"
+
+
+def _dumps_nested(value: Any, indent: str) -> str:
+    """``value`` as indented strict JSON, continuation lines indented by ``indent``."""
+    return json.dumps(value, allow_nan=False, indent=2, ensure_ascii=False).replace("\n", "\n" + indent)
 
 
 def _empty_document(plan: str | None, calibration_initial: Any) -> dict[str, Any]:

@@ -18,18 +18,10 @@ from typing import Any
 from benchctl.ecu.config import CanTransport, EcuConfig
 from benchctl.errors import PlanError, SimConfigError
 from benchctl.plan.model import Plan
+from benchctl.sweep import dry_run_speed
+from benchctl.sweep.dry_run_truth import DryRunTruth
 from benchctl.sweep.engine import Sweep, SweepOutcome
 from benchctl.sweep.observer import SweepObserver
-
-DRY_RUN_MAX_FRAMES_PER_S = 9000.0
-"""DAQ frames per wall second a dry run may ask of pyxcp in this process.
-
-pyxcp ingests about 15k CAN frames/s in one process on this machine class (measured,
-benchmarks/daq_ingest.py) while the simulator and the sweep share the two cores.
-Beyond that the master's receive queue grows, command responses queue behind DAQ
-frames and time out. On a real bench the CAN bus itself is the limit (a 500 kbit/s
-bus carries about 4k frames/s), so this only bounds the simulator's speed factor.
-"""
 
 DRY_RUN_SWITCH_INTERVAL_S = 0.001
 """GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with it (facts file)."""
@@ -93,31 +85,34 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     plan : Plan
     out_dir : Path
     speed : float, optional
-        Simulated seconds per wall second; default the plan's ``sim.speed``.
+        Simulated seconds per wall second; default the plan's ``sim.speed``. Either is
+        capped to what the transport sustains (:mod:`benchctl.sweep.dry_run_speed`).
     observer : SweepObserver, optional
+
+    The transport is XCP on CAN FD unless the plan's ``sim:`` says ``can_fd: false``.
     """
     from sim.bench import SimulatedBench
+    from sim.xcp.can_transport import CAN_FD, CLASSIC_CAN
 
     sim_config = sim_config_of(plan)
-    speed = float(speed if speed is not None else sim_config.speed)
-    top_speed = max_dry_run_speed(plan, sim_config.task_period_s)
-    if speed > top_speed:
-        if observer is not None:
-            observer.note(
-                f"simulator speed {speed:g}x lowered to {top_speed:.1f}x: pyxcp in this process "
-                f"ingests about {DRY_RUN_MAX_FRAMES_PER_S:.0f} DAQ frames/s and this plan "
-                f"streams {len(plan.signals.recorded())} signals"
-            )
-        speed = top_speed
+    frame_format = CAN_FD if sim_config.can_fd else CLASSIC_CAN
+    pace = max_dry_run_speed(plan, sim_config, speed if speed is not None else sim_config.speed)
+    if pace.capped and observer is not None:
+        observer.note(f"simulator speed lowered to {pace.speed:.1f}x: {pace.transport} takes "
+                      f"{pace.frames_per_sample} DAQ frame(s) per sample of this plan's "
+                      f"{len(plan.signals.recorded())} signals (bound: {pace.limit})")
+    speed = pace.speed
     channel = f"benchctl-dry-run-{os.getpid()}-{secrets.token_hex(4)}"
-    transport = CanTransport(interface="virtual", channel=channel)
+    transport = CanTransport(interface="virtual", channel=channel, fd=sim_config.can_fd,
+                             data_bitrate=frame_format.data_bitrate if sim_config.can_fd else None)
     out_dir.mkdir(parents=True, exist_ok=True)
     previous_interval = sys.getswitchinterval()
     sys.setswitchinterval(DRY_RUN_SWITCH_INTERVAL_S)
     try:
         with SimulatedBench(sim_config, channel=channel, speed=speed,
                             can_id_master=transport.can_id_master,
-                            can_id_slave=transport.can_id_slave) as bench:
+                            can_id_slave=transport.can_id_slave, frame_format=frame_format) as bench, \
+                DryRunTruth(plan, sim_config, bench) as truth:
             a2l_path = bench.write_a2l(out_dir / "sim.a2l")
             base = plan.ecu
             ecu_config = EcuConfig(
@@ -130,7 +125,7 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
                 limits=dict(base.limits) if base else {},
             )
             return _run_sweep(plan, ecu_config, out_dir, observer,
-                              truth=lambda: bench.truth().to_dict())
+                              truth=truth)
     finally:
         sys.setswitchinterval(previous_interval)
 
@@ -139,15 +134,15 @@ RUN_FILES = ("results.json", "recording.mf4")
 """Files whose presence marks a directory as holding a run already."""
 
 
-def max_dry_run_speed(plan: Plan, task_period_s: float) -> float:
-    """The highest simulator speed whose DAQ stream pyxcp can ingest here.
+def max_dry_run_speed(plan: Plan, sim_config: Any, requested: float | None = None) -> dry_run_speed.DryRunSpeed:
+    """The dry run's speed for ``plan`` on the simulator ``sim_config`` describes (see
+    :func:`benchctl.sweep.dry_run_speed.max_dry_run_speed`); signal sizes from its memory map."""
+    from sim.ecu import SimulatedEcu
 
-    On classic CAN pyxcp puts the 4-byte timestamp alone in a sample's first frame and
-    each 4-byte signal in a frame of its own, so a sample takes ``1 + n`` frames.
-    """
-    frames_per_sample = 1 + len(plan.signals.recorded())
-    frames_per_sim_s = frames_per_sample / task_period_s
-    return DRY_RUN_MAX_FRAMES_PER_S / frames_per_sim_s
+    memory = SimulatedEcu(sim_config).memory
+    sizes = [memory.symbol(name).size if name in memory else 4 for name in plan.signals.recorded()]
+    return dry_run_speed.max_dry_run_speed(sizes, sim_config.task_period_s, fd=sim_config.can_fd,
+                                           requested=requested)
 
 
 def with_output(plan: Plan, out: str | None) -> Path:
