@@ -1,9 +1,11 @@
 """How fast can the simulator run with a pyxcp master in the same process?
 
-For each speed factor, one trial runs the simulated bench with a pyxcp master on a
-virtual CAN channel, 10 ms DAQ of four F32 signals (Hw, Ch, oscillator output and
-period, with 4-byte timestamps: 5 CAN frames per sample) for ``--sim-seconds`` of
-simulated time. A trial is *sustained* when
+For each transport (classic CAN and CAN FD, side by side in one run) and speed
+factor, one trial runs the simulated bench with a pyxcp master on a virtual CAN
+channel, 10 ms DAQ of the static-waves-2 signal set (Hw, Ch, oscillator output and
+period, throttle angle, engine speed: six F32 with a 4-byte timestamp, 7 classic CAN
+frames or 1 CAN FD frame per sample) for ``--sim-seconds`` of simulated time. A trial
+is *sustained* when
 
 * the runner kept pace: it finished the trial's simulated time within 5 % (+ 0.1 s) of
   the nominal wall time, catching up after any stall (the largest lag is reported), and
@@ -18,7 +20,7 @@ and with the master at the speeds tried.
 
 Run::
 
-    python benchmarks/sim_speed.py [--sim-seconds 60] [--switch-interval 0.001]
+    python benchmarks/sim_speed.py [--sim-seconds 60] [--switch-interval 0.001] [--transport both|classic|fd]
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import numpy as np
 
 from sim.bench import SimulatedBench
 from sim.config import SimConfig
+from sim.xcp.can_transport import CAN_FD, CLASSIC_CAN, CanFrameFormat
 
 _hook = sys.excepthook
 from pyxcp.config import create_application_from_config, set_application  # noqa: E402
@@ -42,7 +45,10 @@ from pyxcp.master import Master  # noqa: E402
 
 sys.excepthook = _hook
 
-SIGNALS = ("sVcAesHw_X_ThrTar", "sVcAesCh_X_ThrPosnTar", "sVcAesCo_Z_Oscr", "rVcAesCo_t_OscrPerd")
+SIGNALS = ("sVcAesHw_X_ThrTar", "sVcAesCh_X_ThrPosnTar", "sVcAesCo_Z_Oscr", "rVcAesCo_t_OscrPerd", "Scm_EfThrAngl",
+           "nEng")
+TRANSPORTS = {"classic": CLASSIC_CAN, "fd": CAN_FD}
+FRAMES_PER_SAMPLE = {"classic": 1 + len(SIGNALS), "fd": 1}
 PERIOD_NS = 10_000_000
 
 
@@ -84,17 +90,18 @@ def simulator_alone_cpu(sim_seconds: float) -> float:
     return (cpu1 - cpu0) / (end - start)
 
 
-def run_trial(speed: float, sim_seconds: float, grace_s: float, channel: str) -> Trial:
+def run_trial(speed: float, sim_seconds: float, grace_s: float, channel: str,
+              frame_format: CanFrameFormat = CLASSIC_CAN) -> Trial:
     """One trial at ``speed`` (see the module docstring)."""
     app = create_application_from_config(
         {
             "Transport": {"CAN": {"interface": "virtual", "channel": channel, "can_id_master": 0x7E0,
-                                  "can_id_slave": 0x7E1}, "timeout": 2.0},
+                                  "can_id_slave": 0x7E1, "fd": frame_format.fd}, "timeout": 2.0},
             "General": {"disable_error_handling": True},
         }
     )  # fmt: skip
     set_application(app)
-    bench = SimulatedBench(SimConfig.default(), channel=channel, speed=speed)
+    bench = SimulatedBench(SimConfig.default(), channel=channel, speed=speed, frame_format=frame_format)
     memory = bench.ecu.memory
     policy = _Counter([DaqList("loop", 0, False, True, [(n, memory.symbol(n).address, 0, "F32") for n in SIGNALS])])
     bench.start()
@@ -146,22 +153,34 @@ def main() -> None:
     parser.add_argument("--grace", type=float, default=0.5, help="wall seconds the master may lag at the end (0.5)")
     parser.add_argument("--switch-interval", type=float, default=0.001, help="sys.setswitchinterval (0.001)")
     parser.add_argument("--max-speed", type=float, default=1280.0, help="stop the search here (1280)")
+    parser.add_argument("--transport", choices=("both", *TRANSPORTS), default="both")
     args = parser.parse_args()
     sys.setswitchinterval(args.switch_interval)
     print(f"switch interval {args.switch_interval * 1e3:g} ms, {args.sim_seconds:g} s simulated per trial, "
-          f"10 ms DAQ of 4 x F32 + timestamp (5 frames/sample)")  # fmt: skip
+          f"10 ms DAQ of {len(SIGNALS)} x F32 + timestamp")  # fmt: skip
     print(f"simulator alone, as fast as possible: {simulator_alone_cpu(20.0) * 1e3:.1f} ms CPU per simulated s")
+    names = list(TRANSPORTS) if args.transport == "both" else [args.transport]
+    found = {name: search(name, args) for name in names}
+    for name, (good, bad) in found.items():
+        print(f"{name:8s} ({FRAMES_PER_SAMPLE[name]} frame(s)/sample): highest sustained speed {good:g}x"
+              + (f" (failed at {bad:g}x)" if bad else " (search limit)"))
+
+
+def search(name: str, args: argparse.Namespace) -> tuple[float, float | None]:
+    """Double the speed until a trial fails, then bisect three times; (best ok, first failed)."""
     trials: list[Trial] = []
     counter = iter(range(10_000))
+    frames = FRAMES_PER_SAMPLE[name]
+    print(f"-- {name}: {frames} frame(s) per sample")
 
     def trial(speed: float) -> Trial:
-        result = run_trial(speed, args.sim_seconds, args.grace, f"sim-speed-{next(counter)}")
+        result = run_trial(speed, args.sim_seconds, args.grace, f"sim-speed-{name}-{next(counter)}", TRANSPORTS[name])
         trials.append(result)
         print(f"speed {result.speed:7.1f}x: {'ok  ' if result.sustained else 'FAIL'} "
               f"samples {result.samples_after_grace}/{result.samples_expected} "
               f"(at end {result.samples_at_end}), contiguous {result.contiguous}, "
               f"achieved {result.achieved_speed:.1f}x, max lag {result.max_lag_s * 1e3:.0f} ms sim, {result.cpu_s_per_sim_s * 1e3:.1f} ms CPU/sim s, "
-              f"{result.samples_expected * 5 / result.wall_s:,.0f} frames/s", flush=True)  # fmt: skip
+              f"{result.samples_expected * frames / result.wall_s:,.0f} frames/s", flush=True)  # fmt: skip
         return result
 
     good, bad = 0.0, None
@@ -179,7 +198,7 @@ def main() -> None:
                 good = middle
             else:
                 bad = middle
-    print(f"highest sustained speed: {good:g}x" + (f" (failed at {bad:g}x)" if bad else " (search limit)"))
+    return good, bad
 
 
 if __name__ == "__main__":

@@ -3,11 +3,15 @@
 Runs, in one process and one after the other, ``configs/static-waves-2.yaml`` (default
 estimator, adaptive settle targets) and ``configs/static-waves-2-fixed.yaml`` (thesis
 estimator, 3 settling + 20 measured periods), against the same simulated bench, and
-prints for each: bench time (simulated s, ECU clock), wall time, and the gain- and
-phase-margin errors against the simulator's truth, per tuning and worst case.
+prints for each: bench time (simulated s, ECU clock), wall time, lost DAQ samples, and
+the gain- and phase-margin errors per tuning and worst case, against both truths: the
+linearised loop (``lin``) and the describing function at the plan's amplitude (``df``,
+what a sweep at that amplitude should measure on the nonlinear plant).
 
-    python benchmarks/sweep.py                 # default (nonlinear) throttle model
-    python benchmarks/sweep.py --model linear  # nonlinearities off, noise 5 % of amplitude
+    python benchmarks/sweep.py                     # default (nonlinear) throttle model
+    python benchmarks/sweep.py --model linear      # nonlinearities off, noise 5 % of amplitude
+    python benchmarks/sweep.py --only adaptive --transport both   # classic CAN vs CAN FD
+    python benchmarks/sweep.py --only adaptive --extra-p 2.6      # add a tuning P = 2.6
 
 Errors are counted where both the estimate and the truth exist. A crossing the plan's
 frequencies do not resolve (a true -180 deg crossing between two measured points that
@@ -46,26 +50,38 @@ MODELS = {
 }
 
 
-def run_one(name: str, model: str, speed: float | None) -> dict:
+def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
+            extra_p: float | None = None) -> dict:
     plan = load_plan(PLANS[name])
-    if MODELS[model] is not None:
-        plan = dataclasses.replace(plan, sim=MODELS[model])
+    sim = dict(plan.sim or {}) if MODELS[model] is None else dict(MODELS[model])
+    sim["can_fd"] = transport == "fd"
+    if speed is None and transport == "fd":
+        sim["speed"] = 1000.0  # as fast as the cap allows
+    plan = dataclasses.replace(plan, sim=sim)
+    if extra_p is not None:
+        last = plan.tunings[-1]
+        extra = dataclasses.replace(last, name=f"P={extra_p:g}",
+                                    calibration={**last.calibration, "tVcAesCt_fac_ThrCtrlPCmp": extra_p})
+        plan = dataclasses.replace(plan, tunings=[*plan.tunings, extra],
+                                   stop=dataclasses.replace(plan.stop, min_gain_margin_db=0.0))
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.monotonic()
         outcome = dry_run(plan, Path(tmp) / "out", speed=speed)
         wall_s = time.monotonic() - t0
         doc = json.loads(outcome.results_path.read_text())
     rows = []
+
+    def err(est: dict, truth: dict, key: str) -> float | None:
+        return None if est.get(key) is None or truth.get(key) is None else est[key] - truth[key]
+
     for tuning in doc["tunings"]:
         est, truth = tuning["margins"] or {}, tuning.get("truth", {}).get("margins", {})
-        gm_err = (None if est.get("gm_db") is None or truth.get("gm_db") is None
-                  else est["gm_db"] - truth["gm_db"])
-        pm_err = (None if est.get("pm_deg") is None or truth.get("pm_deg") is None
-                  else est["pm_deg"] - truth["pm_deg"])
+        df = (tuning.get("truth", {}).get("describing_function") or {}).get("margins", {})
         unsettled = sum(not p["settled"] for p in tuning["points"])
-        rows.append((tuning["name"], est.get("gm_db"), truth.get("gm_db"), gm_err,
-                     est.get("pm_deg"), truth.get("pm_deg"), pm_err, unsettled))
-    return {"name": name, "status": doc["status"], "reason": doc["stop_reason"],
+        rows.append((tuning["name"], est.get("gm_db"), truth.get("gm_db"), err(est, truth, "gm_db"),
+                     est.get("pm_deg"), truth.get("pm_deg"), err(est, truth, "pm_deg"), unsettled,
+                     df.get("gm_db"), err(est, df, "gm_db"), err(est, df, "pm_deg")))
+    return {"name": f"{name}/{transport}", "plan": name, "status": doc["status"], "reason": doc["stop_reason"],
             "bench_time_s": doc["bench_time_s"], "wall_s": wall_s, "rows": rows}
 
 
@@ -79,17 +95,24 @@ def main() -> int:
     parser.add_argument("--speed", type=float, default=None,
                         help="simulator speed (default: the plan's, capped to what pyxcp ingests)")
     parser.add_argument("--only", choices=sorted(PLANS), default=None)
+    parser.add_argument("--transport", choices=("fd", "classic", "both"), default="fd",
+                        help="the dry run's XCP transport (both: classic CAN and CAN FD side by side)")
+    parser.add_argument("--extra-p", type=float, default=None, help="append a tuning with this P (GM threshold off)")
     args = parser.parse_args()
     names = [args.only] if args.only else ["adaptive", "fixed"]
-    results = [run_one(n, args.model, args.speed) for n in names]
+    transports = ["classic", "fd"] if args.transport == "both" else [args.transport]
+    results = [run_one(n, args.model, args.speed, t, args.extra_p) for n in names for t in transports]
     for r in results:
-        print(f"\n== {r['name']} ({PLANS[r['name']].name}, model {args.model}): {r['status']}"
+        print(f"\n== {r['name']} ({PLANS[r['plan']].name}, model {args.model}): {r['status']}"
               + (f" ({r['reason']})" if r["reason"] else ""))
         print(f"bench time {r['bench_time_s']:.0f} s simulated, wall time {r['wall_s']:.1f} s")
-        print("tuning     GM est  GM true  GM err   PM est  PM true  PM err  unsettled")
-        for name, gm, gmt, gme, pm, pmt, pme, uns in r["rows"]:
+        print("tuning     GM est  GM lin  err lin   PM est  PM lin  err lin  unsettled   GM df  err df  PM err df")
+        for name, gm, gmt, gme, pm, pmt, pme, uns, gmdf, gmedf, pmedf in r["rows"]:
             print(f"{name:8s} {fmt(gm)}  {fmt(gmt)}  {fmt(gme)}  {fmt(pm, 1)}  {fmt(pmt, 1)}"
-                  f"  {fmt(pme, 1)}  {uns:5d}")
+                  f"  {fmt(pme, 1)}  {uns:5d}     {fmt(gmdf)}  {fmt(gmedf)}  {fmt(pmedf, 1)}")
+        df_errs = [abs(row[9]) for row in r["rows"] if row[9] is not None]
+        if df_errs:
+            print(f"worst |GM err| against the describing function {max(df_errs):.2f} dB")
         gm_errs = [abs(row[3]) for row in r["rows"] if row[3] is not None]
         pm_errs = [abs(row[6]) for row in r["rows"] if row[6] is not None]
         r["gm_max"] = max(gm_errs) if gm_errs else None
@@ -97,7 +120,11 @@ def main() -> int:
         r["gm_median"] = sorted(gm_errs)[len(gm_errs) // 2] if gm_errs else None
         print(f"worst |GM err| {fmt(r['gm_max'])} dB (median {fmt(r['gm_median'])}), "
               f"worst |PM err| {fmt(r['pm_max'], 1)} deg")
-    if len(results) == 2:
+    if len(results) == 2 and len(transports) == 2:
+        c, f = results
+        print(f"\nclassic CAN vs CAN FD: wall {c['wall_s']:.1f} s vs {f['wall_s']:.1f} s, "
+              f"bench {c['bench_time_s']:.0f} s vs {f['bench_time_s']:.0f} s")
+    elif len(results) == 2:
         a, f = results
         print(f"\nbench time fixed / adaptive = {f['bench_time_s'] / a['bench_time_s']:.2f}x; "
               f"wall {f['wall_s']:.0f} s vs {a['wall_s']:.0f} s")

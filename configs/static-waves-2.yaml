@@ -89,7 +89,8 @@ stop:
 output:
   dir: results/static-waves-2
 
-# The simulator (sim/config.py): the throttle model at 20x real time.
+# The simulator (sim/config.py): the throttle model, as fast as the dry run's link
+# sustains (capped: 60x over CAN FD, the default; 12.9x with can_fd: false).
 sim:
   model: throttle
-  speed: 20
+  speed: 1000

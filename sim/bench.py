@@ -48,6 +48,7 @@ _LOG = logging.getLogger(__name__)
 MAX_WAIT_S = 0.005  # longest idle wait on the bus between ticks (keeps stop() responsive)
 MIN_WAIT_S = 0.001  # shortest idle wait: at high speed, ticks run in bursts of >= 1 ms wall (saves CPU)
 MAX_BURST_TICKS = 1000  # ticks run before the pacing is re-evaluated
+SERVE_EVERY_TICK_BELOW_SPEED = 10.0  # faster: drain commands once per loop task (see _tick)
 
 
 @dataclass(frozen=True)
@@ -159,6 +160,8 @@ class SimulatedBench:
         self._truth_lock = threading.Lock()
         self._shadow_ecu: SimulatedEcu | None = None  # computes truth() off the runner thread
         self._ticks = 0
+        self._ticks_per_task = self.config.ticks_per_task
+        self._serve_every_tick = self.speed < SERVE_EVERY_TICK_BELOW_SPEED
         self._lag_s = 0.0
         self._error: str | None = None
 
@@ -177,8 +180,8 @@ class SimulatedBench:
             raise RuntimeError("SimulatedBench already started")
         bus = self._given_bus
         if bus is None:
-            fd_options = {"fd": True} if self.frame_format.fd else {}
-            bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False, **fd_options)
+            bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False,
+                          fd=self.frame_format.fd)
         self._bus = bus
         self._transport = CanSlaveTransport(bus, self.ids, frame_format=self.frame_format)
         self._stop_event.clear()
@@ -275,7 +278,12 @@ class SimulatedBench:
             request = transport.receive(0.0)
 
     def _tick(self, transport: CanSlaveTransport) -> None:
-        self._serve(transport)
+        # Calibrations are read by the loop task only, so draining the commands before each
+        # loop task is the same as before each tick for them; at high speed it saves a bus
+        # poll per tick (a fifth of the runner's time). Commands are also answered between
+        # bursts, at least every millisecond of wall time.
+        if self._serve_every_tick or (self.ecu.tick + 1) % self._ticks_per_task == 0:
+            self._serve(transport)
         with self._lock:
             fired = self.ecu.step()
             frames = self.slave.sample(fired) if fired and self.slave.daq_running else ()

@@ -34,10 +34,12 @@ the sweep on the same GIL about 9000 frames/s are sustained without loss
 (``benchmarks/sim_speed.py``). On a real bench the bus itself is the limit.
 """
 
-MAX_SAMPLES_PER_S = 7000.0
-"""DAQ samples per wall second a dry run sustains, whatever the frames (measured with
-``benchmarks/sim_speed.py`` over CAN FD, one frame per sample, then derated for the
-sweep's own work per sample: estimators, recorder, watchdogs)."""
+MAX_SAMPLES_PER_S = 6000.0
+"""DAQ samples per wall second a dry run asks for, whatever the frames: 60x for a 10 ms
+event. The simulator with a pyxcp master over CAN FD costs 13 ms CPU per simulated
+second (``benchmarks/sim_speed.py``), the whole dry run about 20 ms (sweep, estimators,
+recorder, watchdogs): 60x takes most of one core. When the host cannot keep up the
+runner lags (it catches up), nothing is lost: the host buffer holds seconds."""
 
 MAX_SPEED = 80.0
 """Never run the simulator faster: each point's settle decisions and calibration writes

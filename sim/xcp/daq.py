@@ -163,8 +163,8 @@ class DaqEngine:
     # -- state ------------------------------------------------------------------
     @property
     def running(self) -> bool:
-        """True while at least one DAQ list runs."""
-        return any(daq_list.running for daq_list in self.lists)
+        """True while at least one DAQ list runs (kept by ``_recompile``: asked every tick)."""
+        return bool(self._compiled)
 
     def _list(self, number: int) -> DaqList:
         if not 0 <= number < len(self.lists):
