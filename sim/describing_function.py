@@ -10,14 +10,17 @@ steady state, the fundamentals of Hw and Ch give ``N(omega, A) = -Ch_1 / Hw_1``.
 :func:`df_response` computes it the way the ECU runs: the plant model (noise off, its
 nonlinearities as configured) is stepped tick by tick with the 1 ms and loop tasks,
 ``Hw = Ch + A sin(phi)`` with the oscillator's phase advance, from the equilibrium.
-After every ``window`` (whole periods, at least ``MIN_WINDOW_S``) the fundamentals of
-Hw and Ch are fitted by least squares (offset, sine, cosine at ``omega``, the
-sweep's default estimator); the response is taken when two windows in a row agree
-within ``tolerance`` (relative), else after ``max_time_s`` (``converged`` False).
+Each frequency starts from the *linearised* loop's periodic steady state at that
+frequency (the phasor solution of the closed-loop step map of :mod:`sim.truth`, added
+to the model's equilibrium state), so only the nonlinear part of the transient is
+left to decay. After every ``window`` (whole periods, at least ``MIN_WINDOW_S``) the
+fundamentals of Hw and Ch are fitted by least squares (offset, sine, cosine at
+``omega``, the sweep's default estimator); the response is taken when two windows in
+a row agree within ``tolerance`` (relative), else after ``max_time_s`` (``converged``
+False; the response is then the average over the later half of the windows: near the
+edge friction can leave a slow beat instead of a periodic state). On a linear model the first two windows agree at once.
 
-:class:`DescribingFunction` caches responses by frequency and warm-starts each new
-frequency from the converged state of the nearest one already computed (a
-phase-continuous frequency switch, as the sweep does), which cuts the transient.
+:class:`DescribingFunction` caches responses by frequency.
 :func:`describing_function_truth` evaluates it at the frequencies asked, finds every
 -180 deg and 0 dB crossing between them and refines it (Brent's method on the cached
 evaluator), and returns a :class:`~sim.truth.Truth` like the linear one: gain margin,
@@ -27,7 +30,6 @@ phase margin, modulus margin (on the frequencies evaluated). ``stable`` and
 
 from __future__ import annotations
 
-import bisect
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -38,15 +40,15 @@ from scipy import optimize
 from sim.config import SimConfig
 from sim.models import model_class
 from sim.models.base import PlantModel
-from sim.truth import Truth
+from sim.truth import DiscreteLoop, Truth
 
 TWO_PI = 2.0 * math.pi
 MIN_WINDOW_S = 1.0
 DEFAULT_TOLERANCE = 2e-4  # relative change of N between two windows: ~0.002 dB, ~0.01 deg
-DEFAULT_MAX_TIME_S = 120.0
-MIN_WARMUP_S = 2.0  # always run this long before the first window counts
-REFINE_XTOL_REL = 1e-4
-GRID_POINTS = 16  # extra log-spaced frequencies between the lowest and highest asked, for crossings and the plot
+DEFAULT_MAX_TIME_S = 60.0
+MIN_WARMUP_S = 1.0  # always run this long before the first window counts
+REFINE_XTOL_REL = 5e-4  # crossing frequencies to 0.05 %: margins to ~0.01 dB / 0.05 deg
+GRID_POINTS = 10  # extra log-spaced frequencies between the lowest and highest asked, for crossings and the plot
 
 
 @dataclass(frozen=True)
@@ -68,13 +70,6 @@ class DfResponse:
     response: complex
     sim_time_s: float
     converged: bool
-
-
-@dataclass
-class _Snapshot:
-    state: list[float]
-    hw: float
-    phase_rad: float
 
 
 def _fundamental(values: np.ndarray, omega_t: np.ndarray) -> complex:
@@ -99,6 +94,9 @@ class DescribingFunction:
         Relative agreement of two consecutive windows that ends a frequency.
     max_time_s : float
         Most simulated time per frequency.
+    loop : DiscreteLoop, optional
+        The linearised loop of this calibration (``SimulatedEcu.linear_loop()``), for
+        the warm start; computed when not given.
 
     Raises
     ------
@@ -107,7 +105,8 @@ class DescribingFunction:
     """
 
     def __init__(self, config: SimConfig, calibration: Mapping[str, float], amplitude: float, *,
-                 tolerance: float = DEFAULT_TOLERANCE, max_time_s: float = DEFAULT_MAX_TIME_S) -> None:
+                 tolerance: float = DEFAULT_TOLERANCE, max_time_s: float = DEFAULT_MAX_TIME_S,
+                 loop: DiscreteLoop | None = None) -> None:
         if not amplitude > 0.0:
             raise ValueError(f"amplitude must be > 0, not {amplitude}")
         self.config = replace(config, noise=replace(config.noise, scale=0.0))
@@ -118,8 +117,15 @@ class DescribingFunction:
         self.period_s = config.task_period_s
         self._ticks = config.ticks_per_task
         self._cache: dict[float, DfResponse] = {}
-        self._snapshots: dict[float, _Snapshot] = {}
-        self._sorted: list[float] = []
+        if loop is None:
+            from sim.ecu import SimulatedEcu
+
+            ecu = SimulatedEcu(self.config)
+            for name, value in self.calibration.items():
+                if name in ecu.memory:
+                    ecu.memory.set(name, value)
+            loop = ecu.linear_loop()
+        self._loop = loop
         self.sim_time_s = 0.0  # total simulated time spent (diagnostics)
 
     # -- evaluation -------------------------------------------------------------------
@@ -136,10 +142,9 @@ class DescribingFunction:
         nyquist = math.pi / self.period_s
         if not 0.0 < omega_rad_s < nyquist:
             raise ValueError(f"omega must be in (0, {nyquist:g}) rad/s, not {omega_rad_s}")
-        model, hw, phase = self._start(omega_rad_s)
-        result = self._run(model, hw, phase, omega_rad_s)
+        model, hw = self._start(omega_rad_s)
+        result = self._run(model, hw, omega_rad_s)
         self._cache[omega_rad_s] = result
-        bisect.insort(self._sorted, omega_rad_s)
         return result
 
     def _fresh_model(self) -> PlantModel:
@@ -147,17 +152,31 @@ class DescribingFunction:
         model.apply_calibration(self.calibration)
         return model
 
-    def _start(self, omega: float) -> tuple[PlantModel, float, float]:
-        model = self._fresh_model()
-        if self._sorted:  # warm start from the nearest frequency done (log distance)
-            i = bisect.bisect_left(self._sorted, omega)
-            nearest = min(self._sorted[max(0, i - 1): i + 1], key=lambda w: abs(math.log(w / omega)))
-            snap = self._snapshots[nearest]
-            model.set_state(snap.state)
-            return model, snap.hw, snap.phase_rad
-        return model, model.hw_operating_point, 0.0
+    def _start(self, omega: float) -> tuple[PlantModel, float]:
+        """A model in the linearised loop's periodic steady state, one task before phase 0.
 
-    def _run(self, model: PlantModel, hw: float, phase: float, omega: float) -> DfResponse:
+        Closed loop ``s[k+1] = M s[k] + N osc[k]`` with ``s = [x; ch]``, ``M = [[A, B], [C, D]]``,
+        ``N = [B; D]`` (``hw[k] = ch[k] + osc[k]``) and ``osc[k] = Im(A e^{j omega k T})``:
+        ``s[k] = Re(S e^{j omega k T})`` with ``(z I - M) S = -j A N``, ``z = e^{j omega T}``.
+        """
+        model = self._fresh_model()
+        hw0 = model.hw_operating_point
+        loop = self._loop
+        n = loop.order
+        x0 = model.get_state()
+        if n == 0 or len(x0) != n:
+            return model, hw0
+        m = np.block([[loop.a, loop.b], [loop.c, loop.d]])
+        forcing = np.concatenate([loop.b[:, 0], loop.d[:, 0]]).astype(complex) * (-1j * self.amplitude)
+        z = np.exp(1j * omega * self.period_s)
+        phasor = np.linalg.solve(z * np.eye(n + 1) - m, forcing)
+        before = (phasor / z).real  # one task before phase 0
+        model.set_state([x + dx for x, dx in zip(x0, before[:n])])
+        ch = hw0 + before[n]
+        return model, ch + self.amplitude * math.sin(-omega * self.period_s)
+
+    def _run(self, model: PlantModel, hw: float, omega: float) -> DfResponse:
+        phase = 0.0
         task_s, ticks, amplitude = self.period_s, self._ticks, self.amplitude
         step = omega * task_s
         samples_per_period = TWO_PI / step
@@ -171,6 +190,7 @@ class DescribingFunction:
         chs = np.empty(window)
         phases = np.empty(window)
         previous: complex | None = None
+        sums: list[tuple[complex, complex]] = []
         done = 0
         converged = False
         estimate = complex(math.nan, math.nan)
@@ -189,12 +209,16 @@ class DescribingFunction:
             done += window
             if done < warmup:
                 continue
-            estimate = -_fundamental(chs, phases) / _fundamental(hws, phases)
+            ch1, hw1 = _fundamental(chs, phases), _fundamental(hws, phases)
+            sums.append((ch1, hw1))
+            estimate = -ch1 / hw1
             if previous is not None and abs(estimate - previous) <= self.tolerance * abs(estimate):
                 converged = True
                 break
             previous = estimate
-        self._snapshots[omega] = _Snapshot(model.get_state(), hw, phase)
+        if not converged and sums:  # no periodic steady state (e.g. a slow beat): average the later half
+            later = sums[len(sums) // 2:]
+            estimate = -sum(c for c, _ in later) / sum(h for _, h in later)
         sim_s = done * task_s
         self.sim_time_s += sim_s
         return DfResponse(omega, complex(estimate), sim_s, converged)
@@ -253,14 +277,14 @@ def describing_function_truth(
     omegas = np.unique(np.asarray(omega_rad_s, dtype=float).ravel())
     if omegas.size == 0 or np.any(omegas <= 0.0) or not np.all(np.isfinite(omegas)):
         raise ValueError("omega_rad_s must be positive and finite, at least one")
-    df = evaluator or DescribingFunction(config, calibration, amplitude)
-    if linear is None:
-        from sim.ecu import SimulatedEcu
+    from sim.ecu import SimulatedEcu
 
-        ecu = SimulatedEcu(config)
-        for name, value in calibration.items():
-            if name in ecu.memory:
-                ecu.memory.set(name, value)
+    ecu = SimulatedEcu(config)
+    for name, value in calibration.items():
+        if name in ecu.memory:
+            ecu.memory.set(name, value)
+    df = evaluator or DescribingFunction(config, calibration, amplitude, loop=ecu.linear_loop())
+    if linear is None:
         linear = ecu.truth(omegas)
     grid = omegas
     if omegas.size > 1:

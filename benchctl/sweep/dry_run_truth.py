@@ -45,8 +45,7 @@ class DryRunTruth:
         steps: list[dict[str, float]] = [dict(plan.setup)]
         for tuning in plan.tunings:
             steps.append(dict(tuning.calibration))
-        boot = bench.calibration()
-        expected = expected_calibrations(sim_config.replace(calibration={**sim_config.calibration, **boot}), steps)
+        expected = expected_calibrations(sim_config, steps)  # the bench boots from the same config
         self._service.prefetch(expected[1:] or expected)
 
     def __call__(self) -> dict[str, Any]:
