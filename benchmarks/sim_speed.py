@@ -179,7 +179,8 @@ def search(name: str, args: argparse.Namespace) -> tuple[float, float | None]:
         print(f"speed {result.speed:7.1f}x: {'ok  ' if result.sustained else 'FAIL'} "
               f"samples {result.samples_after_grace}/{result.samples_expected} "
               f"(at end {result.samples_at_end}), contiguous {result.contiguous}, "
-              f"achieved {result.achieved_speed:.1f}x, max lag {result.max_lag_s * 1e3:.0f} ms sim, {result.cpu_s_per_sim_s * 1e3:.1f} ms CPU/sim s, "
+              f"achieved {result.achieved_speed:.1f}x, max lag {result.max_lag_s * 1e3:.0f} ms sim, "
+              f"{result.cpu_s_per_sim_s * 1e3:.1f} ms CPU/sim s, "
               f"{result.samples_expected * frames / result.wall_s:,.0f} frames/s", flush=True)  # fmt: skip
         return result
 

@@ -284,12 +284,25 @@ def test_reference_lines_repeat_every_360_deg_for_unwrapped_phase() -> None:
 
 
 @pytest.mark.parametrize(("truth", "key_labels"), [
-    (True, ["measured (settled) ± CI", "not settled", "truth (dry run)", "GM / PM"]),
+    (True, ["measured (settled) ± CI", "not settled", "truth, linearised (dry run)", "GM / PM"]),
     (False, ["measured (settled) ± CI", "not settled", "GM / PM"]),
 ])
 def test_the_key_explains_the_symbols_drawn(truth: bool, key_labels: list[str]) -> None:
     figure = render_bode(synthetic_results(p_values=(1.0,), truth=truth))
     assert [text.get_text() for text in figure.legends[1].get_texts()] == key_labels
+
+
+def test_the_describing_function_truth_is_dotted_and_labelled_with_its_amplitude() -> None:
+    truth = {"points": [point(w, 0.0, -90.0) for w in (1.0, 2.0, 4.0)],
+             "describing_function": {"amplitude": 1.5, "points": [point(w, -0.5, -95.0) for w in (1.0, 2.0, 4.0)]}}
+    entry = tuning("P=1", [point(1.0, 0.0, -90.0), point(4.0, 0.0, -90.0)], truth=truth)
+    figure = render_bode(document(entry))
+    assert one(figure, "truth-gain:P=1").get_linestyle() == "--"
+    dotted = one(figure, "truth-df-gain:P=1")
+    assert dotted.get_linestyle() == ":" and list(dotted.get_ydata()) == [-0.5, -0.5, -0.5]
+    assert list(one(figure, "truth-df-phase:P=1").get_ydata()) == [-95.0, -95.0, -95.0]
+    labels = [text.get_text() for text in figure.legends[1].get_texts()]
+    assert labels[2:4] == ["truth, linearised (dry run)", "truth, describing function at A = 1.5"]
 
 
 def test_truth_outside_the_measured_range_is_cut() -> None:
