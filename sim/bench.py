@@ -26,7 +26,8 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -156,6 +157,7 @@ class SimulatedBench:
         self._transport: CanSlaveTransport | None = None
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
+        self._pause_event = threading.Event()
         self._lock = threading.Lock()  # held by the runner while it touches the ECU
         self._truth_lock = threading.Lock()
         self._shadow_ecu: SimulatedEcu | None = None  # computes truth() off the runner thread
@@ -197,6 +199,25 @@ class SimulatedBench:
         if self._bus is not None and self._given_bus is None:
             self._bus.shutdown()
         self._bus = None
+
+    def pause(self) -> None:
+        """Hold the simulated clock: no ticks (commands are still answered) until :meth:`resume`."""
+        self._pause_event.set()
+        with self._lock:  # returns once the runner is between two ticks
+            pass
+
+    def resume(self) -> None:
+        """Let the clock run again, paced from now (no burst to catch up the pause)."""
+        self._pause_event.clear()
+
+    @contextmanager
+    def paused(self) -> Iterator[None]:
+        """The clock held for the ``with`` block (e.g. while a truth is computed)."""
+        self.pause()
+        try:
+            yield
+        finally:
+            self.resume()
 
     def __enter__(self) -> SimulatedBench:
         self.start()
@@ -285,6 +306,8 @@ class SimulatedBench:
         if self._serve_every_tick or (self.ecu.tick + 1) % self._ticks_per_task == 0:
             self._serve(transport)
         with self._lock:
+            if self._pause_event.is_set():  # checked under the lock: no tick once pause() returned
+                return
             fired = self.ecu.step()
             frames = self.slave.sample(fired) if fired and self.slave.daq_running else ()
             self._ticks += 1
@@ -300,6 +323,10 @@ class SimulatedBench:
         start_ticks = self._ticks
         try:
             while not self._stop_event.is_set():
+                if self._pause_event.is_set():
+                    self._serve(transport, MIN_WAIT_S)
+                    wall_start_s, start_ticks = time.perf_counter(), self._ticks  # pace from the resume
+                    continue
                 if fast:
                     due = MAX_BURST_TICKS
                 else:
@@ -313,7 +340,7 @@ class SimulatedBench:
                         continue
                 for _ in range(min(due, MAX_BURST_TICKS)):
                     self._tick(transport)
-                    if self._stop_event.is_set():
+                    if self._stop_event.is_set() or self._pause_event.is_set():
                         break
         except Exception as exc:  # noqa: BLE001 - the thread's edge: record, log, stop serving
             self._error = f"{type(exc).__name__}: {exc}"

@@ -276,3 +276,22 @@ def test_pyxcp_over_can_fd_writes_reads_and_streams_one_frame_per_sample(can_cha
     assert counter.fd_flags == {(True, True)}
     assert all(10.0 < values[column[HW]] < 30.0 for _, values in samples)  # Hw around the 19 % work point
     assert all(abs(values[column["nEng"]] - 1750.0) < 1e-3 for _, values in samples)
+
+
+def test_a_paused_bench_holds_its_clock_and_answers_commands(can_channel: str) -> None:
+    with SimulatedBench(channel=can_channel, speed=0, frame_format=CAN_FD) as bench:
+        master = can.Bus(interface="virtual", channel=can_channel, receive_own_messages=False)
+        try:
+            with bench.paused():
+                held = bench.status().sim_time_s
+                master.send(can.Message(arbitration_id=0x7E0, is_extended_id=False, data=b"\xff\x00", is_fd=True))
+                reply = master.recv(2.0)
+                time.sleep(0.05)
+                assert bench.status().sim_time_s == held  # as fast as possible, yet no tick
+            deadline = time.monotonic() + 5.0
+            while bench.status().sim_time_s <= held and time.monotonic() < deadline:
+                time.sleep(0.01)
+        finally:
+            master.shutdown()
+    assert reply is not None and reply.data[0] == 0xFF and reply.data[3] == 64  # CONNECT: MAX_CTO 64
+    assert bench.status().sim_time_s > held

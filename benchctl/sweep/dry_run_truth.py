@@ -9,8 +9,10 @@ tuning's calibration, and stores what it returns as the tuning's ``truth`` in
                              "margins": {...}, "stable": ...}}
 
 Both are computed ahead, in a worker process, for every calibration the plan will set
-(:class:`sim.truth_service.TruthService`), so the callback returns at once and costs
-neither wall time nor bench time (the simulated ECU runs on while the sweep waits).
+(:class:`sim.truth_service.TruthService`), so the callback usually returns at once.
+While it waits (the worker behind, or a calibration not foreseen), the simulated
+ECU's clock is held (``SimulatedBench.paused()``): the truth is an oracle, not part
+of the experiment, and costs no bench time.
 The describing function is taken at the plan's oscillator amplitude (the first
 point's, when the points differ) and at the plan's frequencies.
 """
@@ -49,7 +51,8 @@ class DryRunTruth:
         self._service.prefetch(expected[1:] or expected)
 
     def __call__(self) -> dict[str, Any]:
-        pair = self._service.get(self._bench.calibration())
+        with self._bench.paused():  # an oracle, not part of the experiment: no bench time while waiting
+            pair = self._service.get(self._bench.calibration())
         return {**pair.linear, "describing_function": pair.describing_function}
 
     def close(self) -> None:
