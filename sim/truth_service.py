@@ -16,6 +16,9 @@ sorted ``(name, value)`` items as the ECU holds them (F32-rounded).
 from __future__ import annotations
 
 import multiprocessing
+import os
+import threading
+import time
 from collections.abc import Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
@@ -24,6 +27,7 @@ from typing import Any
 from sim.config import SimConfig
 
 CalibrationKey = tuple[tuple[str, float], ...]
+PARENT_POLL_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -87,6 +91,27 @@ def expected_calibrations(config: SimConfig, steps: Sequence[Mapping[str, float]
     return out
 
 
+def _detach_standard_streams() -> None:
+    """Worker start: let go of the parent's stdin/stdout/stderr, and die with the parent.
+
+    A worker holding them keeps a pipe open after its parent is killed (a caller reading
+    the parent's output to its end would wait for it), and a worker busy with the truths
+    queued ahead would only notice its parent's death when done: a watch thread ends it.
+    """
+    devnull = os.open(os.devnull, os.O_RDWR)
+    for fd in (0, 1, 2):
+        os.dup2(devnull, fd)
+    os.close(devnull)
+    parent = os.getppid()
+
+    def _exit_with_parent() -> None:  # a killed parent leaves queued work behind: drop it
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(0)
+
+    threading.Thread(target=_exit_with_parent, name="truth-worker-parent-watch", daemon=True).start()
+
+
 class TruthService:
     """Linear and describing-function truths of a simulator, computed ahead.
 
@@ -109,7 +134,8 @@ class TruthService:
         self.omegas = tuple(float(w) for w in omegas)
         self._pool: ProcessPoolExecutor | None = None
         if workers > 0:
-            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                             initializer=_detach_standard_streams)
         self._pending: dict[CalibrationKey, Future[TruthPair]] = {}
         self._done: dict[CalibrationKey, TruthPair] = {}
 

@@ -19,6 +19,7 @@ from benchctl.ecu.config import CanTransport, EcuConfig
 from benchctl.errors import PlanError, SimConfigError
 from benchctl.plan.model import Plan
 from benchctl.sweep import dry_run_speed
+from benchctl.sweep.dry_run_symbols import simulator_symbols
 from benchctl.sweep.dry_run_truth import DryRunTruth
 from benchctl.sweep.engine import Sweep, SweepOutcome
 from benchctl.sweep.observer import SweepObserver
@@ -39,11 +40,11 @@ class _WriteForward:
 
 
 def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
-               observer: SweepObserver | None, truth=None) -> SweepOutcome:
+               observer: SweepObserver | None, truth=None, symbols=None) -> SweepOutcome:
     from benchctl.ecu.session import EcuSession
 
     forward = _WriteForward()
-    session = EcuSession(ecu_config, on_write=forward)
+    session = EcuSession(ecu_config, on_write=forward, symbols=symbols)
     session.open()
     try:
         sweep = Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth)
@@ -125,7 +126,7 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
                 limits=dict(base.limits) if base else {},
             )
             return _run_sweep(plan, ecu_config, out_dir, observer,
-                              truth=truth)
+                              truth=truth, symbols=simulator_symbols(bench.ecu))
     finally:
         sys.setswitchinterval(previous_interval)
 
