@@ -5,7 +5,7 @@ sweep's thread, while the simulated ECU keeps running: every wall second spent t
 is ``speed`` seconds of bench time (0.2 s for the linear truth is 14 s at 70x), and
 the describing-function truth simulates the plant for minutes. The calibrations a
 plan will set are known before it starts, so :class:`TruthService` computes both
-truths for each of them in one spawned worker process (the other core), in the
+truths for each of them in one worker process (the other core), in the
 plan's order, and :meth:`TruthService.get` returns them from there - or computes
 them here when the calibration was not foreseen.
 
@@ -15,19 +15,21 @@ sorted ``(name, value)`` items as the ECU holds them (F32-rounded).
 
 from __future__ import annotations
 
-import multiprocessing
+import collections
 import os
+import pickle
+import struct
+import subprocess
+import sys
 import threading
-import time
 from collections.abc import Mapping, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
 
 from sim.config import SimConfig
 
 CalibrationKey = tuple[tuple[str, float], ...]
-PARENT_POLL_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -91,25 +93,103 @@ def expected_calibrations(config: SimConfig, steps: Sequence[Mapping[str, float]
     return out
 
 
-def _detach_standard_streams() -> None:
-    """Worker start: let go of the parent's stdin/stdout/stderr, and die with the parent.
+class WorkerError(RuntimeError):
+    """The truth worker process failed or is gone (the caller then computes in-thread)."""
 
-    A worker holding them keeps a pipe open after its parent is killed (a caller reading
-    the parent's output to its end would wait for it), and a worker busy with the truths
-    queued ahead would only notice its parent's death when done: a watch thread ends it.
+
+class _Worker:
+    """One ``python -m sim.truth_service`` child: pickled ``compute_truths`` arguments in, results out.
+
+    A plain subprocess, not :mod:`multiprocessing`: a spawned multiprocessing child
+    re-imports the parent's ``__main__`` (a script without a main guard would run its
+    dry run again in the child). The child reads length-prefixed pickles on stdin and
+    answers on stdout, in order; it ends when stdin closes (also when the parent is
+    killed), after the task at hand.
     """
-    devnull = os.open(os.devnull, os.O_RDWR)
-    for fd in (0, 1, 2):
-        os.dup2(devnull, fd)
-    os.close(devnull)
-    parent = os.getppid()
 
-    def _exit_with_parent() -> None:  # a killed parent leaves queued work behind: drop it
-        while os.getppid() == parent:
-            time.sleep(PARENT_POLL_S)
-        os._exit(0)
+    def __init__(self) -> None:
+        self._process = subprocess.Popen(
+            [sys.executable, "-m", "sim.truth_service"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+        )
+        self._futures: collections.deque[Future[TruthPair]] = collections.deque()
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, name="truth-worker-reader", daemon=True)
+        self._reader.start()
 
-    threading.Thread(target=_exit_with_parent, name="truth-worker-parent-watch", daemon=True).start()
+    def submit(self, arguments: tuple[Any, ...]) -> Future[TruthPair]:
+        future: Future[TruthPair] = Future()
+        with self._lock:
+            try:
+                _write_message(self._process.stdin, arguments)
+            except (OSError, ValueError) as exc:
+                future.set_exception(WorkerError(f"truth worker: {exc}"))
+                return future
+            self._futures.append(future)
+        return future
+
+    def _read(self) -> None:
+        stdout = self._process.stdout
+        try:
+            while True:
+                ok, value = _read_message(stdout)
+                with self._lock:
+                    future = self._futures.popleft()
+                if ok:
+                    future.set_result(value)
+                else:
+                    future.set_exception(WorkerError(f"truth worker: {value}"))
+        except Exception:  # noqa: BLE001 - the reader's edge: whatever ends it fails the waiting futures
+            pass
+        with self._lock:
+            while self._futures:
+                self._futures.popleft().set_exception(WorkerError("truth worker ended"))
+
+    def close(self) -> None:
+        if self._process.stdin is not None:
+            try:
+                self._process.stdin.close()
+            except OSError:
+                pass
+        try:
+            self._process.wait(timeout=0.5)
+        except subprocess.TimeoutExpired:
+            self._process.kill()
+            self._process.wait()
+
+
+_LENGTH = struct.Struct("<Q")
+
+
+def _write_message(stream: Any, value: Any) -> None:
+    data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+    stream.write(_LENGTH.pack(len(data)) + data)
+    stream.flush()
+
+
+def _read_message(stream: Any) -> Any:
+    header = stream.read(_LENGTH.size)
+    if len(header) < _LENGTH.size:
+        raise EOFError
+    (length,) = _LENGTH.unpack(header)
+    data = stream.read(length)
+    if len(data) < length:
+        raise EOFError
+    return pickle.loads(data)
+
+
+def _serve(stdin: Any, stdout: Any) -> None:
+    """The worker's loop: ``(ok, TruthPair or error text)`` per request, until stdin closes."""
+    while True:
+        try:
+            arguments = _read_message(stdin)
+        except EOFError:
+            return
+        try:
+            answer: tuple[bool, Any] = (True, compute_truths(*arguments))
+        except Exception as exc:  # noqa: BLE001 - the worker's edge: report, keep serving
+            answer = (False, f"{type(exc).__name__}: {exc}")
+        _write_message(stdout, answer)
 
 
 class TruthService:
@@ -132,22 +212,18 @@ class TruthService:
         self.config = config
         self.amplitude = amplitude
         self.omegas = tuple(float(w) for w in omegas)
-        self._pool: ProcessPoolExecutor | None = None
-        if workers > 0:
-            self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                             initializer=_detach_standard_streams)
+        self._worker: _Worker | None = _Worker() if workers > 0 else None
         self._pending: dict[CalibrationKey, Future[TruthPair]] = {}
         self._done: dict[CalibrationKey, TruthPair] = {}
 
     def prefetch(self, calibrations: Sequence[Mapping[str, float]]) -> None:
         """Start computing the truths of ``calibrations`` (in this order) in the worker."""
-        if self._pool is None:
+        if self._worker is None:
             return
         for calibration in calibrations:
             key = calibration_key(calibration)
             if key not in self._pending and key not in self._done:
-                self._pending[key] = self._pool.submit(compute_truths, self.config, dict(calibration),
-                                                       self.amplitude, self.omegas)
+                self._pending[key] = self._worker.submit((self.config, dict(calibration), self.amplitude, self.omegas))
 
     def get(self, calibration: Mapping[str, float]) -> TruthPair:
         """Both truths of ``calibration``: from the worker if foreseen, else computed here."""
@@ -156,19 +232,33 @@ class TruthService:
         if done is not None:
             return done
         future = self._pending.pop(key, None)
-        pair = future.result() if future is not None else compute_truths(
-            self.config, calibration, self.amplitude, self.omegas)
+        pair = None
+        if future is not None:
+            try:
+                pair = future.result()
+            except WorkerError:
+                pair = None  # the worker is gone: compute here
+        if pair is None:
+            pair = compute_truths(self.config, calibration, self.amplitude, self.omegas)
         self._done[key] = pair
         return pair
 
     def close(self) -> None:
         """Stop the worker (pending work is cancelled). Idempotent."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
 
     def __enter__(self) -> TruthService:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+if __name__ == "__main__":
+    from sim import truth_service  # the module by its name: results pickle as sim.truth_service.TruthPair
+
+    _protocol_out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # a stray print must not corrupt the protocol
+    truth_service._serve(sys.stdin.buffer, _protocol_out)

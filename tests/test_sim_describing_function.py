@@ -105,3 +105,15 @@ def test_the_service_serves_from_its_worker_what_the_thread_would_compute() -> N
     here = compute_truths(config, calibration, 1.0, omegas)
     assert served == here
     assert served.describing_function is not None and served.describing_function["amplitude"] == 1.0
+
+
+def test_the_service_computes_here_when_its_worker_is_gone() -> None:
+    config = SimConfig.default()
+    (calibration,) = expected_calibrations(config, [{**SETUP, P_GAIN: 0.6}])
+    with TruthService(config, None, (), workers=1) as service:
+        service._worker._process.kill()  # type: ignore[union-attr]
+        service._worker._process.wait()  # type: ignore[union-attr]
+        service.prefetch([calibration])
+        pair = service.get(calibration)
+    assert pair.describing_function is None  # no amplitude: linear only
+    assert pair.linear == compute_truths(config, calibration, None, ()).linear
