@@ -90,7 +90,7 @@ output:
   dir: results/static-waves-2
 
 # The simulator (sim/config.py): the throttle model, as fast as the dry run's link
-# sustains (capped: 60x over CAN FD, the default; 12.9x with can_fd: false).
+# sustains (capped: 40x over CAN FD, the default; 12.9x with can_fd: false).
 sim:
   model: throttle
   speed: 1000

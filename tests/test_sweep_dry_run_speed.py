@@ -37,9 +37,9 @@ def test_a_signal_larger_than_a_dto_is_refused():
 
 @pytest.mark.parametrize(("fd", "requested", "speed", "capped", "limit"), [
     (False, 1000.0, 9000.0 / 700.0, True, "frames"),   # 7 frames x 100 samples/s
-    (True, 1000.0, 60.0, True, "samples"),
+    (True, 1000.0, 40.0, True, "samples"),
     (True, 20.0, 20.0, False, "samples"),
-    (True, None, 60.0, False, "samples"),
+    (True, None, 40.0, False, "samples"),
 ])
 def test_speed_cap_of_the_static_waves_2_signal_set(fd, requested, speed, capped, limit):
     pace = max_dry_run_speed([4] * 6, 0.01, fd=fd, requested=requested)

@@ -54,8 +54,8 @@ _LOG = logging.getLogger(__name__)
 #: Host-side DAQ buffer: this many seconds of samples at the event's rate (at least).
 DAQ_BUFFER_S = 2.0
 
-#: ... and at least this many samples (a dry run at 60x fills 2 s of ECU time in 33 ms
-#: of wall time; this holds 2.7 s of wall time of 10 ms samples there).
+#: ... and at least this many samples (a dry run at 40x fills 2 s of ECU time in 50 ms
+#: of wall time; this holds 4 s of wall time of 10 ms samples there).
 DAQ_BUFFER_MIN_SAMPLES = 16384
 
 #: A DAQ block holds at most this much ECU time by default: the sweep sees a sample

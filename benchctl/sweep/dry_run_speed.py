@@ -12,7 +12,8 @@ across ODTs.
 * Classic CAN (MAX_DTO 8): the timestamp leaves 3 bytes in the first ODT, so a 4-byte
   signal never fits there: ``1 + n`` frames for n F32 signals (7 for static-waves-2).
 * CAN FD (MAX_DTO 64): 59 bytes after PID and timestamp: up to 14 F32 signals in one
-  frame, 1 frame per sample for static-waves-2.
+  frame, 1 frame per sample for static-waves-2; then the samples budget bounds the
+  speed (40x), not the frames (90x).
 
 :func:`frames_per_sample` mirrors pyxcp's packing (first fit by decreasing size) and
 :func:`max_dry_run_speed` turns the two budgets into a speed factor.
@@ -34,12 +35,15 @@ the sweep on the same GIL about 9000 frames/s are sustained without loss
 (``benchmarks/sim_speed.py``). On a real bench the bus itself is the limit.
 """
 
-MAX_SAMPLES_PER_S = 6000.0
-"""DAQ samples per wall second a dry run asks for, whatever the frames: 60x for a 10 ms
+MAX_SAMPLES_PER_S = 4000.0
+"""DAQ samples per wall second a dry run asks for, whatever the frames: 40x for a 10 ms
 event. The simulator with a pyxcp master over CAN FD costs 13 ms CPU per simulated
-second (``benchmarks/sim_speed.py``), the whole dry run about 20 ms (sweep, estimators,
-recorder, watchdogs): 60x takes most of one core. When the host cannot keep up the
-runner lags (it catches up), nothing is lost: the host buffer holds seconds."""
+second (``benchmarks/sim_speed.py``: 40x sustained, nothing lost), the whole dry run
+about 20 ms (sweep, estimators, recorder, watchdogs). Faster, the host's latencies
+between two points (file writes and fsyncs, XCP round trips, each waiting for the GIL)
+are multiplied by the speed into bench time: static-waves-2 took 987 s of bench time
+at 40x, 1106 s at 50x and 1167 s at 60x, in about the same wall time (31-32 s, on a
+loaded 2-core machine)."""
 
 MAX_SPEED = 80.0
 """Never run the simulator faster: each point's settle decisions and calibration writes

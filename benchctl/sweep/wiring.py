@@ -24,8 +24,10 @@ from benchctl.sweep.dry_run_truth import DryRunTruth
 from benchctl.sweep.engine import Sweep, SweepOutcome
 from benchctl.sweep.observer import SweepObserver
 
-DRY_RUN_SWITCH_INTERVAL_S = 0.001
-"""GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with it (facts file)."""
+DRY_RUN_SWITCH_INTERVAL_S = 0.0002
+"""GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with a short one
+(facts file), and the sweep's thread waits less for the GIL the simulator holds, which
+at 40x is bench time (static-waves-2: 987 s at 0.2 ms, 1038 s at 1 ms)."""
 
 
 class _WriteForward:
