@@ -32,6 +32,8 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -43,7 +45,7 @@ from sim.config import SimConfig
 from sim.ecu import SimulatedEcu
 from sim.fault_injector import FaultInjector, FaultRecord, Outgoing
 from sim.faults import Reset
-from sim.xcp.can_transport import CanIds, CanSlaveTransport
+from sim.xcp.can_transport import CLASSIC_CAN, CanFrameFormat, CanIds, CanSlaveTransport
 from sim.xcp.eth_transport import EthSlaveTransport
 from sim.xcp.options import SlaveOptions
 from sim.xcp.slave import XcpSlave
@@ -57,6 +59,7 @@ _LOG = logging.getLogger(__name__)
 MAX_WAIT_S = 0.005  # longest idle wait on the bus between ticks (keeps stop() responsive)
 MIN_WAIT_S = 0.001  # shortest idle wait: at high speed, ticks run in bursts of >= 1 ms wall (saves CPU)
 MAX_BURST_TICKS = 1000  # ticks run before the pacing is re-evaluated
+SERVE_EVERY_TICK_BELOW_SPEED = 10.0  # faster: drain commands once per loop task (see _tick)
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,10 @@ class SimulatedBench:
         Serve XCP on this transport (e.g. an :class:`EthSlaveTransport`) instead of
         CAN; ``channel``, ``interface``, ``bus`` and the CAN ids are then unused. Not
         closed by :meth:`stop`.
+    frame_format : CanFrameFormat
+        Classic CAN (default: MAX_CTO = MAX_DTO = 8) or CAN FD
+        (``CanFrameFormat.can_fd()``: MAX_CTO = MAX_DTO = ``max_dlc``, 64 by default,
+        frames padded to the discrete FD lengths, bit-rate switch).
 
     Raises
     ------
@@ -148,6 +155,7 @@ class SimulatedBench:
         seed_key_required: bool | None = None,
         clock_offset_us: int = 0,
         transport: SlaveTransport | None = None,
+        frame_format: CanFrameFormat = CLASSIC_CAN,
     ) -> None:
         if math.isnan(speed) or speed < 0:
             raise ValueError(f"speed must be > 0 (or 0/inf for as fast as possible), not {speed}")
@@ -158,9 +166,12 @@ class SimulatedBench:
         self.ids = CanIds(master=can_id_master, slave=can_id_slave, extended=extended_id)
         self.ecu = SimulatedEcu(self.config)
         locked = self.config.seed_key if seed_key_required is None else seed_key_required
+        self.frame_format = frame_format
+        packet_bytes = frame_format.max_dlc
         self.slave = XcpSlave(
             self.ecu,
             SlaveOptions(seed_key_required=bool(locked), rng_seed=self.config.seed, clock_offset_us=clock_offset_us),
+            max_cto=packet_bytes, max_dto=packet_bytes,
         )
         self._given_bus = bus
         self._bus: can.BusABC | None = None
@@ -177,10 +188,13 @@ class SimulatedBench:
         ]
         self._thread: threading.Thread | None = None
         self._stop_event = threading.Event()
+        self._pause_event = threading.Event()
         self._lock = threading.Lock()  # held by the runner while it touches the ECU
         self._truth_lock = threading.Lock()
         self._shadow_ecu: SimulatedEcu | None = None  # computes truth() off the runner thread
         self._ticks = 0
+        self._ticks_per_task = self.config.ticks_per_task
+        self._serve_every_tick = self.speed < SERVE_EVERY_TICK_BELOW_SPEED
         self._lag_s = 0.0
         self._error: str | None = None
 
@@ -202,9 +216,10 @@ class SimulatedBench:
         else:
             bus = self._given_bus
             if bus is None:
-                bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False)
+                bus = can.Bus(interface=self.interface, channel=self.channel, receive_own_messages=False,
+                              fd=self.frame_format.fd)
             self._bus = bus
-            self._transport = CanSlaveTransport(bus, self.ids)
+            self._transport = CanSlaveTransport(bus, self.ids, frame_format=self.frame_format)
         self._stop_event.clear()
         self._thread = threading.Thread(target=self._run, name=f"sim-bench-{self.channel or 'eth'}", daemon=True)
         self._thread.start()
@@ -219,6 +234,25 @@ class SimulatedBench:
             self._bus.shutdown()
         self._bus = None
 
+    def pause(self) -> None:
+        """Hold the simulated clock: no ticks (commands are still answered) until :meth:`resume`."""
+        self._pause_event.set()
+        with self._lock:  # returns once the runner is between two ticks
+            pass
+
+    def resume(self) -> None:
+        """Let the clock run again, paced from now (no burst to catch up the pause)."""
+        self._pause_event.clear()
+
+    @contextmanager
+    def paused(self) -> Iterator[None]:
+        """The clock held for the ``with`` block (e.g. while a truth is computed)."""
+        self.pause()
+        try:
+            yield
+        finally:
+            self.resume()
+
     def __enter__(self) -> SimulatedBench:
         self.start()
         return self
@@ -228,7 +262,7 @@ class SimulatedBench:
 
     # -- queries ----------------------------------------------------------------------
     def write_a2l(self, path: str | Path) -> Path:
-        """Write the A2L describing this ECU (memory map, events, CAN ids).
+        """Write the A2L describing this ECU (memory map, events, CAN ids, CAN FD).
 
         Returns
         -------
@@ -237,8 +271,10 @@ class SimulatedBench:
         """
         transport = self._given_transport
         if isinstance(transport, EthSlaveTransport):
-            return write_a2l(self.ecu, path, eth=transport.endpoint)
-        return write_a2l(self.ecu, path, can_ids=self.ids)
+            return write_a2l(self.ecu, path, eth=transport.endpoint,
+                             max_cto=self.slave.max_cto, max_dto=self.slave.max_dto)
+        return write_a2l(self.ecu, path, can_ids=self.ids, frame_format=self.frame_format,
+                         max_cto=self.slave.max_cto, max_dto=self.slave.max_dto)
 
     def truth(self) -> Truth:
         """Exact frequency response and margins for the current calibration (thread-safe).
@@ -255,6 +291,24 @@ class SimulatedBench:
             for name, value in calibration.items():
                 self._shadow_ecu.memory.set(name, value)
             return self._shadow_ecu.truth()
+
+    def calibration(self) -> dict[str, float]:
+        """The calibration values the ECU's tasks use now, by name (thread-safe)."""
+        with self._lock:
+            return self.ecu.calibration_values()
+
+    def truth_df(self, amplitude: float, omegas: Sequence[float]) -> Truth:
+        """Describing-function truth of the current calibration at oscillator ``amplitude``.
+
+        The noise-free nonlinear plant driven at each of ``omegas`` (and at the -180 deg
+        and 0 dB crossings between them) until periodic, its fundamental response taken:
+        see :func:`sim.describing_function.describing_function_truth`. Thread-safe; runs
+        in the caller's thread (``sim.truth_service.TruthService`` runs it ahead).
+        """
+        from sim.describing_function import describing_function_truth
+
+        calibration = self.calibration()
+        return describing_function_truth(self.config, calibration, amplitude, omegas, linear=self.truth())
 
     def status(self) -> BenchStatus:
         """A snapshot of the runner's state (thread-safe)."""
@@ -304,9 +358,16 @@ class SimulatedBench:
             transport.send_all(outgoing.send)
 
     def _tick(self, transport: SlaveTransport) -> None:
-        self._serve(transport)
+        # Calibrations are read by the loop task only, so draining the commands before each
+        # loop task is the same as before each tick for them; at high speed it saves a bus
+        # poll per tick (a fifth of the runner's time). Commands are also answered between
+        # bursts, at least every millisecond of wall time.
+        if self._serve_every_tick or (self.ecu.tick + 1) % self._ticks_per_task == 0:
+            self._serve(transport)
         faults = self.faults
         with self._lock:
+            if self._pause_event.is_set():  # checked under the lock: no tick once pause() returned
+                return
             fired = self.ecu.step()
             if not faults.active:
                 frames = Outgoing(send=self.slave.sample(fired) if fired and self.slave.daq_running else [])
@@ -346,6 +407,10 @@ class SimulatedBench:
         start_ticks = self._ticks
         try:
             while not self._stop_event.is_set():
+                if self._pause_event.is_set():
+                    self._serve(transport, MIN_WAIT_S)
+                    wall_start_s, start_ticks = time.perf_counter(), self._ticks  # pace from the resume
+                    continue
                 if fast:
                     due = MAX_BURST_TICKS
                 else:
@@ -359,7 +424,7 @@ class SimulatedBench:
                         continue
                 for _ in range(min(due, MAX_BURST_TICKS)):
                     self._tick(transport)
-                    if self._stop_event.is_set():
+                    if self._stop_event.is_set() or self._pause_event.is_set():
                         break
         except Exception as exc:  # noqa: BLE001 - the thread's edge: record, log, stop serving
             self._error = f"{type(exc).__name__}: {exc}"

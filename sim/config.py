@@ -22,6 +22,8 @@ Keys (see ``configs/sim-throttle.yaml`` for a commented example):
 ``calibration``      boot values overriding the ECU's defaults, by calibration name
 ``seed_key``         CAL/PAG and DAQ locked until unlocked by seed & key (false)
 ``faults``           faults to inject, a list of ``{kind: ..., ...}`` (see ``sim.faults``)
+``can_fd``           the dry run's XCP transport: CAN FD, MAX_CTO/MAX_DTO 64, one DAQ frame
+                     per sample (true, default), or classic CAN, 8-byte frames (false)
 """
 
 from __future__ import annotations
@@ -226,6 +228,7 @@ class SimConfig:
     calibration: Mapping[str, float] = field(default_factory=dict)
     seed_key: bool = False
     faults: tuple[FaultSpec, ...] = field(default=(), metadata={"parse": parse_faults})
+    can_fd: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:

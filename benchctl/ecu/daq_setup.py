@@ -24,9 +24,17 @@ _LOG = logging.getLogger(__name__)
 #: Host-side DAQ buffer: this many seconds of samples at the event's rate (at least).
 DAQ_BUFFER_S = 2.0
 
+#: ... and at least this many samples (a dry run at 40x fills 2 s of ECU time in 50 ms
+#: of wall time; this holds 4 s of wall time of 10 ms samples there).
+DAQ_BUFFER_MIN_SAMPLES = 16384
+
+#: A DAQ block holds at most this much ECU time by default: the sweep sees a sample
+#: within it, and at a dry run's speed within a few ms of wall time.
+DAQ_BLOCK_ECU_S = 0.5
+
 
 def start_stream(link: XcpLink, config: EcuConfig, table: SymbolTable, signals: Sequence[str],
-                 event: int | str, sink: DaqSink, *, flush_interval_s: float, block_samples: int,
+                 event: int | str, sink: DaqSink, *, flush_interval_s: float, block_samples: int | None,
                  on_stopped: Callable[[], None]) -> DaqStream:
     """Set up and start one DAQ list with timestamps; see :meth:`EcuSession.start_daq`.
 
@@ -45,7 +53,10 @@ def start_stream(link: XcpLink, config: EcuConfig, table: SymbolTable, signals: 
     daq_list = daq_stim.DaqList("benchctl", info.channel, False, True,
                                 [(s.name, s.address, s.extension, s.dtype) for s in symbols])
     rate_hz = 1.0 / info.cycle_s if info.cycle_s else 1000.0
-    buffer = SampleBuffer(len(symbols), max(8 * block_samples, int(DAQ_BUFFER_S * rate_hz)), block_samples)
+    if block_samples is None:
+        block_samples = max(1, round(DAQ_BLOCK_ECU_S * rate_hz))
+    capacity = max(DAQ_BUFFER_MIN_SAMPLES, 8 * block_samples, int(DAQ_BUFFER_S * rate_hz))
+    buffer = SampleBuffer(len(symbols), capacity, block_samples)
     watch = FrameWatch()
     policy = daq_policy_class(daq_stim.DaqOnlinePolicy)(
         [daq_list], buffer, watch, isinstance(config.transport, EthTransport))

@@ -447,7 +447,7 @@ class EcuSession:
 
     # -- DAQ --------------------------------------------------------------------------
     def start_daq(self, signals: Sequence[str], event: int | str, sink: DaqSink, *,
-                  flush_interval_s: float = 0.05, block_samples: int = 256) -> DaqStream:
+                  flush_interval_s: float = 0.05, block_samples: int | None = None) -> DaqStream:
         """Stream ``signals`` on one XCP event, with ECU timestamps, to ``sink``.
 
         Parameters
@@ -460,8 +460,11 @@ class EcuSession:
             Called with each :class:`~benchctl.ecu.daq.DaqBlock` on the stream's consumer thread.
         flush_interval_s : float
             Longest time a sample waits on the host before it is handed over.
-        block_samples : int
-            Hand over as soon as this many samples are waiting.
+        block_samples : int, optional
+            Hand over as soon as this many samples are waiting; default
+            ``DAQ_BLOCK_ECU_S`` of ECU time at the event's rate, so a block never holds
+            more than that, however fast the ECU's clock runs (a dry run's simulator
+            runs it many times faster than the host's ``flush_interval_s``).
 
         Returns
         -------
