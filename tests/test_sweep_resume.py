@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 
 import pytest
 
@@ -67,9 +68,10 @@ def assert_margins_agree(doc, whole):
     for got, want in zip(doc["tunings"], whole["tunings"], strict=True):
         g, w = got["margins"], want["margins"]
         assert g["gm_db"] is not None and w["gm_db"] is not None
-        lo, hi = g["gm_db_ci"]
-        wlo, whi = w["gm_db_ci"]
-        assert lo <= w["gm_db"] <= hi and wlo <= g["gm_db"] <= whi
+        # two independent estimates agree within their combined 95 % interval (the difference's;
+        # asking each to lie inside the other's interval fails ~17 % of the time by chance)
+        half = [(m["gm_db_ci"][1] - m["gm_db_ci"][0]) / 2 for m in (g, w)]
+        assert abs(g["gm_db"] - w["gm_db"]) <= math.hypot(*half)
 
 
 def test_new_sweep_records_its_plan(plan, tmp_path):

@@ -29,10 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from benchctl.errors import EXIT_FAILURE, EXIT_OK, EXIT_STOPPED_EARLY, BenchError
-from benchctl.estimation import PointTracker, bode_order, compute_margins
+from benchctl.estimation import bode_order, compute_margins
 from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import Plan
 from benchctl.recording.readers import POINT_EVENT_PREFIX, TUNING_EVENT_PREFIX
@@ -42,8 +40,9 @@ from benchctl.sweep.forecast import TuningForecaster
 from benchctl.sweep.instability import InstabilityDetector
 from benchctl.sweep.instability_results import quiet_verdict
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
+from benchctl.sweep.outcome import OutputFailed, SweepOutcome
 from benchctl.sweep.planner import PlannedPoint, make_planner
-from benchctl.sweep.point import ResponseFit, point_criteria
+from benchctl.sweep.point import PointWindow
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
 from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
@@ -55,9 +54,6 @@ from benchctl.sweep.watchdog import GrowthDetector
 from benchctl.sweep.watchers import OperatingPointWatch, StopSweep, block_watchers
 
 log = logging.getLogger(__name__)
-
-PERIOD_MATCH_REL = 1e-5
-"""Relative tolerance between a written period and the period signal (F32 rounding)."""
 
 WALL_STALL_MIN_S = 2.0
 """Shortest wall-clock wait for a DAQ block before the stall watchdog trips (host hiccups)."""
@@ -72,40 +68,6 @@ DEFAULT_SAFE_STATE_TIMEOUT_S = 60.0
 
 EVENT_POINT_DONE = "point done: "
 EVENT_PERIOD_IN_EFFECT = "period in effect: "
-
-
-class OutputFailed(BenchError):
-    """The recording or results.json can no longer be written: measuring on would lose data."""
-
-    stop_kind = "output"
-
-
-@dataclass(frozen=True)
-class SweepOutcome:
-    """How a sweep ended.
-
-    Attributes
-    ----------
-    status : str
-        ``completed``, ``stopped_early`` or ``failed``.
-    stop_reason : str or None
-    exit_status : int
-        0 completed, 3 stopped early by a threshold or watchdog, 1 failure/interrupted.
-    results_path, bode_path, recording_path : Path or None
-    safe_state_ok : bool
-        The safe state was reached and verified.
-    output_problems : tuple of str
-        Outputs that failed (e.g. results.json on a full disk); the CLI says so.
-    """
-
-    status: str
-    stop_reason: str | None
-    exit_status: int
-    results_path: Path
-    bode_path: Path | None
-    recording_path: Path | None
-    safe_state_ok: bool
-    output_problems: tuple[str, ...] = ()
 
 
 @dataclass
@@ -416,48 +378,19 @@ class Sweep:
             self._write(osc.enable, 1)
         self._instability.set_excitation(2.0 * math.pi / fp.period_s, fp.amplitude, t_written)
         self.observer.point_update(PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written))
-        tracker = PointTracker(point_criteria(plan, fp), estimator=plan.frequencies.estimator)
-        response = ResponseFit(plan, fp)
-        self._growth.reset()
-        sig = plan.signals
-        started = False
+        window = PointWindow(plan, fp, t_written, self._growth)
         while True:
             block = self._next_block()
-            t = block.ecu_time_s
-            period = block.values[sig.period]
-            i0 = 0
-            if not started:
-                match = np.abs(period - fp.period_s) <= PERIOD_MATCH_REL * fp.period_s
-                if t_written is not None:  # samples from before the write do not count (same period again)
-                    match &= t >= t_written
-                if not match.any():
-                    if t_written is not None and t[-1] - t_written > plan.settle.period_timeout_s:
-                        raise BenchError(
-                            f"{sig.period} did not show the new period {fp.period_s:g} s "
-                            f"within {plan.settle.period_timeout_s:g} s of writing "
-                            f"{osc.period} (it shows {period[-1]:g} s)"
-                        )
-                    continue
-                i0 = int(np.argmax(match))
-                started = True
+            just_started = window.feed(block)
+            if just_started:
                 self._operating_point.measuring()
                 self._event(f"{EVENT_PERIOD_IN_EFFECT}{fp.period_s:g} s")
-            sl = slice(i0, None)
-            trip = self._growth.feed(t[sl], block.values[sig.ch][sl], period[sl])
-            if trip is not None:
-                raise InstabilityStop(str(trip))
-            tracker.feed(
-                t[sl],
-                block.values[sig.hw][sl],
-                block.values[sig.ch][sl],
-                period[sl],
-                block.values[sig.osc][sl] if sig.osc else None,
-            )
-            response.feed(t[sl], block.values, sl)
-            self.observer.point_update(PointStatus(
-                ti, pi, fp, tracker.state, tracker.periods_collected, tracker.live(), t_written))
+            tracker = window.tracker
+            if window.started:
+                self.observer.point_update(PointStatus(
+                    ti, pi, fp, tracker.state, tracker.periods_collected, tracker.live(), t_written))
             if tracker.done:
-                observation = response.observation()
+                observation = window.response.observation()
                 if observation is not None:
                     self._planner.observe(observation)
                 return tracker.point()

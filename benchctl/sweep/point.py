@@ -14,10 +14,17 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from benchctl.estimation import SettleCriteria
+from benchctl.errors import BenchError
+from benchctl.estimation import PointTracker, SettleCriteria
 from benchctl.plan.model import Plan
 from benchctl.sweep.criteria import settle_criteria
 from benchctl.sweep.planner import PlannedPoint, ResponseObservation
+from benchctl.sweep.ports import DaqBlockLike
+from benchctl.sweep.stops import InstabilityStop
+from benchctl.sweep.watchdog import GrowthDetector
+
+PERIOD_MATCH_REL = 1e-5
+"""Relative tolerance between a written period and the period signal (F32 rounding)."""
 
 
 def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
@@ -79,4 +86,60 @@ def _amplitude(t: np.ndarray, x: np.ndarray, omega: float) -> float:
     return float(math.hypot(coef[1], coef[2]))
 
 
-__all__ = ["ResponseFit", "point_criteria"]
+class PointWindow:
+    """One point's measurement window: from the period in effect to the point settled.
+
+    Fed every DAQ block after the point's writes: it waits until the ECU's period signal
+    shows the new period (on samples after the write), then feeds the growth watchdog,
+    the point's tracker and the response fit.
+
+    Parameters
+    ----------
+    plan : Plan
+    planned : PlannedPoint
+    t_written_s : float or None
+        ECU time of the period write.
+    growth : GrowthDetector
+        Reset here; trips raise :class:`~benchctl.sweep.stops.InstabilityStop`.
+    """
+
+    def __init__(self, plan: Plan, planned: PlannedPoint, t_written_s: float | None, growth: GrowthDetector) -> None:
+        self.plan = plan
+        self.planned = planned
+        self.t_written_s = t_written_s
+        self.tracker = PointTracker(point_criteria(plan, planned), estimator=plan.frequencies.estimator)
+        self.response = ResponseFit(plan, planned)
+        self.growth = growth
+        growth.reset()
+        self.started = False
+
+    def feed(self, block: DaqBlockLike) -> bool:
+        """Feed one block; True when the measurement window began in it."""
+        sig, period_s = self.plan.signals, self.planned.period_s
+        t = block.ecu_time_s
+        period = block.values[sig.period]
+        i0, began = 0, False
+        if not self.started:
+            match = np.abs(period - period_s) <= PERIOD_MATCH_REL * period_s
+            if self.t_written_s is not None:  # samples from before the write do not count (same period again)
+                match &= t >= self.t_written_s
+            if not match.any():
+                timeout_s = self.plan.settle.period_timeout_s
+                if self.t_written_s is not None and t[-1] - self.t_written_s > timeout_s:
+                    raise BenchError(
+                        f"{sig.period} did not show the new period {period_s:g} s within {timeout_s:g} s of "
+                        f"writing {self.plan.oscillator.period} (it shows {period[-1]:g} s)")
+                return False
+            i0 = int(np.argmax(match))
+            self.started = began = True
+        sl = slice(i0, None)
+        trip = self.growth.feed(t[sl], block.values[sig.ch][sl], period[sl])
+        if trip is not None:
+            raise InstabilityStop(str(trip))
+        self.tracker.feed(t[sl], block.values[sig.hw][sl], block.values[sig.ch][sl], period[sl],
+                          block.values[sig.osc][sl] if sig.osc else None)
+        self.response.feed(t[sl], block.values, sl)
+        return began
+
+
+__all__ = ["PERIOD_MATCH_REL", "PointWindow", "ResponseFit", "point_criteria"]
