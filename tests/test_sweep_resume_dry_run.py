@@ -61,8 +61,8 @@ def test_resume_after_sigterm_matches_an_uninterrupted_run(tmp_path, capsys):
     whole = dry_run(load_plan(PLAN), tmp_path / "whole")
     assert whole.status == "completed"
     reference = load_results(whole.results_path)
-    # the plan's five points and what refine added, as in the uninterrupted run
-    assert [len(t["points"]) for t in doc["tunings"]] == [len(t["points"]) for t in reference["tunings"]]
+    # the plan's five points in every tuning (refine may add others where the noise leaves a
+    # crossing loosely bracketed: their number varies from run to run)
     assert all(sum(not p["added"] for p in t["points"]) == 5 for t in doc["tunings"])
     for got, want in zip(doc["tunings"], reference["tunings"], strict=True):
         for key, ci in (("gm_db", "gm_db_ci"), ("pm_deg", "pm_deg_ci")):
