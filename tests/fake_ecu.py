@@ -97,6 +97,9 @@ class FakeEcu:
     def unit(self, name: str) -> str:
         return ""
 
+    def identity(self) -> dict[str, str | None]:
+        return {"id": "fake ECU", "epk": None}
+
     def write(self, name: str, value: float, *, restore: bool = False) -> Record:
         if self.write_fails_after is not None and len(self.writes) >= self.write_fails_after and not restore:
             raise EcuTimeoutError(f"no answer writing {name}")

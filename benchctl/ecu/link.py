@@ -83,6 +83,8 @@ class EcuInfo:
         Resources still protected by seed & key (``calpag``, ``daq``, ...).
     clock_tick_ns : float or None
         One DAQ timestamp / clock tick in ns; None without DAQ.
+    identifier : str or None
+        The ECU's ASCII identification (GET_ID type 0); None when it gives none.
     """
 
     byte_order: ByteOrder
@@ -92,6 +94,7 @@ class EcuInfo:
     supports_calpag: bool
     protected: tuple[str, ...]
     clock_tick_ns: float | None
+    identifier: str | None = None
 
 
 class XcpLink:
@@ -356,7 +359,16 @@ class XcpLink:
             tick_ns = float(unit_ns) * int(resolution.timestampTicks) or None
         order: ByteOrder = "little" if str(props.byteOrder) == "INTEL" else "big"
         self.info = EcuInfo(order, int(props.maxCto), int(props.maxDto), bool(props.supportsDaq),
-                            bool(props.supportsCalpag), protected, tick_ns)
+                            bool(props.supportsCalpag), protected, tick_ns, self._identifier())
+
+    def _identifier(self) -> str | None:
+        """GET_ID type 0 (ASCII text); optional in XCP, so an ECU without it gives None."""
+        try:
+            text = self.call("GET_ID", lambda m: m.identifier(0))
+        except EcuError as exc:
+            _LOG.info("GET_ID: %s", exc)
+            return None
+        return str(text).strip("\0 ") or None if text is not None else None
 
     def _unlock(self) -> None:
         assert self.info is not None

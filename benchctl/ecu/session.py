@@ -200,6 +200,11 @@ class EcuSession:
         """Read one object (calibration or measurement) in physical units."""
         return self.read_value(name).physical
 
+    def identity(self) -> dict[str, str | None]:
+        """What identifies the ECU in the results: its GET_ID text (``id``) and the A2L's EPK."""
+        info = self._link.info
+        return {"id": info.identifier if info else None, "epk": None}
+
     def unit(self, name: str) -> str:
         """Physical unit of a symbol ("" when it has none)."""
         return self.symbols.resolve(name).unit

@@ -222,7 +222,7 @@ class Sweep:
             self.sinks.sweep_started(self.plan.name, None, {})
             raise
         header = self._start.begin(self.results, self.plan, self.out_dir, dry_run=self._truth is not None)
-        self.sinks.sweep_started(self.plan.name, initial, header)
+        self.sinks.sweep_started(self.plan.name, initial, {**header, "ecu_identity": dict(self.ecu.identity())})
         self._check_outputs()
 
     def _run_sweep(self) -> None:

@@ -90,6 +90,9 @@ class EcuPort(Protocol):
     def unit(self, name: str) -> str:
         """Physical unit of a symbol."""
 
+    def identity(self) -> Mapping[str, str | None]:
+        """What identifies the ECU (``id``: its GET_ID text; ``epk``), for the results."""
+
     def start_daq(
         self, signals: Sequence[str], event: int | str, sink: Callable[[Any], None]
     ) -> DaqStreamPort:

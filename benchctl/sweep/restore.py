@@ -71,6 +71,9 @@ class ExplicitRestore:
     def unit(self, name: str) -> str:
         return self._port.unit(name)
 
+    def identity(self) -> Mapping[str, str | None]:
+        return self._port.identity()
+
     def start_daq(self, signals: Sequence[str], event: int | str,
                   sink: Callable[[Any], None]) -> DaqStreamPort:
         raise BenchError("a restore streams no DAQ")
