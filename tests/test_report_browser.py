@@ -6,8 +6,12 @@ counts; both plotly figures must be drawn (their SVG holding the data, their pix
 blank). A screenshot is saved (to ``$BENCHCTL_SCREENSHOT_DIR`` when set, else the
 test's temporary directory).
 
-When no Chromium can be started the test FAILS with the reason and the install line:
-a skip would let a CI without a browser pass without ever opening the report.
+When no Chromium can be started, the test FAILS in CI (``CI`` set, as ``.ci/run`` runs,
+which installs Debian's ``chromium`` first) or when ``BENCHCTL_REQUIRE_BROWSER`` is set,
+with the reason and the install line: a CI without a browser never passes without
+opening the report. On a developer's machine without Chromium (the README's test command
+on a fresh machine with only Python and pip) it is skipped with that same reason, shown in
+pytest's summary.
 """
 
 from __future__ import annotations
@@ -31,7 +35,10 @@ def browser():
     try:
         instance = Browser(width=1400, height=1000)
     except BrowserUnavailable as exc:
-        pytest.fail(f"no browser for the report test: {exc}", pytrace=False)
+        reason = f"no browser for the report test: {exc}"
+        if os.environ.get("CI") or os.environ.get("BENCHCTL_REQUIRE_BROWSER"):
+            pytest.fail(reason, pytrace=False)
+        pytest.skip(reason)
     with instance:
         yield instance
 
