@@ -168,7 +168,8 @@ def _serve(bench: SimulatedBench, args: argparse.Namespace, transport: EthSlaveT
         _error(f"simulator stopped: {status.error}")
         return EXIT_RUNTIME
     lost = f", {status.daq_packets_lost} DAQ packets lost by faults" if bench.config.faults else ""
-    print(f"sim: stopped after {status.sim_time_s:.3f} s simulated{lost}", flush=True)
+    print(f"sim: stopped after {status.sim_time_s:.3f} s simulated, {status.daq_packets_sent} DAQ packets sent{lost}",
+          flush=True)
     return EXIT_OK
 
 

@@ -87,6 +87,8 @@ class BenchStatus:
         The configured faults that fired, in order.
     daq_packets_lost : int
         DAQ packets lost by ``daq_loss`` or a silence.
+    daq_packets_sent : int
+        DAQ packets handed to the transport since ``start()`` (the lost ones not included).
     """
 
     running: bool
@@ -100,6 +102,7 @@ class BenchStatus:
     error: str | None
     faults: tuple[FaultRecord, ...] = ()
     daq_packets_lost: int = 0
+    daq_packets_sent: int = 0
 
 
 class SimulatedBench:
@@ -193,6 +196,7 @@ class SimulatedBench:
         self._truth_lock = threading.Lock()
         self._shadow_ecu: SimulatedEcu | None = None  # computes truth() off the runner thread
         self._ticks = 0
+        self._daq_packets_sent = 0
         self._ticks_per_task = self.config.ticks_per_task
         self._serve_every_tick = self.speed < SERVE_EVERY_TICK_BELOW_SPEED
         self._lag_s = 0.0
@@ -326,6 +330,7 @@ class SimulatedBench:
                 error=self._error,
                 faults=tuple(self.faults.records),
                 daq_packets_lost=self.faults.daq_packets_lost,
+                daq_packets_sent=self._daq_packets_sent,
             )
 
     # -- the runner -------------------------------------------------------------------
@@ -381,6 +386,7 @@ class SimulatedBench:
                     timestamp_us=self.ecu.timestamp_us + self.slave.clock_offset_us, now_s=self.ecu.time_s,
                 )  # fmt: skip
             self._ticks += 1
+            self._daq_packets_sent += len(frames.send)
         self._send(transport, frames)
 
     def _sample_channel(self, channel: int, timestamp_us: int) -> list[bytes]:
