@@ -62,7 +62,7 @@ ETH_TIMED_SPEED = 2.0
 """Simulator speed of a timed fault over Ethernet: the simulator runs from its start, and
 benchctl's start-up there takes seconds of wall time (varying with the load), so the
 sweep must last longer in wall time than that varies for ``at_s`` to fall inside it."""
-ETH_TIMED_AT_S = 24.0
+ETH_TIMED_AT_S = 14.0
 ETH_DAQ_LOSS = {"rate": 0.0002, "seed": 15}
 """``daq_loss`` over Ethernet, where a sample takes 5 packets: first loss at packet 5540 (sample ~1108)."""
 
