@@ -122,6 +122,8 @@ class FaultRun:
         Simulated ECU time (since power-on) of each.
     daq_packets_sent, daq_packets_lost : int
         The simulator's DAQ counters.
+    sim_time_end_s : float
+        Simulated ECU time (since power-on) when the run was over and the simulator stopped.
     output : str
         What benchctl printed.
     """
@@ -135,6 +137,7 @@ class FaultRun:
     fault_times_s: list[float] = field(default_factory=list)
     daq_packets_sent: int = 0
     daq_packets_lost: int = 0
+    sim_time_end_s: float = 0.0
     output: str = ""
 
     @property
@@ -145,7 +148,9 @@ class FaultRun:
     def safe_state_verified(self) -> bool:
         """calibration_final == calibration_initial and the oscillator off."""
         final, initial = self.doc.get("calibration_final"), self.doc.get("calibration_initial")
-        return bool(final) and final == initial and final.get(AMP) == 0.0 and final.get(ENA) == 0.0
+        if not final:
+            return False
+        return bool(final == initial and final.get(AMP) == 0.0 and final.get(ENA) == 0.0)
 
     def margins(self) -> list[dict[str, Any] | None]:
         return [t.get("margins") for t in self.doc["tunings"]]
@@ -205,12 +210,12 @@ def run_dry(tmp_path: Path, fault: dict[str, Any] | None) -> FaultRun:
         exit_status=outcome.exit_status, doc=load_results(out / "results.json"), samples=len(times),
         sample_times_s=times, events=events, fault_records=[str(r) for r in status.faults],
         fault_times_s=[r.sim_time_s for r in status.faults], daq_packets_sent=status.daq_packets_sent,
-        daq_packets_lost=status.daq_packets_lost,
+        daq_packets_lost=status.daq_packets_lost, sim_time_end_s=status.sim_time_s,
     )  # fmt: skip
 
 
 _FAULT_LINE = re.compile(r"^sim: fault: (.* at ([\d.]+) s: .*)$")
-_STOPPED = re.compile(r"^sim: stopped after [\d.]+ s simulated, (\d+) DAQ packets sent(?:, (\d+) DAQ packets lost)?")
+_STOPPED = re.compile(r"^sim: stopped after ([\d.]+) s simulated, (\d+) DAQ packets sent(?:, (\d+) DAQ packets lost)?")
 
 
 def run_eth(tmp_path: Path, protocol: str, fault: dict[str, Any] | None, speed: float | None = None) -> FaultRun:
@@ -235,5 +240,6 @@ def run_eth(tmp_path: Path, protocol: str, fault: dict[str, Any] | None, speed: 
     return FaultRun(
         exit_status=exit_status, doc=load_results(out / "results.json"), samples=len(times), sample_times_s=times,
         events=events, fault_records=[m.group(1) for m in records], fault_times_s=[float(m.group(2)) for m in records],
-        daq_packets_sent=int(stopped.group(1)), daq_packets_lost=int(stopped.group(2) or 0), output=stdout.getvalue(),
+        daq_packets_sent=int(stopped.group(2)), daq_packets_lost=int(stopped.group(3) or 0),
+        sim_time_end_s=float(stopped.group(1)), output=stdout.getvalue(),
     )  # fmt: skip
