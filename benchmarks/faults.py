@@ -130,7 +130,7 @@ def main() -> int:
                 reference = run
                 packets_per_sample = run.daq_packets_sent / run.samples if run.samples else 1.0
             reason = run.doc.get("stop_reason")
-            status = run.doc["status"] + (f" ({reason[:70]})" if reason else "")
+            status = run.doc["status"] + (f" ({reason[:160]})" if reason else "")
             safe = "yes" if run.safe_state_verified else ("nothing written" if run.doc.get(
                 "calibration_final") is None else "NO")
             print(" | ".join((transport, kind or "none", status, safe, missing_samples(run, packets_per_sample),

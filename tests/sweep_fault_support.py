@@ -91,7 +91,7 @@ def plan_dict(ecu: dict[str, Any], sim: dict[str, Any] | None = None) -> dict[st
         "oscillator": {"period": "cVcAesCo_t_OscrPerd", "amplitude": AMP, "enable": ENA},
         "tunings": [{"name": "K=1", "calibration": {"loop_gain": 1.0}},
                     {"name": "K=2", "calibration": {"loop_gain": 2.0}}],
-        "frequencies": {"periods_s": [0.5, 0.25, 0.2], "amplitude": 1.0, "refine": False,
+        "frequencies": {"periods_s": [0.45, 0.33, 0.25, 0.2], "amplitude": 1.0, "refine": False,
                         "settle": {"min_periods": 4, "max_periods": 20, "ci_gain_db": 0.5, "ci_phase_deg": 3.0}},
         "stop": {"min_gain_margin_db": None, "min_phase_margin_deg": None},
     }  # fmt: skip

@@ -19,6 +19,8 @@ plan's ``ecu:`` section too). See tests/sweep_fault_support.py for each fault's 
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from tests.sweep_fault_support import FAULTS, SURVIVABLE, TIMED, FaultRun, eth_fault, run_dry, run_eth
@@ -95,6 +97,9 @@ def test_dry_run_goes_through(kind: str, baseline: FaultRun, tmp_path) -> None:
     assert_safe_state_verified(run)
     assert run.daq_packets_lost == 0
     assert_every_sample_recorded(run)
+    if kind == "jitter":  # the 10 ms task (event 0) was late by up to 5 cycles
+        late_us = [int(m.group(1)) for r in run.fault_records if (m := re.search(r"event 0: sample (\d+) us late", r))]
+        assert max(late_us) > 40_000 and len(late_us) > 100, late_us[:20]
 
 
 @pytest.mark.parametrize("kind", TIMED)
