@@ -13,10 +13,11 @@ tests/sweep_fault_support.py once without a fault and once through each fault ki
   recording must hold at least ``(sent + lost) / k - lost`` samples);
 * margins against the no-fault run of the same transport (largest |difference| in dB
   / degrees, for the runs that completed);
-* time to recover, in simulated ECU seconds: a survived fault, from the fault to the
-  sweep's next step (the first event after it that is not a link event); a stopped
-  sweep, from the fault to the end of the run (safe state verified and the simulator
-  stopped);
+* time to recover, in simulated ECU seconds: a survived fault, from the fault (the
+  simulator's record) to the ECU time of the write it hit, recorded once the write was
+  done; a stopped sweep, from the fault to the end of the run (safe state verified and
+  the simulator stopped). At 20x one wall second is 20 ECU seconds, and the timeouts
+  are wall-clock (0.3 s);
 * link counts from results.json (timeouts/repeats/resyncs/reconnects).
 
 Run::
@@ -82,6 +83,9 @@ def margin_difference(run: FaultRun, reference: FaultRun | None) -> str:
 
 
 def recovery_s(kind: str | None, run: FaultRun) -> str:
+    """ECU seconds from the fault to the sweep going on (the ECU time of the write it hit,
+    read from the ECU after that write completed) or, for a stopped sweep, to the end of
+    the run (safe state verified, the simulator stopped)."""
     if kind in (None, "jitter"):  # jitter: all along the sweep, nothing to recover from
         return "-"
     t_fault = run.fault_times_s[0] if run.fault_times_s else None
@@ -91,8 +95,8 @@ def recovery_s(kind: str | None, run: FaultRun) -> str:
     if t_fault is None:
         return "-"
     if run.doc["status"] == "completed":
-        later = [t for t, text in run.events if t >= t_fault and not text.startswith("link:")]
-        return f"{later[0] - t_fault:.2f} (next step)" if later else "-"
+        later = run.write_times_s[run.write_times_s >= t_fault - 0.05]
+        return f"{later[0] - t_fault:.2f} (write done)" if len(later) else "-"
     return f"{run.sim_time_end_s - t_fault:.2f} (to the end)"
 
 

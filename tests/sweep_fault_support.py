@@ -122,6 +122,8 @@ class FaultRun:
         Simulated ECU time (since power-on) of each.
     daq_packets_sent, daq_packets_lost : int
         The simulator's DAQ counters.
+    write_times_s : ndarray
+        ECU time of each calibration write the recording holds (the ECU's clock after it).
     sim_time_end_s : float
         Simulated ECU time (since power-on) when the run was over and the simulator stopped.
     output : str
@@ -137,6 +139,7 @@ class FaultRun:
     fault_times_s: list[float] = field(default_factory=list)
     daq_packets_sent: int = 0
     daq_packets_lost: int = 0
+    write_times_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     sim_time_end_s: float = 0.0
     output: str = ""
 
@@ -156,14 +159,15 @@ class FaultRun:
         return [t.get("margins") for t in self.doc["tunings"]]
 
 
-def read_recording(out: Path) -> tuple[np.ndarray, list[tuple[float, str]]]:
-    """The ``hw`` timestamps and the events of ``out/recording.mf4``."""
+def read_recording(out: Path) -> tuple[np.ndarray, list[tuple[float, str]], np.ndarray]:
+    """The ``hw`` timestamps, the events and the calibration writes' ECU times of ``out/recording.mf4``."""
     mdf = MDF(out / "recording.mf4")
     try:
         times = np.asarray(mdf.get(HW).timestamps, dtype=float)
         events = mdf.get("event_text")
         texts = [bytes(t).rstrip(b"\0").decode() for t in events.samples]
-        return times, list(zip((float(t) for t in events.timestamps), texts, strict=True))
+        writes = np.asarray(mdf.get("calibration_name").timestamps, dtype=float)
+        return times, list(zip((float(t) for t in events.timestamps), texts, strict=True)), writes
     finally:
         mdf.close()
 
@@ -205,12 +209,12 @@ def run_dry(tmp_path: Path, fault: dict[str, Any] | None) -> FaultRun:
     with captured_bench() as captured:
         outcome = dry_run(load_plan(path), out)
     status = captured.status
-    times, events = read_recording(out)
+    times, events, writes = read_recording(out)
     return FaultRun(
         exit_status=outcome.exit_status, doc=load_results(out / "results.json"), samples=len(times),
         sample_times_s=times, events=events, fault_records=[str(r) for r in status.faults],
         fault_times_s=[r.sim_time_s for r in status.faults], daq_packets_sent=status.daq_packets_sent,
-        daq_packets_lost=status.daq_packets_lost, sim_time_end_s=status.sim_time_s,
+        daq_packets_lost=status.daq_packets_lost, write_times_s=writes, sim_time_end_s=status.sim_time_s,
     )  # fmt: skip
 
 
@@ -236,10 +240,10 @@ def run_eth(tmp_path: Path, protocol: str, fault: dict[str, Any] | None, speed: 
         lines = sim.stop()
     records = [m for m in map(_FAULT_LINE.match, lines) if m]
     stopped = next(m for m in map(_STOPPED.match, lines) if m)
-    times, events = read_recording(out)
+    times, events, writes = read_recording(out)
     return FaultRun(
         exit_status=exit_status, doc=load_results(out / "results.json"), samples=len(times), sample_times_s=times,
         events=events, fault_records=[m.group(1) for m in records], fault_times_s=[float(m.group(2)) for m in records],
         daq_packets_sent=int(stopped.group(2)), daq_packets_lost=int(stopped.group(3) or 0),
-        sim_time_end_s=float(stopped.group(1)), output=stdout.getvalue(),
+        write_times_s=writes, sim_time_end_s=float(stopped.group(1)), output=stdout.getvalue(),
     )  # fmt: skip
