@@ -63,6 +63,9 @@ class ScenarioRun:
     trip_pp: float  # Ch pp over the 1 s before the trip (NaN without a trip)
     detector: InstabilityDetector
     onset_s: float  # first time after the landing Ch's 1 s pp exceeds 2x stable_pp (NaN: never)
+    excited_pp: float = math.nan  # Ch's largest pp in a point of the tuning before the last write
+    t_s: np.ndarray = field(default_factory=lambda: np.empty(0))  # every sample fed: ECU time
+    ch: np.ndarray = field(default_factory=lambda: np.empty(0))  # and Ch
 
     @property
     def time_to_trip_s(self) -> float:
@@ -71,6 +74,11 @@ class ScenarioRun:
     @property
     def growth(self) -> float:
         return self.trip_pp / self.stable_pp if self.trip else math.nan
+
+    @property
+    def growth_excited(self) -> float:
+        """Ch pp at the trip over its largest pp in a point of the last stable tuning."""
+        return self.trip_pp / self.excited_pp if self.trip else math.nan
 
 
 def sim_config(model: str, calibration: Mapping[str, float], seed: int = 1, **extra) -> SimConfig:
@@ -97,14 +105,18 @@ def run_scenario(
     chs: list[np.ndarray] = []
     landed = 0.0
     trip: InstabilityTrip | None = None
+    excited: list[tuple[float, float]] = []  # (start, end) of the stages with the oscillator on
+    previous_landed = -math.inf
+    osc_on = False
     for stage in stages:
         now = ecu.time_s
         for name, value in stage.calibration.items():
             mem.set(name, value)
         if stage.tuning:
             det.tuning_written(now)
-            landed = now
+            previous_landed, landed = landed, now
         if stage.period_s != KEEP:
+            osc_on = stage.period_s is not None
             if stage.period_s is None:
                 mem.set(OSC_ENABLE_CAL, 0.0)
                 det.set_excitation(None, 0.0, now)
@@ -130,6 +142,8 @@ def run_scenario(
                 trip = result
                 if stop_at_trip:
                     break
+        if osc_on:
+            excited.append((now, ecu.time_s))
         if trip is not None and stop_at_trip:
             break
         if stage.commit_after:
@@ -142,7 +156,10 @@ def run_scenario(
     if trip is not None:
         near = (t_all > trip.t_s - 1.0) & (t_all <= trip.t_s)
         trip_pp = float(np.ptp(ch_all[near]))
-    return ScenarioRun(trip, landed, stable_pp, trip_pp, det, _onset(t_all, ch_all, landed, stable_pp))
+    pps = [float(np.ptp(ch_all[(t_all > t0) & (t_all <= t1)])) for t0, t1 in excited
+           if previous_landed <= t0 and t1 <= landed and t1 > t0]
+    return ScenarioRun(trip, landed, stable_pp, trip_pp, det, _onset(t_all, ch_all, landed, stable_pp),
+                       max(pps) if pps else math.nan, t_all, ch_all)
 
 
 def _onset(t: np.ndarray, ch: np.ndarray, landed: float, stable_pp: float) -> float:
@@ -223,3 +240,127 @@ def transients(amplitude: float = 1.0) -> list[Stage]:
         Stage(2.0, period_s=0.5, amplitude=2.0 * a),
         Stage(3.0, period_s=5.0, amplitude=a, commit_after=True),
     ]
+
+
+def sweep_sequence(
+    tunings: Sequence[Mapping[str, float]],
+    periods_s: Sequence[float],
+    *,
+    amplitude: float | Sequence[float] = 1.0,
+    quiet_s: float = 2.0,
+    rest_s: float | None = None,
+    dwell_periods: float = 4.0,
+    min_dwell_s: float = 1.5,
+    seed: int = 0,
+    last_s: float | None = None,
+    probe_s: float = 0.0,
+) -> list[Stage]:
+    """The sweep's own sequence (``Sweep._run_sweep``), stage by stage.
+
+    The quiet check before the first tuning (``quiet_s``, then ``commit_baseline``);
+    per tuning: the calibration write and ``tuning_written`` at one ECU time, the quiet
+    check (oscillator off, ``quiet_s`` from the write), every point for
+    ``max(min_dwell_s, dwell_periods * period)`` plus a jitter of up to one period
+    (``seed``: the settling time varies), amplitude 0 after the last point, then (not
+    after the last tuning) a rest of ``rest_s`` (default ``quiet_s``, as the engine
+    does; 0: the next tuning is written as the oscillator stops) and ``commit_baseline``. The last
+    tuning runs for ``last_s`` from its write, if given (the time the detector is
+    given), else through its points. ``probe_s`` > 0: the quiet check starts with the
+    oscillator on at the last period for that long (a kick; not what the engine does).
+    """
+    rng = np.random.default_rng(seed)
+    rest = quiet_s if rest_s is None else rest_s
+    stages: list[Stage] = [Stage(quiet_s, period_s=None, tuning=True, commit_after=True)]
+    for ti, calibration in enumerate(tunings):
+        final = ti == len(tunings) - 1
+        points: list[Stage] = []
+        for i, period in enumerate(periods_s):
+            amp = amplitude if isinstance(amplitude, float | int) else amplitude[i]
+            dwell = max(min_dwell_s, dwell_periods * period) + float(rng.uniform(0.0, period))
+            dwell = round(dwell / (BLOCK_TASKS * 0.01)) * BLOCK_TASKS * 0.01  # whole DAQ blocks
+            points.append(Stage(dwell, period_s=period, amplitude=float(amp)))
+        if probe_s > 0.0:
+            stages.append(Stage(probe_s, calibration=calibration, period_s=periods_s[-1], tuning=True))
+            stages.append(Stage(quiet_s - probe_s, period_s=None))
+        else:
+            stages.append(Stage(quiet_s, calibration=calibration, period_s=None, tuning=True))
+        if final and last_s is not None:
+            left = last_s - quiet_s
+            for point in points:
+                if left <= 1e-9:
+                    break
+                stages.append(Stage(min(point.duration_s, left), period_s=point.period_s,
+                                    amplitude=point.amplitude))
+                left -= point.duration_s
+            break
+        stages.extend(points)
+        if rest > 0.0 and not final:
+            stages.append(Stage(rest, period_s=None, commit_after=True))
+        else:
+            stages.append(Stage(0.0, period_s=None, commit_after=not final))
+    return stages
+
+
+# -- the sweep's sequence, case by case (tests/test_sweep_instability.py, benchmarks/safety_detector.py)
+LOOP_EDGE_K = 3.16  # the default loop's gain margin is 0 dB here
+LOOP_UNSTABLE_K = LOOP_EDGE_K * 10 ** (1.2 / 20)  # 1.2 dB past the edge: grows at 1.4/s
+LIGHT_LOOP = {"loop": {"num": [1.0], "den": [0.0024, 0.11, 1.0, 0.0], "delay_s": 0.12}}  # K = 6: PM 20 deg
+THROTTLE_PERIODS_S = (5.0, 0.5, 0.3, 0.2)
+SW2_PERIODS_S = (5.0, 4.0, 0.5, 0.4, 0.3, 0.25, 0.23, 0.2)
+EXAMPLE_PERIODS_S = (5.0, 0.5, 0.4, 0.3, 0.25, 0.2)
+
+
+@dataclass(frozen=True)
+class SequenceCase:
+    """A plan run in the sweep's sequence: the last tuning is the one judged."""
+
+    name: str
+    model: str
+    tunings: tuple[Mapping[str, float], ...]
+    periods_s: tuple[float, ...]
+    unstable: bool
+    sim: Mapping[str, object] = field(default_factory=dict)
+    amplitude: float | tuple[float, ...] = 1.0
+    dwell_periods: float = 4.0
+
+
+SEQUENCE_CASES: dict[str, SequenceCase] = {
+    c.name: c
+    for c in (
+        SequenceCase("loop K=1 -> 3.63 (1.2 dB past the edge)", "loop",
+                     ({LOOP_GAIN: 1.0}, {LOOP_GAIN: LOOP_UNSTABLE_K}), (1.0, 0.5, 0.3), True),
+        SequenceCase("throttle P=2.1 -> 3.0", "throttle", ({P_GAIN: 2.1}, {P_GAIN: 3.0}), THROTTLE_PERIODS_S, True),
+        SequenceCase("throttle P=2.1 -> 3.2", "throttle", ({P_GAIN: 2.1}, {P_GAIN: 3.2}), THROTTLE_PERIODS_S, True),
+        SequenceCase("throttle P=2.1 -> 3.4", "throttle", ({P_GAIN: 2.1}, {P_GAIN: 3.4}), THROTTLE_PERIODS_S, True),
+        SequenceCase("loop K=1 -> 2.6 (PM 19 deg)", "loop", ({LOOP_GAIN: 1.0}, {LOOP_GAIN: 2.6}),
+                     (1.0, 0.5, 0.3), False),
+        SequenceCase("light loop K=1 -> 6 (PM 20 deg)", "loop", ({LOOP_GAIN: 1.0}, {LOOP_GAIN: 6.0}),
+                     (3.0, 1.5, 1.16, 0.89, 0.6), False, sim=LIGHT_LOOP),
+        SequenceCase("throttle P=2.1 -> 2.6 (GM 0.6 dB)", "throttle", ({P_GAIN: 2.1}, {P_GAIN: 2.6}),
+                     THROTTLE_PERIODS_S, False),
+        SequenceCase("throttle P=2.6 -> 2.6", "throttle", ({P_GAIN: 2.6}, {P_GAIN: 2.6}), THROTTLE_PERIODS_S, False),
+        SequenceCase("static-waves-2 P=1.4, 2.0, 2.1", "throttle", ({P_GAIN: 1.4}, {P_GAIN: 2.0}, {P_GAIN: 2.1}),
+                     SW2_PERIODS_S, False, dwell_periods=2.0),
+        SequenceCase("example-plan", "throttle",
+                     ({P_GAIN: 0.8, "tVcAesCt_Z_ThrCtrlDEst": 0.0}, {P_GAIN: 1.2, "tVcAesCt_Z_ThrCtrlDEst": 0.1}),
+                     EXAMPLE_PERIODS_S, False, amplitude=(2.0, 2.0, 1.5, 1.5, 1.0, 1.0), dwell_periods=2.0),
+    )
+}
+
+
+def run_sequence_case(
+    case: SequenceCase,
+    seed: int,
+    *,
+    rest_s: float | None = None,
+    last_s: float | None = 6.0,
+    detector_config: InstabilityConfig | None = None,
+) -> ScenarioRun:
+    """Run ``case`` in the sweep's sequence (:func:`sweep_sequence`); ``seed`` sets the
+    noise and the points' lengths. The last tuning runs ``last_s`` from its write (None:
+    through its points)."""
+    config = sim_config(case.model, case.tunings[0], seed=seed + 1, **dict(case.sim))
+    amplitude = case.amplitude if isinstance(case.amplitude, float | int) else list(case.amplitude)
+    stages = sweep_sequence(list(case.tunings), case.periods_s, amplitude=amplitude, rest_s=rest_s,
+                            dwell_periods=case.dwell_periods, seed=seed, last_s=last_s)
+    return run_scenario(config, stages, detector_config)

@@ -116,6 +116,35 @@ class InstabilityConfig:
         oscillator put them there, so the baseline is raised by the old plus the new
         forced amplitude times ``exp(-age / carry_tau_s)``
         (1.0 s; 0 turns it off). An unstable loop outgrows it, a stable one decays.
+    quiet_growth_per_s : float
+        With the oscillator off, a line that grows faster than this (least-squares
+        slope of its log-amplitude over ``quiet_span_s``) trips whatever its ratio to
+        the baseline (0.12/s): nothing drives the loop there, so a stable loop's lines
+        hold or decay (the throttle at P = 2.6 rings down at 0.3/s, P = 3.0 grows at
+        0.37/s).
+    quiet_span_s : float
+        The windows of that slope (0.5 s), all after the oscillator stopped and after
+        the last tuning write, each with the line at the same frequency (within
+        ``quiet_omega_tolerance``) and standing ``quiet_min_snr`` above the noise.
+    quiet_min_snr : float
+        The line over the window's median line (6: pure noise reaches about 3).
+    quiet_omega_tolerance : float
+        Relative spread of the line's frequency over ``quiet_span_s`` (0.15).
+    quiet_decay_per_s : float
+        With the oscillator off, a line at ``ratio_trip`` times the quiet baseline or
+        more for ``confirm_s`` trips unless it decays faster than this (0.02/s): the
+        ringing a lightly damped stable loop keeps after the oscillator stops decays
+        (0.2-0.3/s at throttle P = 2.6), a limit cycle does not. (With the oscillator
+        off the ratio tests of the excited windows give way to these two, and
+        ``ratio_hard`` counts against the ringing the oscillator left.)
+    quiet_window_s : float
+        The quiet growth test's windows have this fixed length (0.6 s: a line from
+        15.7 rad/s up, 1.5 cycles), all after the later of the oscillator's stop and
+        the last tuning write; a window that grows after a restart would see a rising
+        amplitude that is no growth.
+    quiet_min_cycles : float
+        The quiet windows search lines from this many cycles per window up (1.5; a
+        cubic drift absorbs slower content).
     """
 
     window_s: float = 1.0
@@ -134,6 +163,13 @@ class InstabilityConfig:
     settle_s: float = 1.0
     baseline_quantile: float = 0.9
     carry_tau_s: float = 1.0
+    quiet_growth_per_s: float = 0.12
+    quiet_span_s: float = 0.5
+    quiet_min_snr: float = 6.0
+    quiet_omega_tolerance: float = 0.15
+    quiet_decay_per_s: float = 0.02
+    quiet_window_s: float = 0.6
+    quiet_min_cycles: float = 1.5
 
     def __post_init__(self) -> None:
         checks = (
@@ -153,6 +189,13 @@ class InstabilityConfig:
             ("settle_s", self.settle_s >= 0.0, "must be >= 0"),
             ("baseline_quantile", 0.0 < self.baseline_quantile <= 1.0, "must be in (0, 1]"),
             ("carry_tau_s", self.carry_tau_s >= 0.0, "must be >= 0"),
+            ("quiet_growth_per_s", self.quiet_growth_per_s > 0.0, "must be > 0"),
+            ("quiet_span_s", self.quiet_span_s >= 2.0 * self.hop_s, "must be >= 2 hop_s"),
+            ("quiet_min_snr", self.quiet_min_snr > 0.0, "must be > 0"),
+            ("quiet_omega_tolerance", 0.0 < self.quiet_omega_tolerance < 1.0, "must be in (0, 1)"),
+            ("quiet_decay_per_s", self.quiet_decay_per_s >= 0.0, "must be >= 0"),
+            ("quiet_min_cycles", self.quiet_min_cycles >= 1.0, "must be >= 1"),
+            ("quiet_window_s", 0.0 < self.quiet_window_s <= self.window_s, "must be in (0, window_s]"),
         )
         for key, ok, text in checks:
             if not ok:
@@ -186,6 +229,10 @@ class InstabilityDetector:
         self._self_reference = math.nan
         self._carry_amplitude = 0.0
         self._carry_new = False
+        self._carry_start_s = -math.inf
+        self._inherited = 0.0  # the ringing a quiet check's tuning inherited at its write
+        self._ringing = (0.0, 0.0)  # (amplitude, rate 1/s) of the line the quiet stretch ended with
+        self._quiet: deque[_QuietWindow] = deque()  # oscillator off, since the last write
         self._baseline: dict[tuple[float, float] | None, float] = {}
         self._quiet_baseline = math.nan
         self._tuning_levels: dict[tuple[float, float] | None, list[tuple[float, float]]] = {}
@@ -215,15 +262,39 @@ class InstabilityDetector:
             new = (float(omega_rad_s), float(amplitude))
         if _key(new) == _key(self._excitation):
             return
+        was_quiet = self._excitation is None
         self._excitation = new
         start = (t_s if t_s is not None else self._last_t()) + self.config.switch_latency_s
-        self._carry_amplitude = self._last.explained_amplitude if self._last is not None else 0.0
+        last = self._last
+        carry = last.explained_amplitude if last is not None else 0.0  # the forced response rings on
+        self._carry_amplitude = carry
+        self._inherited = carry if new is None else 0.0  # the oscillator stops: what it leaves rings
+        self._ringing = (0.0, 0.0)
+        if was_quiet and self._quiet:  # the oscillator starts on a ringing loop: it rings on as it did
+            quiet = list(self._quiet)
+            rate = _log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet]) if len(quiet) >= 3 else 0.0
+            self._ringing = (quiet[-1].amplitude, min(rate, 0.0))
         self._carry_new = True
+        self._carry_start_s = start
         self._restart_segment(start)
 
     def tuning_written(self, t_s: float) -> None:
-        """A new tuning's calibration landed at ECU time ``t_s``: its figures start afresh."""
+        """A new tuning's calibration landed at ECU time ``t_s``: its figures start afresh.
+
+        With the oscillator off (the quiet check) the windows restart at the write: they
+        see the new tuning only, and the quiet growth test watches its lines from there.
+        """
         self._tuning_t_s = float(t_s)
+        if self._excitation is None:
+            # what rings at the write (the last window's line, or the forced response the
+            # oscillator just left) is the old tuning's: a stable new one does not grow it
+            cfg = self.config
+            ringing = self._last.unexplained_amplitude if self._last is not None else 0.0
+            if cfg.carry_tau_s > 0.0 and self._carry_amplitude > 0.0:
+                age = max(float(t_s) - self._carry_start_s, 0.0)
+                ringing = max(ringing, self._carry_amplitude * math.exp(-age / cfg.carry_tau_s))
+            self._inherited = ringing
+            self._restart_segment(float(t_s) + cfg.switch_latency_s)
         self._tuning_levels = {}
         self._max_ratio = 0.0
         self._max_pp = 0.0
@@ -296,6 +367,7 @@ class InstabilityDetector:
     def _restart_segment(self, start_s: float) -> None:
         self._segment_start_s = start_s
         self._history.clear()
+        self._quiet.clear()
         self._self_reference = math.nan
 
     def _reference(self, a: WindowAnalysis) -> tuple[float, str]:
@@ -305,8 +377,14 @@ class InstabilityDetector:
             self._carry_amplitude += a.explained_amplitude
             self._carry_new = False
         if self._carry_amplitude > 0.0 and cfg.carry_tau_s > 0.0:
-            age = a.t_end_s - 0.5 * a.duration_s - self._segment_start_s
+            age = a.t_end_s - 0.5 * a.duration_s - self._carry_start_s
             level += self._carry_amplitude * math.exp(-max(age, 0.0) / cfg.carry_tau_s)
+        if self._excitation is None:
+            level = max(level, self._inherited)
+        ringing, rate = self._ringing
+        if ringing > 0.0:
+            age = a.t_end_s - 0.5 * a.duration_s - self._segment_start_s
+            level += ringing * math.exp(rate * max(age, 0.0))
         return level, source
 
     def _baseline_level(self, a: WindowAnalysis) -> tuple[float, str]:
@@ -347,6 +425,13 @@ class InstabilityDetector:
         history.append((t_end, a.unexplained_amplitude, ratio))
         while len(history) > 1 and history[1][0] <= t_end - cfg.confirm_s + 1e-9:
             history.popleft()
+        if self._excitation is None:
+            self._watch_quiet(t_end)
+        if self.tripped is None and self._excitation is None:
+            rule = self._quiet_rule()
+            if rule is not None:
+                self.tripped = self._trip(a, ratio, reference, quiet_rule=rule)
+                return self.tripped
         if self.tripped is None and self._judge(ratio):
             self.tripped = self._trip(a, ratio, reference)
             return self.tripped
@@ -355,9 +440,15 @@ class InstabilityDetector:
     def _judge(self, ratio: float) -> bool:
         cfg = self.config
         history = self._history
+        quiet = self._excitation is None
         if ratio >= cfg.ratio_hard and len(history) >= 3:
             recent = list(history)[-3:]
-            return all(r >= cfg.ratio_hard for _, _, r in recent) and _log_slope(recent) >= 0.0
+            # oscillator off, nothing drives the loop: only whole windows after the restart
+            # (a growing window draws a low line into its band)
+            whole = not quiet or recent[0][0] - self._segment_start_s >= cfg.window_s - 1e-9
+            return whole and all(r >= cfg.ratio_hard for _, _, r in recent) and _log_slope(recent) >= 0.0
+        if quiet:  # oscillator off: the quiet rules judge the rest
+            return False
         if ratio >= cfg.ratio_trip and self._growing(history):
             return True
         if history[-1][0] - history[0][0] < cfg.confirm_s - 1e-9:
@@ -373,26 +464,105 @@ class InstabilityDetector:
         if len(span) < 3 or span[-1][0] - span[0][0] < cfg.growth_span_s - 1e-9:
             return False
         clean_from = span[0][0] - 0.5 * cfg.window_s  # a step weighs most at the Hann centre
+        if self._excitation is None:  # nothing drives the loop: only whole windows after the restart
+            clean_from = span[0][0] - cfg.window_s
         if self._segment_start_s > clean_from or (self._tuning_t_s is not None and self._tuning_t_s > clean_from):
             return False
         return _log_slope(span) >= cfg.growth_rate_per_s
 
-    def _trip(self, a: WindowAnalysis, ratio: float, reference: float) -> InstabilityTrip:
+    def _watch_quiet(self, t_end: float) -> None:
+        """Oscillator off: analyse the last ``quiet_window_s`` for the quiet growth test."""
+        cfg = self.config
+        start = t_end - cfg.quiet_window_s
+        if start < self._segment_start_s - 1e-9:
+            return
+        first = int(np.searchsorted(self._t, start - 1e-9))
+        t, ch = self._t[first:], self._ch[first:]
+        if t.size < 8:
+            return
+        a = analyse_window(t, ch, None, drift_degree=3, min_cycles=cfg.quiet_min_cycles)
+        quiet = self._quiet
+        quiet.append(_QuietWindow(t_end, a.unexplained_amplitude, a.unexplained_omega_rad_s, a.line_snr))
+        keep_s = max(cfg.quiet_span_s, cfg.confirm_s)
+        while len(quiet) > 1 and quiet[1].t_s <= t_end - keep_s + 1e-9:
+            quiet.popleft()
+
+    def _quiet_rule(self) -> str | None:
+        """Oscillator off: ``"growing"`` or ``"persisting"`` when a quiet rule trips."""
+        cfg = self.config
+        quiet = list(self._quiet)
+        if len(quiet) < 3:
+            return None
+        t_end = quiet[-1].t_s
+        span = [w for w in quiet if w.t_s >= t_end - cfg.quiet_span_s - 1e-9]
+        if len(span) >= 3 and t_end - span[0].t_s >= cfg.quiet_span_s - 1e-9 and _one_clear_line(span, cfg):
+            if _log_slope([(w.t_s, w.amplitude, 0.0) for w in span]) >= cfg.quiet_growth_per_s:
+                return "growing"
+        if t_end - quiet[0].t_s < cfg.confirm_s - 1e-9 or not math.isfinite(self._quiet_baseline):
+            return None
+        # the quiet baseline was learned in 1 s windows: a noise line is larger in shorter ones
+        floor = max(self._quiet_baseline, cfg.min_amplitude) * math.sqrt(cfg.window_s / cfg.quiet_window_s)
+        if floor <= 0.0 or min(w.amplitude for w in quiet) < cfg.ratio_trip * floor:
+            return None
+        if not _one_clear_line(quiet, cfg):
+            return None
+        if _log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet]) >= -cfg.quiet_decay_per_s:
+            return "persisting"
+        return None
+
+    def _trip(self, a: WindowAnalysis, ratio: float, reference: float, *,
+              quiet_rule: str | None = None) -> InstabilityTrip:
         exc = self._excitation
         omega = _finite_or_none(a.unexplained_omega_rad_s)
         at = f"at {omega:.3g} rad/s" if omega is not None else "at an unknown frequency"
         base = "its first window" if self._last_source == "self" else "its baseline"
         osc = f"not at the oscillator's {exc[0]:.3g} rad/s" if exc else "with the oscillator off"
         since = None if self._tuning_t_s is None else a.t_end_s - self._tuning_t_s
-        reason = (
-            f"instability: Ch oscillates {at}, {ratio:.3g}x {base} "
-            f"(amplitude {a.unexplained_amplitude:.3g}, Ch pp {a.pp:.3g}), {osc}"
-        )
+        if quiet_rule is not None:
+            cfg = self.config
+            t_end = self._quiet[-1].t_s
+            span_s = cfg.quiet_span_s if quiet_rule == "growing" else cfg.confirm_s
+            windows = [w for w in self._quiet if w.t_s >= t_end - span_s - 1e-9]
+            slope = _log_slope([(w.t_s, w.amplitude, 0.0) for w in windows])
+            last = windows[-1]
+            at = f"at {last.omega_rad_s:.3g} rad/s"
+            how = (f"growing {slope:.2g}/s" if quiet_rule == "growing"
+                   else f"{slope:+.2g}/s, not decaying,") + f" over {t_end - windows[0].t_s:.2g} s"
+            reason = (
+                f"instability: Ch oscillates {at}, {how} "
+                f"(amplitude {last.amplitude:.3g}, {last.snr:.2g}x the noise, Ch pp {a.pp:.3g}), {osc}"
+            )
+        else:
+            reason = (
+                f"instability: Ch oscillates {at}, {ratio:.3g}x {base} "
+                f"(amplitude {a.unexplained_amplitude:.3g}, Ch pp {a.pp:.3g}), {osc}"
+            )
         return InstabilityTrip(
             t_s=a.t_end_s, reason=reason, omega_rad_s=omega, ratio=float(ratio),
             excitation_omega_rad_s=exc[0] if exc else None, amplitude=a.unexplained_amplitude,
             baseline_amplitude=reference, ch_pp=a.pp, since_tuning_s=since,
         )
+
+
+def _one_clear_line(windows: list[_QuietWindow], cfg: InstabilityConfig) -> bool:
+    """Every window's line at one frequency and clear of the noise."""
+    omegas = np.array([w.omega_rad_s for w in windows])
+    if not np.isfinite(omegas).all():
+        return False
+    centre = float(np.median(omegas))
+    if np.max(np.abs(omegas - centre)) > cfg.quiet_omega_tolerance * centre:
+        return False
+    return all(w.snr >= cfg.quiet_min_snr for w in windows)  # NaN compares False
+
+
+@dataclass(frozen=True)
+class _QuietWindow:
+    """One window analysed with the oscillator off."""
+
+    t_s: float
+    amplitude: float
+    omega_rad_s: float
+    snr: float
 
 
 def _log_slope(history: list[tuple[float, float, float]]) -> float:

@@ -42,6 +42,11 @@ class WindowAnalysis:
         RMS of the whole residual (noise plus any unexplained oscillation).
     pp : float
         Peak-to-peak of Ch in the window.
+    noise_amplitude : float
+        The residual's typical line amplitude: the median of its spectrum over the
+        searched band, in the same units as ``unexplained_amplitude`` (a noise-like
+        residual's strongest line is about 2.5 times this, a clear self-oscillation
+        many times).
     """
 
     t_end_s: float
@@ -51,6 +56,14 @@ class WindowAnalysis:
     explained_amplitude: float
     residual_rms: float
     pp: float
+    noise_amplitude: float = math.nan
+
+    @property
+    def line_snr(self) -> float:
+        """The strongest line over the residual's typical line (NaN when unknown)."""
+        if not self.noise_amplitude > 0.0:
+            return math.nan
+        return self.unexplained_amplitude / self.noise_amplitude
 
 
 def analyse_window(
@@ -61,6 +74,7 @@ def analyse_window(
     harmonics: int = 2,
     min_cycles: float = 1.5,
     pad_factor: int = 4,
+    drift_degree: int = 1,
 ) -> WindowAnalysis:
     """Fit the oscillator's forced response to one window of Ch and analyse the rest.
 
@@ -82,6 +96,10 @@ def analyse_window(
         (below it, the drift term absorbs the oscillation).
     pad_factor : int
         Zero padding of the FFT, for the line's frequency.
+    drift_degree : int
+        Degree of the drift polynomial (1: offset and linear drift; 3 also absorbs an
+        oscillation under a cycle in the window, which would leak into the band's
+        lowest lines).
 
     Returns
     -------
@@ -94,15 +112,15 @@ def analyse_window(
     dt = duration / (n - 1) if n > 1 else 1.0
     nyquist = math.pi / dt
     x = tau / max(duration, 1e-12)
-    columns = [np.ones(n), x]
+    columns = [x**k for k in range(max(drift_degree, 1) + 1)]
     if omega_rad_s is not None and omega_rad_s > 0.0:
         for k in range(1, harmonics + 1):
             w = k * omega_rad_s
             if k > 1 and w >= 0.8 * nyquist:
                 break
             if w * duration < math.pi:  # under half a cycle: a cubic is the sine, well conditioned
-                if len(columns) == 2:
-                    columns += [x * x, x * x * x]
+                if len(columns) < 4:
+                    columns += [x**k for k in range(len(columns), 4)]
                 continue
             phase = w * t_s
             columns += [np.sin(phase), np.cos(phase)]
@@ -112,7 +130,7 @@ def analyse_window(
     residual = ch - fitted
     # half the swing of the fit: bounded by the data, whatever the oscillator's period
     explained = 0.5 * float(np.ptp(fitted)) if omega_rad_s is not None and omega_rad_s > 0.0 else 0.0
-    amplitude, omega = _strongest_line(residual, dt, duration, min_cycles, pad_factor)
+    amplitude, omega, noise = _strongest_line(residual, dt, duration, min_cycles, pad_factor)
     return WindowAnalysis(
         t_end_s=float(t_s[-1]),
         duration_s=duration,
@@ -121,6 +139,7 @@ def analyse_window(
         explained_amplitude=float(explained),
         residual_rms=float(np.sqrt(np.mean(residual * residual))),
         pp=float(np.ptp(ch)),
+        noise_amplitude=noise,
     )
 
 
@@ -139,8 +158,9 @@ def _hann(n: int) -> tuple[np.ndarray, float]:
 
 def _strongest_line(
     residual: np.ndarray, dt: float, duration: float, min_cycles: float, pad_factor: int
-) -> tuple[float, float]:
-    """Amplitude and frequency of the strongest line of ``residual`` above ``min_cycles``."""
+) -> tuple[float, float, float]:
+    """Amplitude and frequency of the strongest line of ``residual`` above ``min_cycles``,
+    and the median line amplitude over that band (the noise floor)."""
     n = len(residual)
     window, gain = _hann(n)
     nfft = 1 << max(int(math.ceil(math.log2(n * pad_factor))), 4)
@@ -148,7 +168,8 @@ def _strongest_line(
     omega = 2.0 * math.pi * np.arange(len(spectrum)) / (nfft * dt)
     lo = int(np.searchsorted(omega, 2.0 * math.pi * min_cycles / max(duration, 1e-12)))
     if lo >= len(spectrum):
-        return 0.0, math.nan
+        return 0.0, math.nan, math.nan
+    noise = 2.0 * float(np.median(spectrum[lo:])) / gain
     k = lo + int(np.argmax(spectrum[lo:]))
     peak, step = float(spectrum[k]), 0.0
     if lo < k < len(spectrum) - 1 and peak > 0.0:  # parabola through the log-magnitudes
@@ -159,4 +180,4 @@ def _strongest_line(
             step = 0.5 * (left - right) / curvature
             peak = math.exp(mid - 0.25 * (left - right) * step)
     d_omega = float(omega[1] - omega[0])
-    return 2.0 * peak / gain, float(omega[k]) + step * d_omega
+    return 2.0 * peak / gain, float(omega[k]) + step * d_omega, noise
