@@ -9,9 +9,10 @@ rests between tunings compared (2 s: the engine today; 0.25 s: proposed; 0: the 
 tuning written as the oscillator stops), over ``--seeds`` seeds (noise, and the points'
 lengths, so the phase the oscillator stops at):
 
-- an unstable last tuning: ECU time from its write to the trip (median / worst; "miss"
-  when not tripped within ``--last`` s), and Ch's peak-to-peak in the last second before
-  the trip over its largest in a point of the last stable tuning (median / worst);
+- an unstable last tuning: ECU time from its write to the trip (median over the seeds /
+  worst of those that tripped, and the misses "m": not tripped within ``--last`` s), and
+  Ch's peak-to-peak in the last second before the trip over its largest in a point of
+  the last stable tuning (median / worst);
 - a stable one: false trips out of the seeds (0 expected).
 
     python benchmarks/safety_detector.py              # 8 seeds, about 3 minutes here
@@ -61,8 +62,10 @@ def main() -> int:
             if case.unstable:
                 times = [r.time_to_trip_s for r in runs]
                 misses = sum(1 for t in times if not math.isfinite(t))
-                worst = "miss" if misses else f"{max(times):.2f}"
-                ttt = f"{float(np.median(times)):.2f}/{worst}" if misses < len(times) else "miss"
+                finite = [t for t in times if math.isfinite(t)]
+                worst = f"{max(finite):.2f}" if finite else "miss"
+                median = float(np.median(times))
+                ttt = f"{median:.2f}/{worst}" if math.isfinite(median) else "miss"
                 growth = _figures([r.growth_excited for r in runs], "{:.2g}")
                 cells.append(f"{ttt:>10s} {misses}m {growth:>10s}x")
             else:

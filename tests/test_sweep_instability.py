@@ -10,10 +10,12 @@ import pytest
 from instability_support import (
     LOOP_GAIN,
     P_GAIN,
+    SEQUENCE_CASES,
     Stage,
     landing,
     plan_sweep,
     run_scenario,
+    run_sequence_case,
     sim_config,
     transients,
 )
@@ -61,7 +63,11 @@ def test_unstable_tuning_trips(model, stable, unstable, period_s, bound_s):
     assert run.growth <= 10.0
     assert run.trip.reason.startswith("instability: Ch oscillates at ")
     assert run.trip.omega_rad_s is not None and 14.0 < run.trip.omega_rad_s < 36.0  # the loop's own
-    assert run.trip.ratio >= InstabilityConfig().ratio_trip
+    cfg = InstabilityConfig()
+    if run.trip.excitation_omega_rad_s is not None:
+        assert run.trip.ratio >= cfg.ratio_trip
+    else:  # oscillator off: a clear line growing or persisting, or ratio_hard against the ringing
+        assert "growing" in run.trip.reason or "not decaying" in run.trip.reason or run.trip.ratio >= cfg.ratio_hard
 
 
 # -- no false trip ---------------------------------------------------------------------
@@ -108,6 +114,70 @@ def test_limit_cycle_entrained_by_the_oscillator_trips_when_it_moves_on():
     assert run.trip.excitation_omega_rad_s == pytest.approx(2.0 * math.pi / 0.25)
 
 
+# -- the sweep's own sequence (Sweep._run_sweep): write, quiet check, points, rest ------------
+PROPOSED_REST_S = 0.25  # the rest between tunings proposed for the engine (its rest is stop.quiet_s today)
+
+
+@pytest.mark.parametrize(
+    ("case", "rest_s", "bound_s"),
+    [
+        ("loop K=1 -> 3.63 (1.2 dB past the edge)", PROPOSED_REST_S, 1.2),
+        ("throttle P=2.1 -> 3.0", PROPOSED_REST_S, 2.0),
+        ("throttle P=2.1 -> 3.2", PROPOSED_REST_S, 1.2),
+        ("throttle P=2.1 -> 3.4", PROPOSED_REST_S, 1.2),
+        ("loop K=1 -> 3.63 (1.2 dB past the edge)", 0.0, 1.2),
+        ("throttle P=2.1 -> 3.2", 0.0, 1.2),
+        # the engine today: the rest lets the ringing die, the unstable mode starts from the
+        # noise, and the quiet growth rule sees it once it stands out
+        ("loop K=1 -> 3.63 (1.2 dB past the edge)", 2.0, 4.0),
+    ],
+)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sweep_sequence_unstable_tuning_trips(case, rest_s, bound_s, seed):
+    run = run_sequence_case(SEQUENCE_CASES[case], seed, rest_s=rest_s, last_s=bound_s + 0.5)
+    assert run.trip is not None, "no trip"
+    assert run.time_to_trip_s <= bound_s
+    assert run.growth_excited <= 10.0 or rest_s == 0.0  # no rest: the loop's K step scales the ringing 3.6x
+    assert 14.0 < run.trip.omega_rad_s < 36.0
+
+
+@pytest.mark.parametrize("rest_s", [PROPOSED_REST_S, 2.0])
+@pytest.mark.parametrize("case", [name for name, c in SEQUENCE_CASES.items() if not c.unstable])
+def test_sweep_sequence_stable_tuning_never_trips(case, rest_s):
+    run = run_sequence_case(SEQUENCE_CASES[case], 2, rest_s=rest_s, last_s=None)
+    assert run.trip is None, f"{case}: {run.trip.reason}"
+
+
+def _feed_quiet(detector: InstabilityDetector, t0: float, duration_s: float, signal) -> object:
+    rng = np.random.default_rng(11)
+    trip = None
+    for k in range(int(round(duration_s / 0.05))):
+        t = t0 + (k * 5 + np.arange(1, 6)) * 0.01
+        trip = trip or detector.feed(t, t, signal(t) + rng.normal(0.0, 0.01, t.size))
+    return trip
+
+
+@pytest.mark.parametrize(
+    ("rate_per_s", "trips"),
+    [(0.4, "growing"), (0.0, "not decaying"), (-0.3, None)],
+)
+def test_quiet_rules_on_a_line_with_the_oscillator_off(rate_per_s, trips):
+    """After a quiet baseline of noise, a tuning write; then a 20 rad/s line at 7x its baseline
+    (under ratio_hard: a line at 8x or more trips once three whole windows show it)."""
+    detector = InstabilityDetector()
+    detector.tuning_written(0.0)
+    assert _feed_quiet(detector, 0.0, 2.0, lambda t: 0.0 * t) is None
+    detector.commit_baseline()
+    detector.tuning_written(2.0)
+    trip = _feed_quiet(detector, 2.0, 3.0, lambda t: 0.04 * np.exp(rate_per_s * (t - 2.0)) * np.sin(20.0 * t))
+    if trips is None:
+        assert trip is None
+    else:
+        assert trip is not None and trips in trip.reason and "with the oscillator off" in trip.reason
+        assert trip.t_s - 2.0 <= 2.1
+        assert trip.omega_rad_s == pytest.approx(20.0, abs=1.5)
+
+
 # -- the window numerics -----------------------------------------------------------------
 @pytest.mark.parametrize(
     ("omega_osc", "omega_self", "amp_self"),
@@ -136,7 +206,8 @@ def test_window_with_only_the_forced_response_and_noise_is_quiet():
 @pytest.mark.parametrize(
     ("field", "value"),
     [("window_s", 0.0), ("min_window_s", 2.0), ("ratio_trip", 1.0), ("ratio_hard", 2.0),
-     ("harmonics", 0), ("growth_span_s", 5.0), ("baseline_quantile", 0.0)],
+     ("harmonics", 0), ("growth_span_s", 5.0), ("baseline_quantile", 0.0), ("quiet_span_s", 0.1),
+     ("quiet_window_s", 2.0), ("quiet_omega_tolerance", 1.0), ("quiet_min_cycles", 0.5)],
 )
 def test_config_rejects_bad_values(field, value):
     with pytest.raises(InputError, match=f"stop.instability.{field}"):

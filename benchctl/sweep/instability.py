@@ -128,6 +128,11 @@ class InstabilityConfig:
         ``quiet_omega_tolerance``) and standing ``quiet_min_snr`` above the noise.
     quiet_min_snr : float
         The line over the window's median line (6: pure noise reaches about 3).
+    quiet_snr_margin : float
+        The slope must exceed ``quiet_growth_per_s`` by this over ``snr * quiet_span_s``
+        (2.0; ``snr`` the smallest over the span): a line's log-amplitude scatters by about
+        ``1/snr`` from window to window, so a steady line 14x the noise may seem to grow
+        at 0.15/s over 0.5 s.
     quiet_omega_tolerance : float
         Relative spread of the line's frequency over ``quiet_span_s`` (0.15).
     quiet_decay_per_s : float
@@ -166,6 +171,7 @@ class InstabilityConfig:
     quiet_growth_per_s: float = 0.12
     quiet_span_s: float = 0.5
     quiet_min_snr: float = 6.0
+    quiet_snr_margin: float = 2.0
     quiet_omega_tolerance: float = 0.15
     quiet_decay_per_s: float = 0.02
     quiet_window_s: float = 0.6
@@ -192,6 +198,7 @@ class InstabilityConfig:
             ("quiet_growth_per_s", self.quiet_growth_per_s > 0.0, "must be > 0"),
             ("quiet_span_s", self.quiet_span_s >= 2.0 * self.hop_s, "must be >= 2 hop_s"),
             ("quiet_min_snr", self.quiet_min_snr > 0.0, "must be > 0"),
+            ("quiet_snr_margin", self.quiet_snr_margin >= 0.0, "must be >= 0"),
             ("quiet_omega_tolerance", 0.0 < self.quiet_omega_tolerance < 1.0, "must be in (0, 1)"),
             ("quiet_decay_per_s", self.quiet_decay_per_s >= 0.0, "must be >= 0"),
             ("quiet_min_cycles", self.quiet_min_cycles >= 1.0, "must be >= 1"),
@@ -270,9 +277,10 @@ class InstabilityDetector:
         self._carry_amplitude = carry
         self._inherited = carry if new is None else 0.0  # the oscillator stops: what it leaves rings
         self._ringing = (0.0, 0.0)
-        if was_quiet and self._quiet:  # the oscillator starts on a ringing loop: it rings on as it did
-            quiet = list(self._quiet)
-            rate = _log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet]) if len(quiet) >= 3 else 0.0
+        quiet = list(self._quiet)
+        if was_quiet and len(quiet) >= 3 and _one_clear_line(quiet, self.config):
+            # the oscillator starts on a loop that rings (a clear line): it rings on as it did
+            rate = _log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet])
             self._ringing = (quiet[-1].amplitude, min(rate, 0.0))
         self._carry_new = True
         self._carry_start_s = start
@@ -496,7 +504,9 @@ class InstabilityDetector:
         t_end = quiet[-1].t_s
         span = [w for w in quiet if w.t_s >= t_end - cfg.quiet_span_s - 1e-9]
         if len(span) >= 3 and t_end - span[0].t_s >= cfg.quiet_span_s - 1e-9 and _one_clear_line(span, cfg):
-            if _log_slope([(w.t_s, w.amplitude, 0.0) for w in span]) >= cfg.quiet_growth_per_s:
+            # a line's log-amplitude scatters by about 1/snr from window to window
+            scatter = cfg.quiet_snr_margin / (min(w.snr for w in span) * cfg.quiet_span_s)
+            if _log_slope([(w.t_s, w.amplitude, 0.0) for w in span]) >= cfg.quiet_growth_per_s + scatter:
                 return "growing"
         if t_end - quiet[0].t_s < cfg.confirm_s - 1e-9 or not math.isfinite(self._quiet_baseline):
             return None
