@@ -242,4 +242,25 @@ def test_non_finite_samples_and_empty_blocks_are_ignored():
     t = np.arange(1, 201) * 0.01
     ch = np.where(np.arange(200) % 17 == 0, np.nan, 0.01 * np.sin(3.0 * t))
     assert detector.feed(t, ch, ch) is None
-    assert detector.status().t_s == pytest.approx(2.0)
+    assert 2.0 - InstabilityConfig().hop_s <= detector.status().t_s <= 2.0  # a window every hop_s
+
+
+def test_a_long_block_is_analysed_every_hop():
+    """A dry run's DAQ blocks hold about 0.9 s: the trip comes at the same ECU time."""
+    rng = np.random.default_rng(12)
+    t = np.arange(1, 501) * 0.01
+    ch = 0.04 * np.exp(0.6 * np.maximum(t - 2.0, 0.0)) * np.sin(20.0 * t) * (t > 2.0) + rng.normal(0, 0.01, t.size)
+    trips = []
+    for block in (5, 90):
+        detector = InstabilityDetector()
+        detector.tuning_written(0.0)
+        trip, written = None, False
+        for i in range(0, t.size, block):
+            if not written and t[min(i + block, t.size) - 1] > 2.0:
+                detector.commit_baseline()  # the noise before 2 s is the quiet baseline
+                detector.tuning_written(2.0)
+                written = True
+            trip = trip or detector.feed(t[i:i + block], ch[i:i + block], ch[i:i + block])
+        trips.append(trip)
+    assert trips[0] is not None and "growing" in trips[0].reason
+    assert trips[1] is not None and trips[1].t_s == pytest.approx(trips[0].t_s, abs=InstabilityConfig().hop_s)

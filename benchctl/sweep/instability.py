@@ -338,16 +338,21 @@ class InstabilityDetector:
             if t.size == 0:
                 return None
         cfg = self.config
-        keep_from = t[-1] - cfg.window_s - cfg.switch_latency_s
+        # a window is analysed every hop_s of ECU time, however long the block (a dry
+        # run's blocks hold about 0.9 s): keep what the next hop's window needs
+        keep_from = min(t[-1], self._last_eval_s + cfg.hop_s) - cfg.window_s - cfg.switch_latency_s
         if self._t.size and self._t[0] < keep_from:
             first = int(np.searchsorted(self._t, keep_from))
             self._t, self._ch = self._t[first:], self._ch[first:]
         self._t = np.concatenate((self._t, t))
         self._ch = np.concatenate((self._ch, c))
-        t_end = float(self._t[-1])
-        if t_end - self._last_eval_s < cfg.hop_s - 1e-9:
-            return None
-        return self._evaluate(t_end)
+        for t_end in t:
+            if t_end - self._last_eval_s < cfg.hop_s - 1e-9:
+                continue
+            trip = self._evaluate(float(t_end))
+            if trip is not None:
+                return trip
+        return None
 
     def status(self) -> InstabilityStatus:
         """Live figures of the last analysed window."""
@@ -412,7 +417,8 @@ class InstabilityDetector:
         cfg = self.config
         start = max(t_end - cfg.window_s, self._segment_start_s)
         first = int(np.searchsorted(self._t, start - 1e-9))
-        t, ch = self._t[first:], self._ch[first:]
+        last = int(np.searchsorted(self._t, t_end + 1e-9))
+        t, ch = self._t[first:last], self._ch[first:last]
         if t.size < 8 or t[-1] - t[0] < cfg.min_window_s - 1e-9:
             return None
         self._last_eval_s = t_end
@@ -485,7 +491,8 @@ class InstabilityDetector:
         if start < self._segment_start_s - 1e-9:
             return
         first = int(np.searchsorted(self._t, start - 1e-9))
-        t, ch = self._t[first:], self._ch[first:]
+        last = int(np.searchsorted(self._t, t_end + 1e-9))
+        t, ch = self._t[first:last], self._ch[first:last]
         if t.size < 8:
             return
         a = analyse_window(t, ch, None, drift_degree=3, min_cycles=cfg.quiet_min_cycles)
