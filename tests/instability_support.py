@@ -93,8 +93,10 @@ def run_scenario(
     stages: Sequence[Stage],
     detector_config: InstabilityConfig | None = None,
     stop_at_trip: bool = True,
+    block_tasks: int = BLOCK_TASKS,
 ) -> ScenarioRun:
-    """Run ``stages`` on a fresh simulated ECU, feeding a fresh detector."""
+    """Run ``stages`` on a fresh simulated ECU, feeding a fresh detector in blocks of
+    ``block_tasks`` loop tasks (a dry run's DAQ blocks hold about 90)."""
     ecu = SimulatedEcu(config)
     det = InstabilityDetector(detector_config or InstabilityConfig())
     mem = ecu.memory
@@ -126,12 +128,13 @@ def run_scenario(
                 mem.set(OSC_AMPLITUDE_CAL, stage.amplitude)
                 mem.set(OSC_ENABLE_CAL, 1.0)
                 det.set_excitation(2.0 * math.pi / period, stage.amplitude, now)
-        n_blocks = int(round(stage.duration_s / (BLOCK_TASKS * task_s)))
-        for _ in range(n_blocks):
-            t = np.empty(BLOCK_TASKS)
-            hw = np.empty(BLOCK_TASKS)
-            ch = np.empty(BLOCK_TASKS)
-            for i in range(BLOCK_TASKS):
+        n_tasks = int(round(stage.duration_s / task_s))
+        for first_task in range(0, n_tasks, block_tasks):
+            size = min(block_tasks, n_tasks - first_task)
+            t = np.empty(size)
+            hw = np.empty(size)
+            ch = np.empty(size)
+            for i in range(size):
                 for _ in range(ticks):
                     ecu.step()
                 t[i], hw[i], ch[i] = ecu.time_s, get_hw(), get_ch()
@@ -355,6 +358,7 @@ def run_sequence_case(
     rest_s: float | None = None,
     last_s: float | None = 6.0,
     detector_config: InstabilityConfig | None = None,
+    block_tasks: int = BLOCK_TASKS,
 ) -> ScenarioRun:
     """Run ``case`` in the sweep's sequence (:func:`sweep_sequence`); ``seed`` sets the
     noise and the points' lengths. The last tuning runs ``last_s`` from its write (None:
@@ -363,4 +367,4 @@ def run_sequence_case(
     amplitude = case.amplitude if isinstance(case.amplitude, float | int) else list(case.amplitude)
     stages = sweep_sequence(list(case.tunings), case.periods_s, amplitude=amplitude, rest_s=rest_s,
                             dwell_periods=case.dwell_periods, seed=seed, last_s=last_s)
-    return run_scenario(config, stages, detector_config)
+    return run_scenario(config, stages, detector_config, block_tasks=block_tasks)
