@@ -94,9 +94,12 @@ def run_scenario(
     detector_config: InstabilityConfig | None = None,
     stop_at_trip: bool = True,
     block_tasks: int = BLOCK_TASKS,
+    excitation_lead_s: float = 0.0,
 ) -> ScenarioRun:
     """Run ``stages`` on a fresh simulated ECU, feeding a fresh detector in blocks of
-    ``block_tasks`` loop tasks (a dry run's DAQ blocks hold about 90)."""
+    ``block_tasks`` loop tasks (a dry run's DAQ blocks hold about 90). The detector is
+    told of an oscillator start ``excitation_lead_s`` before it lands (the engine stamps
+    it with the period write; the amplitude lands a write or two later)."""
     ecu = SimulatedEcu(config)
     det = InstabilityDetector(detector_config or InstabilityConfig())
     mem = ecu.memory
@@ -127,7 +130,7 @@ def run_scenario(
                 mem.set(OSC_PERIOD_CAL, period)
                 mem.set(OSC_AMPLITUDE_CAL, stage.amplitude)
                 mem.set(OSC_ENABLE_CAL, 1.0)
-                det.set_excitation(2.0 * math.pi / period, stage.amplitude, now)
+                det.set_excitation(2.0 * math.pi / period, stage.amplitude, now - excitation_lead_s)
         n_tasks = int(round(stage.duration_s / task_s))
         for first_task in range(0, n_tasks, block_tasks):
             size = min(block_tasks, n_tasks - first_task)
