@@ -45,9 +45,9 @@ amplitude, frequency and height over the window's median line (``snr``):
 
 What rings at a tuning write with the oscillator off (the line of the last window, or
 the forced response the oscillator just left) belongs to the old tuning and raises the
-baseline there without decaying; when the oscillator then starts, what the last quiet
-window held above the noise is allowed on top, decaying at the rate the quiet stretch
-measured (at least ``decay_rate_per_s``).
+baseline there without decaying; when the oscillator then starts, a clear line of the
+last quiet windows (else what the last one held above the quiet baseline) is allowed
+on top, decaying at the rate the quiet stretch measured.
 
 How fast the quiet rules can see an unstable tuning depends on what its mode starts
 from: the old tuning's ringing (a short rest between tunings) is seen within about
@@ -159,15 +159,16 @@ class InstabilityDetector:
         self._ringing = (0.0, 0.0)
         quiet = list(self._quiet)
         if was_quiet and quiet:
-            # the oscillator starts on a loop that may still ring: what the last quiet window
-            # holds above the noise rings on, decaying as it did there (at least at
-            # decay_rate_per_s, the slowest decay the ratio tests call decaying)
+            # the oscillator starts on a loop that may still ring: a clear line in the last
+            # quiet windows, else what the last one holds above the quiet baseline, rings
+            # on, decaying as it did there
             cfg = self.config
-            floor = 0.0
-            if math.isfinite(self._quiet_baseline):
+            rate = min(_log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet]), 0.0) if len(quiet) >= 3 else 0.0
+            if len(quiet) >= 3 and _one_clear_line(quiet, cfg):
+                self._ringing = (quiet[-1].amplitude, rate)
+            elif math.isfinite(self._quiet_baseline):
                 floor = self._quiet_baseline * math.sqrt(cfg.window_s / cfg.quiet_window_s)
-            rate = _log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet]) if len(quiet) >= 3 else 0.0
-            self._ringing = (max(quiet[-1].amplitude - floor, 0.0), min(rate, -cfg.decay_rate_per_s))
+                self._ringing = (max(quiet[-1].amplitude - floor, 0.0), rate)
         self._carry_new = True
         self._carry_start_s = start
         self._restart_segment(start)
