@@ -23,7 +23,36 @@ period switch or an amplitude step decays. Sooner when it is growing
 (``growth_rate_per_s`` over ``growth_span_s``) or at ``ratio_hard`` over three windows
 that do not decay.
 Neither needs unbounded growth nor a whole oscillator period: the windows are short in
-ECU time whatever the oscillator's period.
+ECU time whatever the oscillator's period. A window is analysed every ``hop_s`` of ECU
+time however long the DAQ block.
+
+With the oscillator off (the quiet check after a tuning write, the rest between
+tunings) nothing drives the loop, and *quiet rules* replace the ratio tests above (all
+but ``ratio_hard``, which there counts only whole windows and against at least the
+ringing the oscillator left). Their windows have a fixed length (``quiet_window_s``) and
+start after the later of the oscillator's stop and the last tuning write
+(:meth:`InstabilityDetector.tuning_written` restarts them), each with its line's
+amplitude, frequency and height over the window's median line (``snr``):
+
+* *growing*: one clear line (``quiet_min_snr``, one frequency within
+  ``quiet_omega_tolerance``) whose log-amplitude grows faster than
+  ``quiet_growth_per_s`` plus its scatter (``quiet_snr_margin / (snr quiet_span_s)``)
+  over ``quiet_span_s``: no ratio to a baseline needed, so an unstable tuning is caught
+  while its mode is still small (the throttle at P = 3.0 grows at 0.37/s, P = 2.6 rings
+  down at 0.3/s);
+* *persisting*: one clear line at ``ratio_trip`` times the quiet baseline or more for
+  ``confirm_s`` that does not decay faster than ``quiet_decay_per_s`` (a limit cycle).
+
+What rings at a tuning write with the oscillator off (the line of the last window, or
+the forced response the oscillator just left) belongs to the old tuning and raises the
+baseline there without decaying; when the oscillator then starts, a clear line of the
+last quiet windows (else what the last one held above the quiet baseline) is allowed
+on top, decaying at the rate the quiet stretch measured.
+
+How fast the quiet rules can see an unstable tuning depends on what its mode starts
+from: the old tuning's ringing (a short rest between tunings) is seen within about
+1.2 s of the write; a mode that starts from the noise (a long rest lets the ringing
+die) has to grow out of it first, seconds at 0.4-1/s.
 
 Limitation: a self-oscillation at the oscillator's own frequency (within about one
 FFT line, ``2 pi / window_s``) is indistinguishable from the forced response in a
@@ -39,7 +68,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from benchctl.errors import InputError
+from benchctl.sweep.instability_config import InstabilityConfig
 from benchctl.sweep.instability_results import (
     InstabilityStatus,
     InstabilityTrip,
@@ -58,105 +87,6 @@ __all__ = [
 ]
 
 _Excitation = tuple[float, float] | None  # (omega rad/s, amplitude) or off
-
-
-@dataclass(frozen=True)
-class InstabilityConfig:
-    """Settings of the instability detector (the plan exposes some under ``stop:``).
-
-    Attributes
-    ----------
-    window_s : float
-        Length of the analysis window, ECU time (1.0 s: two to three periods of a
-        20-30 rad/s self-oscillation, an FFT line every 6.3 rad/s).
-    hop_s : float
-        A window is analysed every ``hop_s`` of ECU time (0.1 s: ten FFTs a second).
-    min_window_s : float
-        After an excitation change the window restarts; it is analysed once it holds
-        this much data from after the change (0.5 s).
-    switch_latency_s : float
-        Data up to this long after an excitation change is not used (the write lands
-        at the next loop task, 0.05 s).
-    harmonics : int
-        Harmonics of the oscillator fitted as forced response (2: the fundamental and
-        the second harmonic of an asymmetric throttle).
-    ratio_trip : float
-        Unexplained amplitude over the baseline that trips when it persists (4.0:
-        12 dB, above the spread of a noise-driven resonance's line).
-    confirm_s : float
-        How long the ratio must persist without decaying (1.0 s).
-    decay_rate_per_s : float
-        The unexplained amplitude's decay rate over ``confirm_s`` (least-squares slope
-        of its logarithm) must be slower than this to trip (0.2/s): the throttle at
-        P = 2.6 (GM 0.6 dB) rings down at 0.3/s, P = 3.0 grows at 0.37/s.
-    ratio_hard : float
-        Ratio that trips after two windows that do not decay, without waiting for
-        ``confirm_s`` (8.0, under the 10x growth the sweep allows).
-    growth_rate_per_s, growth_span_s : float
-        A ratio of ``ratio_trip`` trips without waiting for ``confirm_s`` when the
-        unexplained amplitude grew faster than ``growth_rate_per_s`` over the last
-        ``growth_span_s`` (0.5/s over 0.4 s), in windows whose first half holds no
-        excitation change or tuning write (a window sliding over a step sees a rise
-        that is no growth, until the step passes its Hann centre).
-    distortion_fraction : float
-        Without a baseline at this excitation, this fraction of the fitted forced
-        response is allowed as unexplained (0.1).
-    min_amplitude : float
-        Floor of the baseline, signal units (0: none; a bench with a quantised Ch sets
-        its resolution here).
-    settle_s : float
-        The baseline is learned from windows that end at least this long after an
-        excitation change (1.0 s); the switch transient is left to the decay test.
-    baseline_quantile : float
-        The baseline at an excitation is this quantile of the unexplained amplitudes
-        learned there (0.9).
-    carry_tau_s : float
-        After an excitation change the old forced response rings on as a free
-        transient the new fit does not explain, and the new one starts with one; the
-        oscillator put them there, so the baseline is raised by the old plus the new
-        forced amplitude times ``exp(-age / carry_tau_s)``
-        (1.0 s; 0 turns it off). An unstable loop outgrows it, a stable one decays.
-    """
-
-    window_s: float = 1.0
-    hop_s: float = 0.1
-    min_window_s: float = 0.5
-    switch_latency_s: float = 0.05
-    harmonics: int = 2
-    ratio_trip: float = 4.0
-    confirm_s: float = 1.0
-    decay_rate_per_s: float = 0.2
-    ratio_hard: float = 8.0
-    growth_rate_per_s: float = 0.5
-    growth_span_s: float = 0.4
-    distortion_fraction: float = 0.1
-    min_amplitude: float = 0.0
-    settle_s: float = 1.0
-    baseline_quantile: float = 0.9
-    carry_tau_s: float = 1.0
-
-    def __post_init__(self) -> None:
-        checks = (
-            ("window_s", self.window_s > 0.0, "must be > 0"),
-            ("hop_s", self.hop_s > 0.0, "must be > 0"),
-            ("min_window_s", 0.0 < self.min_window_s <= self.window_s, "must be in (0, window_s]"),
-            ("switch_latency_s", self.switch_latency_s >= 0.0, "must be >= 0"),
-            ("harmonics", self.harmonics >= 1, "must be >= 1"),
-            ("ratio_trip", self.ratio_trip > 1.0, "must be > 1"),
-            ("confirm_s", self.confirm_s >= 0.0, "must be >= 0"),
-            ("decay_rate_per_s", self.decay_rate_per_s >= 0.0, "must be >= 0"),
-            ("ratio_hard", self.ratio_hard >= self.ratio_trip, "must be >= ratio_trip"),
-            ("growth_rate_per_s", self.growth_rate_per_s > 0.0, "must be > 0"),
-            ("growth_span_s", 0.0 < self.growth_span_s <= self.confirm_s, "must be in (0, confirm_s]"),
-            ("distortion_fraction", self.distortion_fraction >= 0.0, "must be >= 0"),
-            ("min_amplitude", self.min_amplitude >= 0.0, "must be >= 0"),
-            ("settle_s", self.settle_s >= 0.0, "must be >= 0"),
-            ("baseline_quantile", 0.0 < self.baseline_quantile <= 1.0, "must be in (0, 1]"),
-            ("carry_tau_s", self.carry_tau_s >= 0.0, "must be >= 0"),
-        )
-        for key, ok, text in checks:
-            if not ok:
-                raise InputError(f"{text}, not {getattr(self, key)!r}", key=f"stop.instability.{key}")
 
 
 def _key(excitation: _Excitation) -> tuple[float, float] | None:
@@ -186,6 +116,10 @@ class InstabilityDetector:
         self._self_reference = math.nan
         self._carry_amplitude = 0.0
         self._carry_new = False
+        self._carry_start_s = -math.inf
+        self._inherited = 0.0  # the ringing a quiet check's tuning inherited at its write
+        self._ringing = (0.0, 0.0)  # (amplitude, rate 1/s) of the line the quiet stretch ended with
+        self._quiet: deque[_QuietWindow] = deque()  # oscillator off, since the last write
         self._baseline: dict[tuple[float, float] | None, float] = {}
         self._quiet_baseline = math.nan
         self._tuning_levels: dict[tuple[float, float] | None, list[tuple[float, float]]] = {}
@@ -215,15 +149,47 @@ class InstabilityDetector:
             new = (float(omega_rad_s), float(amplitude))
         if _key(new) == _key(self._excitation):
             return
+        was_quiet = self._excitation is None
         self._excitation = new
         start = (t_s if t_s is not None else self._last_t()) + self.config.switch_latency_s
-        self._carry_amplitude = self._last.explained_amplitude if self._last is not None else 0.0
+        last = self._last
+        carry = last.explained_amplitude if last is not None else 0.0  # the forced response rings on
+        self._carry_amplitude = carry
+        self._inherited = carry if new is None else 0.0  # the oscillator stops: what it leaves rings
+        self._ringing = (0.0, 0.0)
+        quiet = list(self._quiet)
+        if was_quiet and quiet:
+            # the oscillator starts on a loop that may still ring: a clear line in the last
+            # quiet windows, else what the last one holds above the quiet baseline, rings
+            # on, decaying as it did there
+            cfg = self.config
+            rate = min(_log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet]), 0.0) if len(quiet) >= 3 else 0.0
+            if len(quiet) >= 3 and _one_clear_line(quiet, cfg):
+                self._ringing = (quiet[-1].amplitude, rate)
+            elif math.isfinite(self._quiet_baseline):
+                floor = self._quiet_baseline * math.sqrt(cfg.window_s / cfg.quiet_window_s)
+                self._ringing = (max(quiet[-1].amplitude - floor, 0.0), rate)
         self._carry_new = True
+        self._carry_start_s = start
         self._restart_segment(start)
 
     def tuning_written(self, t_s: float) -> None:
-        """A new tuning's calibration landed at ECU time ``t_s``: its figures start afresh."""
+        """A new tuning's calibration landed at ECU time ``t_s``: its figures start afresh.
+
+        With the oscillator off (the quiet check) the windows restart at the write: they
+        see the new tuning only, and the quiet growth test watches its lines from there.
+        """
         self._tuning_t_s = float(t_s)
+        if self._excitation is None:
+            # what rings at the write (the last window's line, or the forced response the
+            # oscillator just left) is the old tuning's: a stable new one does not grow it
+            cfg = self.config
+            ringing = self._last.unexplained_amplitude if self._last is not None else 0.0
+            if cfg.carry_tau_s > 0.0 and self._carry_amplitude > 0.0:
+                age = max(float(t_s) - self._carry_start_s, 0.0)
+                ringing = max(ringing, self._carry_amplitude * math.exp(-age / cfg.carry_tau_s))
+            self._inherited = ringing
+            self._restart_segment(float(t_s) + cfg.switch_latency_s)
         self._tuning_levels = {}
         self._max_ratio = 0.0
         self._max_pp = 0.0
@@ -259,16 +225,21 @@ class InstabilityDetector:
             if t.size == 0:
                 return None
         cfg = self.config
-        keep_from = t[-1] - cfg.window_s - cfg.switch_latency_s
+        # a window is analysed every hop_s of ECU time, however long the block (a dry
+        # run's blocks hold about 0.9 s): keep what the next hop's window needs
+        keep_from = min(t[-1], self._last_eval_s + cfg.hop_s) - cfg.window_s - cfg.switch_latency_s
         if self._t.size and self._t[0] < keep_from:
             first = int(np.searchsorted(self._t, keep_from))
             self._t, self._ch = self._t[first:], self._ch[first:]
         self._t = np.concatenate((self._t, t))
         self._ch = np.concatenate((self._ch, c))
-        t_end = float(self._t[-1])
-        if t_end - self._last_eval_s < cfg.hop_s - 1e-9:
-            return None
-        return self._evaluate(t_end)
+        for t_end in t:
+            if t_end - self._last_eval_s < cfg.hop_s - 1e-9:
+                continue
+            trip = self._evaluate(float(t_end))
+            if trip is not None:
+                return trip
+        return None
 
     def status(self) -> InstabilityStatus:
         """Live figures of the last analysed window."""
@@ -296,6 +267,7 @@ class InstabilityDetector:
     def _restart_segment(self, start_s: float) -> None:
         self._segment_start_s = start_s
         self._history.clear()
+        self._quiet.clear()
         self._self_reference = math.nan
 
     def _reference(self, a: WindowAnalysis) -> tuple[float, str]:
@@ -305,8 +277,14 @@ class InstabilityDetector:
             self._carry_amplitude += a.explained_amplitude
             self._carry_new = False
         if self._carry_amplitude > 0.0 and cfg.carry_tau_s > 0.0:
-            age = a.t_end_s - 0.5 * a.duration_s - self._segment_start_s
+            age = a.t_end_s - 0.5 * a.duration_s - self._carry_start_s
             level += self._carry_amplitude * math.exp(-max(age, 0.0) / cfg.carry_tau_s)
+        if self._excitation is None:
+            level = max(level, self._inherited)
+        ringing, rate = self._ringing
+        if ringing > 0.0:
+            age = a.t_end_s - 0.5 * a.duration_s - self._segment_start_s
+            level += ringing * math.exp(rate * max(age, 0.0))
         return level, source
 
     def _baseline_level(self, a: WindowAnalysis) -> tuple[float, str]:
@@ -326,7 +304,8 @@ class InstabilityDetector:
         cfg = self.config
         start = max(t_end - cfg.window_s, self._segment_start_s)
         first = int(np.searchsorted(self._t, start - 1e-9))
-        t, ch = self._t[first:], self._ch[first:]
+        last = int(np.searchsorted(self._t, t_end + 1e-9))
+        t, ch = self._t[first:last], self._ch[first:last]
         if t.size < 8 or t[-1] - t[0] < cfg.min_window_s - 1e-9:
             return None
         self._last_eval_s = t_end
@@ -347,6 +326,13 @@ class InstabilityDetector:
         history.append((t_end, a.unexplained_amplitude, ratio))
         while len(history) > 1 and history[1][0] <= t_end - cfg.confirm_s + 1e-9:
             history.popleft()
+        if self._excitation is None:
+            self._watch_quiet(t_end)
+        if self.tripped is None and self._excitation is None:
+            rule = self._quiet_rule()
+            if rule is not None:
+                self.tripped = self._trip(a, ratio, reference, quiet_rule=rule)
+                return self.tripped
         if self.tripped is None and self._judge(ratio):
             self.tripped = self._trip(a, ratio, reference)
             return self.tripped
@@ -355,9 +341,15 @@ class InstabilityDetector:
     def _judge(self, ratio: float) -> bool:
         cfg = self.config
         history = self._history
+        quiet = self._excitation is None
         if ratio >= cfg.ratio_hard and len(history) >= 3:
             recent = list(history)[-3:]
-            return all(r >= cfg.ratio_hard for _, _, r in recent) and _log_slope(recent) >= 0.0
+            # oscillator off, nothing drives the loop: only whole windows after the restart
+            # (a growing window draws a low line into its band)
+            whole = not quiet or recent[0][0] - self._segment_start_s >= cfg.window_s - 1e-9
+            return whole and all(r >= cfg.ratio_hard for _, _, r in recent) and _log_slope(recent) >= 0.0
+        if quiet:  # oscillator off: the quiet rules judge the rest
+            return False
         if ratio >= cfg.ratio_trip and self._growing(history):
             return True
         if history[-1][0] - history[0][0] < cfg.confirm_s - 1e-9:
@@ -373,26 +365,108 @@ class InstabilityDetector:
         if len(span) < 3 or span[-1][0] - span[0][0] < cfg.growth_span_s - 1e-9:
             return False
         clean_from = span[0][0] - 0.5 * cfg.window_s  # a step weighs most at the Hann centre
+        if self._excitation is None:  # nothing drives the loop: only whole windows after the restart
+            clean_from = span[0][0] - cfg.window_s
         if self._segment_start_s > clean_from or (self._tuning_t_s is not None and self._tuning_t_s > clean_from):
             return False
         return _log_slope(span) >= cfg.growth_rate_per_s
 
-    def _trip(self, a: WindowAnalysis, ratio: float, reference: float) -> InstabilityTrip:
+    def _watch_quiet(self, t_end: float) -> None:
+        """Oscillator off: analyse the last ``quiet_window_s`` for the quiet growth test."""
+        cfg = self.config
+        start = t_end - cfg.quiet_window_s
+        if start < self._segment_start_s - 1e-9:
+            return
+        first = int(np.searchsorted(self._t, start - 1e-9))
+        last = int(np.searchsorted(self._t, t_end + 1e-9))
+        t, ch = self._t[first:last], self._ch[first:last]
+        if t.size < 8:
+            return
+        a = analyse_window(t, ch, None, drift_degree=3, min_cycles=cfg.quiet_min_cycles)
+        quiet = self._quiet
+        quiet.append(_QuietWindow(t_end, a.unexplained_amplitude, a.unexplained_omega_rad_s, a.line_snr))
+        keep_s = max(cfg.quiet_span_s, cfg.confirm_s)
+        while len(quiet) > 1 and quiet[1].t_s <= t_end - keep_s + 1e-9:
+            quiet.popleft()
+
+    def _quiet_rule(self) -> str | None:
+        """Oscillator off: ``"growing"`` or ``"persisting"`` when a quiet rule trips."""
+        cfg = self.config
+        quiet = list(self._quiet)
+        if len(quiet) < 3:
+            return None
+        t_end = quiet[-1].t_s
+        span = [w for w in quiet if w.t_s >= t_end - cfg.quiet_span_s - 1e-9]
+        if len(span) >= 3 and t_end - span[0].t_s >= cfg.quiet_span_s - 1e-9 and _one_clear_line(span, cfg):
+            # a line's log-amplitude scatters by about 1/snr from window to window
+            scatter = cfg.quiet_snr_margin / (min(w.snr for w in span) * cfg.quiet_span_s)
+            if _log_slope([(w.t_s, w.amplitude, 0.0) for w in span]) >= cfg.quiet_growth_per_s + scatter:
+                return "growing"
+        if t_end - quiet[0].t_s < cfg.confirm_s - 1e-9 or not math.isfinite(self._quiet_baseline):
+            return None
+        # the quiet baseline was learned in 1 s windows: a noise line is larger in shorter ones
+        floor = max(self._quiet_baseline, cfg.min_amplitude) * math.sqrt(cfg.window_s / cfg.quiet_window_s)
+        if floor <= 0.0 or min(w.amplitude for w in quiet) < cfg.ratio_trip * floor:
+            return None
+        if not _one_clear_line(quiet, cfg):
+            return None
+        if _log_slope([(w.t_s, w.amplitude, 0.0) for w in quiet]) >= -cfg.quiet_decay_per_s:
+            return "persisting"
+        return None
+
+    def _trip(self, a: WindowAnalysis, ratio: float, reference: float, *,
+              quiet_rule: str | None = None) -> InstabilityTrip:
         exc = self._excitation
         omega = _finite_or_none(a.unexplained_omega_rad_s)
         at = f"at {omega:.3g} rad/s" if omega is not None else "at an unknown frequency"
         base = "its first window" if self._last_source == "self" else "its baseline"
         osc = f"not at the oscillator's {exc[0]:.3g} rad/s" if exc else "with the oscillator off"
         since = None if self._tuning_t_s is None else a.t_end_s - self._tuning_t_s
-        reason = (
-            f"instability: Ch oscillates {at}, {ratio:.3g}x {base} "
-            f"(amplitude {a.unexplained_amplitude:.3g}, Ch pp {a.pp:.3g}), {osc}"
-        )
+        if quiet_rule is not None:
+            cfg = self.config
+            t_end = self._quiet[-1].t_s
+            span_s = cfg.quiet_span_s if quiet_rule == "growing" else cfg.confirm_s
+            windows = [w for w in self._quiet if w.t_s >= t_end - span_s - 1e-9]
+            slope = _log_slope([(w.t_s, w.amplitude, 0.0) for w in windows])
+            last = windows[-1]
+            at = f"at {last.omega_rad_s:.3g} rad/s"
+            how = (f"growing {slope:.2g}/s" if quiet_rule == "growing"
+                   else f"{slope:+.2g}/s, not decaying,") + f" over {t_end - windows[0].t_s:.2g} s"
+            reason = (
+                f"instability: Ch oscillates {at}, {how} "
+                f"(amplitude {last.amplitude:.3g}, {last.snr:.2g}x the noise, Ch pp {a.pp:.3g}), {osc}"
+            )
+        else:
+            reason = (
+                f"instability: Ch oscillates {at}, {ratio:.3g}x {base} "
+                f"(amplitude {a.unexplained_amplitude:.3g}, Ch pp {a.pp:.3g}), {osc}"
+            )
         return InstabilityTrip(
             t_s=a.t_end_s, reason=reason, omega_rad_s=omega, ratio=float(ratio),
             excitation_omega_rad_s=exc[0] if exc else None, amplitude=a.unexplained_amplitude,
             baseline_amplitude=reference, ch_pp=a.pp, since_tuning_s=since,
         )
+
+
+def _one_clear_line(windows: list[_QuietWindow], cfg: InstabilityConfig) -> bool:
+    """Every window's line at one frequency and clear of the noise."""
+    omegas = np.array([w.omega_rad_s for w in windows])
+    if not np.isfinite(omegas).all():
+        return False
+    centre = float(np.median(omegas))
+    if np.max(np.abs(omegas - centre)) > cfg.quiet_omega_tolerance * centre:
+        return False
+    return all(w.snr >= cfg.quiet_min_snr for w in windows)  # NaN compares False
+
+
+@dataclass(frozen=True)
+class _QuietWindow:
+    """One window analysed with the oscillator off."""
+
+    t_s: float
+    amplitude: float
+    omega_rad_s: float
+    snr: float
 
 
 def _log_slope(history: list[tuple[float, float, float]]) -> float:
