@@ -58,6 +58,9 @@ log = logging.getLogger(__name__)
 WALL_STALL_MIN_S = 2.0
 """Shortest wall-clock wait for a DAQ block before the stall watchdog trips (host hiccups)."""
 
+REST_BETWEEN_TUNINGS_S = 0.25
+"""The oscillator stops this long (ECU time) before the next tuning is written."""
+
 AMPLITUDE_RAMP_STEPS = 4
 """An amplitude change is written in this many steps over one oscillator period."""
 AMPLITUDE_STEP_REL = 0.1
@@ -260,6 +263,7 @@ class Sweep:
                 self.sinks.tuning_field(ti, "prediction", forecast.to_dict())
             self.observer.tuning_started(ti, tuning)
             self._checkpoint(f"{TUNING_EVENT_PREFIX}{tuning.name}")
+            self._oscillator_off(rest_s=min(plan.stop.quiet_s, REST_BETWEEN_TUNINGS_S))
             t_tuning = None
             for name, value in tuning.calibration.items():
                 t_tuning = self._write(name, value)
@@ -275,15 +279,23 @@ class Sweep:
                 state.planned.append(fp)
                 self._point_done(state, pi, fp, point)
             previous = list(state.measured)
-            # between tunings: oscillator off, and a rest of stop.quiet_s on the tuning just
-            # measured (its ringing dies away and the detector learns its quiet level), so that
-            # the next tuning lands on a quiet loop and its quiet check sees only what it does
-            t_off = self._write(plan.oscillator.amplitude, 0.0)
-            self._amplitude_now = 0.0
-            self._instability.set_excitation(None, 0.0, t_off)
-            if plan.stop.quiet_s > 0 and ti + 1 < len(plan.tunings):
-                self._rest(plan.stop.quiet_s, t_off)
-            self._tuning_done(state)
+            self._tuning_done(state)  # the oscillator still runs the last point meanwhile
+        self._oscillator_off(rest_s=0.0)
+
+    def _oscillator_off(self, rest_s: float) -> None:
+        """Oscillator at 0 (if running), then ``rest_s`` of ECU time watched.
+
+        Between tunings the rest is short (:data:`REST_BETWEEN_TUNINGS_S`): the old tuning's
+        ringing is still there when the next tuning lands, so an unstable mode starts from
+        it, well above the noise, and the quiet check catches it in about a second.
+        """
+        if self._amplitude_now <= 0.0:
+            return
+        t_off = self._write(self.plan.oscillator.amplitude, 0.0)
+        self._amplitude_now = 0.0
+        self._instability.set_excitation(None, 0.0, t_off)
+        if rest_s > 0:
+            self._rest(rest_s, t_off)
 
     def _measure_on_operating_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
         """Measure a point; one measured off the operating point is measured again."""
