@@ -55,6 +55,7 @@ def test_fixture_a2l_objects(fixture_a2l, name, kind, dtype, address, extension,
 
 
 def test_fixture_a2l_details(fixture_a2l):
+    assert fixture_a2l.epk == "TestEcu_SW_1.4.2"  # MOD_PAR EPK: the report's ECU identity
     symbols = fixture_a2l.symbols
     assert [(lim.lower, lim.upper, lim.source) for lim in symbols["Kp"].limits()] == [
         (0.0, 10.0, "A2L"), (-1.0, 20.0, "A2L EXTENDED_LIMITS")]

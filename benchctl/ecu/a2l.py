@@ -80,6 +80,8 @@ class A2lDescription:
         ``MOD_COMMON BYTE_ORDER``.
     unsupported : mapping name -> str
         Objects present but not usable, with the reason.
+    epk : str or None
+        ``MOD_PAR EPK``: the software version the A2L describes (None if it names none).
     """
 
     path: Path
@@ -87,6 +89,7 @@ class A2lDescription:
     events: tuple[EventInfo, ...]
     byte_order: ByteOrder | None
     unsupported: Mapping[str, str]
+    epk: str | None = None
 
 
 # --- XCP IF_DATA, from the raw text (pya2l parses IF_DATA only if the A2L has an A2ML section) ---
@@ -391,11 +394,15 @@ def _describe(session: Any, model: Any, path: Path) -> A2lDescription:
                 symbols[item.name] = build(session, model, item, module_order)
             except SymbolError as exc:
                 unsupported[item.name] = f"{exc} (in {path.name})"
+    mod_par = module.mod_par
+    epk_entry = mod_par.epk if mod_par is not None else None
+    epk = str(epk_entry.identifier) if epk_entry is not None and epk_entry.identifier else None
     return A2lDescription(
         path=path,
         symbols=MappingProxyType(symbols),
         events=tuple(events),
         byte_order=module_order,
         unsupported=MappingProxyType(unsupported),
+        epk=epk,
     )
 

@@ -203,7 +203,7 @@ class EcuSession:
     def identity(self) -> dict[str, str | None]:
         """What identifies the ECU in the results: its GET_ID text (``id``) and the A2L's EPK."""
         info = self._link.info
-        return {"id": info.identifier if info else None, "epk": None}
+        return {"id": info.identifier if info else None, "epk": self.symbols.epk}
 
     def unit(self, name: str) -> str:
         """Physical unit of a symbol ("" when it has none)."""

@@ -156,6 +156,8 @@ class SymbolTable:
     events : iterable of EventInfo
     unsupported : mapping name -> reason
         Names that exist but cannot be used (reported by :meth:`resolve`).
+    epk : str or None
+        The A2L's ``MOD_PAR EPK`` (the software version it describes), if it has one.
     """
 
     def __init__(
@@ -163,10 +165,12 @@ class SymbolTable:
         symbols: Iterable[EcuSymbol],
         events: Iterable[EventInfo] = (),
         unsupported: Mapping[str, str] | None = None,
+        epk: str | None = None,
     ) -> None:
         self._symbols: dict[str, EcuSymbol] = {s.name: s for s in symbols}
         self.events: tuple[EventInfo, ...] = tuple(events)
         self._unsupported = dict(unsupported or {})
+        self.epk = epk
 
     def __contains__(self, name: object) -> bool:
         return name in self._symbols
@@ -273,4 +277,4 @@ def build_symbol_table(config: EcuConfig, *, a2l: A2lDescription | None = None) 
     for definition in config.symbols:
         symbols[definition.name] = symbol_from_def(definition)
         unsupported.pop(definition.name, None)
-    return SymbolTable(symbols.values(), a2l.events if a2l else (), unsupported)
+    return SymbolTable(symbols.values(), a2l.events if a2l else (), unsupported, a2l.epk if a2l else None)
