@@ -40,7 +40,7 @@ from scipy import optimize
 from sim.config import SimConfig
 from sim.models import model_class
 from sim.models.base import PlantModel
-from sim.truth import DiscreteLoop, Truth
+from sim.truth import DiscreteLoop, Truth, smallest_margins
 
 TWO_PI = 2.0 * math.pi
 MIN_WINDOW_S = 1.0
@@ -312,15 +312,7 @@ def describing_function_truth(
         w = optimize.brentq(lambda v: 20.0 * math.log10(abs(complex(df(v)[0]))), grid[i], grid[i + 1],
                             xtol=xtol, rtol=REFINE_XTOL_REL)
         gc.append((w, phase_at(w, float(phase[i]))))
-    gm, omega_pc = math.inf, math.nan
-    for w, mag in pc:
-        if mag > 0.0 and 1.0 / mag < gm:
-            gm, omega_pc = 1.0 / mag, w
-    pm, omega_gc = math.inf, math.nan
-    for w, ph in gc:
-        margin = (ph + 180.0) - 360.0 * round((ph + 180.0) / 360.0)
-        if margin < pm:
-            pm, omega_gc = margin, w
+    gm, omega_pc, pm, omega_gc = smallest_margins(pc, gc)
     out = df(omegas)
     phase_out = np.interp(np.log(omegas), np.log(grid), phase)
     phase_out = np.array([_near(complex(v), float(r)) for v, r in zip(out, phase_out)])

@@ -242,6 +242,35 @@ def _phase_near(value: complex | np.ndarray, reference_deg: float | np.ndarray) 
     return raw + 360.0 * np.round((reference_deg - raw) / 360.0)
 
 
+def smallest_margins(phase_crossings: list[tuple[float, float]],
+                     gain_crossings: list[tuple[float, float]]) -> tuple[float, float, float, float]:
+    """The smallest gain and phase margins of a loop's crossings.
+
+    Parameters
+    ----------
+    phase_crossings : list of (omega_rad_s, |L|)
+        Where the phase crosses -180 + 360 k degrees.
+    gain_crossings : list of (omega_rad_s, phase_deg)
+        Where |L| crosses 1.
+
+    Returns
+    -------
+    gm, omega_pc_rad_s, pm_deg, omega_gc_rad_s : float
+        Linear gain margin (inf without a crossing) and phase margin (inf), each with the
+        frequency it is read at (NaN without one).
+    """
+    gm, omega_pc = math.inf, math.nan
+    for w, mag in phase_crossings:
+        if mag > 0.0 and 1.0 / mag < gm:
+            gm, omega_pc = 1.0 / mag, w
+    pm, omega_gc = math.inf, math.nan
+    for w, ph in gain_crossings:
+        margin = (ph + 180.0) - 360.0 * round((ph + 180.0) / 360.0)
+        if margin < pm:
+            pm, omega_gc = margin, w
+    return gm, omega_pc, pm, omega_gc
+
+
 def truth_from_loop(loop: DiscreteLoop, omega_rad_s: Sequence[float] | np.ndarray | None = None) -> Truth:
     """Frequency response and margins of a discrete loop.
 
@@ -304,15 +333,7 @@ def truth_from_loop(loop: DiscreteLoop, omega_rad_s: Sequence[float] | np.ndarra
             w = optimize.brentq(gain_at, dense[i], dense[i + 1], xtol=1e-12, rtol=1e-12)
         gc.append((w, phase_at(w, float(phase_dense[i]))))
 
-    gm, omega_pc = math.inf, math.nan
-    for w, mag in pc:
-        if mag > 0.0 and 1.0 / mag < gm:
-            gm, omega_pc = 1.0 / mag, w
-    pm, omega_gc = math.inf, math.nan
-    for w, ph in gc:
-        margin = (ph + 180.0) - 360.0 * round((ph + 180.0) / 360.0)
-        if margin < pm:
-            pm, omega_gc = margin, w
+    gm, omega_pc, pm, omega_gc = smallest_margins(pc, gc)
     distance = np.abs(1.0 + l_dense)
     i_min = int(np.argmin(distance))
     lo, hi = dense[max(i_min - 1, 0)], dense[min(i_min + 1, dense.size - 1)]

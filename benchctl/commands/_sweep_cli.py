@@ -14,6 +14,14 @@ from benchctl.sweep.wiring import with_output
 from ._display import PlainDisplay, RichDisplay
 
 
+def positive_speed(text: str) -> float:
+    """``--speed X``: simulated seconds per wall second, > 0."""
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError("speed must be > 0")
+    return value
+
+
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """``PLAN`` and ``--out DIR``."""
     parser.add_argument("plan", metavar="PLAN", help="YAML test plan")

@@ -6,24 +6,17 @@ import argparse
 
 from benchctl.sweep.wiring import dry_run
 
-from ._sweep_cli import add_common_arguments, prepare, report
+from ._sweep_cli import add_common_arguments, positive_speed, prepare, report
 
 NAME = "dry-run"
 HELP = ("run the plan's sweep against the simulated ECU and plant on a virtual CAN bus, "
         "with the simulator's truth in the results")
 
 
-def _speed(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError("speed must be > 0")
-    return value
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """PLAN, --out, --speed."""
     add_common_arguments(parser)
-    parser.add_argument("--speed", type=_speed, metavar="X",
+    parser.add_argument("--speed", type=positive_speed, metavar="X",
                         help="simulated seconds per wall second (default: the plan's sim.speed, 20)")
 
 

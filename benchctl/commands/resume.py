@@ -6,18 +6,11 @@ import argparse
 
 from benchctl.sweep.resume import prepare_resume, run_resume
 
-from ._sweep_cli import display_for, report
+from ._sweep_cli import display_for, positive_speed, report
 
 NAME = "resume"
 HELP = ("continue a sweep a watchdog, a fault or a signal stopped: measured points kept, "
         "the rest measured, the same results.json, a new recording segment")
-
-
-def _speed(text: str) -> float:
-    value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError("speed must be > 0")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plan", metavar="PLAN",
                         help="the plan to use instead of DIR/plan.yaml (its tunings, frequencies "
                              "and ECU must be unchanged)")
-    parser.add_argument("--speed", type=_speed, metavar="X",
+    parser.add_argument("--speed", type=positive_speed, metavar="X",
                         help="a dry run's simulated seconds per wall second")
     parser.add_argument("--plain", action="store_true", help="log lines instead of the live display")
 
