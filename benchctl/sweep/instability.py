@@ -292,7 +292,11 @@ class InstabilityDetector:
         key = _key(self._excitation)
         learned = self._baseline.get(key)
         if learned is not None:
-            return max(learned, cfg.min_amplitude), "tuning"
+            # a more aggressive stable tuning amplifies the noise more than the last one did:
+            # its own quiet check (passed) sets a floor, the median of its quiet windows
+            own = self._tuning_levels.get(None) if key is not None else None
+            floor = float(np.median([u for _, u in own])) if own else 0.0
+            return max(learned, floor, cfg.min_amplitude), "tuning"
         if math.isfinite(self._quiet_baseline):
             level = self._quiet_baseline + cfg.distortion_fraction * a.explained_amplitude
             return max(level, cfg.min_amplitude), "quiet"
