@@ -421,17 +421,25 @@ def _to_bool(value: Any) -> bool:
     return value
 
 
-def _operating_point(stop: Section) -> tuple[OperatingPointRule, ...] | None:
-    items = stop.sequence("operating_point", what="operating-point rules ({signal: ..., tolerance: ...})")
+def _item_sections(parent: Section, key: str, what: str) -> tuple[list[Section], bool] | None:
+    """The mappings of the list ``key`` as sections; None when the key is there but no list.
+
+    The flag is False when an item is not a mapping (already recorded as a problem).
+    """
+    items = parent.sequence(key, what=what)
     if items is None:
-        return () if "operating_point" not in stop.mapping else None
+        return ([], True) if key not in parent.mapping else None
+    sections = [Section.of(parent.log, (*parent.where(key), index), item) for index, item in enumerate(items)]
+    return [s for s in sections if s is not None], None not in sections
+
+
+def _operating_point(stop: Section) -> tuple[OperatingPointRule, ...] | None:
+    found = _item_sections(stop, "operating_point", "operating-point rules ({signal: ..., tolerance: ...})")
+    if found is None:
+        return None
+    sections, ok = found
     rules: list[OperatingPointRule] = []
-    ok = True
-    for index, item in enumerate(items):
-        section = Section.of(stop.log, (*stop.where("operating_point"), index), item)
-        if section is None:
-            ok = False
-            continue
+    for section in sections:
         signal = section.name("signal", required=True)
         tolerance = section.number("tolerance", required=True, gt=0)
         section.finish()
@@ -448,16 +456,12 @@ def _invalid(section: Section, key: str, value: float | None) -> bool:
 
 
 def _watchdogs(stop: Section) -> tuple[Watchdog, ...] | None:
-    items = stop.sequence("watchdogs", what="watchdogs ({signal: ..., min: ..., max: ...})")
-    if items is None:
-        return () if "watchdogs" not in stop.mapping else None
+    found = _item_sections(stop, "watchdogs", "watchdogs ({signal: ..., min: ..., max: ...})")
+    if found is None:
+        return None
+    sections, ok = found
     watchdogs: list[Watchdog] = []
-    ok = True
-    for index, item in enumerate(items):
-        section = Section.of(stop.log, (*stop.where("watchdogs"), index), item)
-        if section is None:
-            ok = False
-            continue
+    for section in sections:
         signal = section.name("signal", required=True)
         lower = section.number("min", nullable=True)
         upper = section.number("max", nullable=True)
