@@ -134,6 +134,9 @@ def _stop_lines(stop: StopConfig) -> list[str]:
     if stop.quiet_s > 0:
         lines.append(f"quiet check: oscillator at 0 for {stop.quiet_s:g} s after each tuning's write; "
                      "a tuning that oscillates by itself is never excited")
+        if stop.kick_periods > 0:
+            lines.append(f"kick: before each later tuning's write, {stop.kick_periods:g} oscillator period(s) at the "
+                         "last tuning's point closest to -1, stopped as the tuning lands")
     else:
         lines.append("quiet check: off (stop.quiet_s: 0)")
     if stop.predict:

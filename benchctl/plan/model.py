@@ -383,6 +383,12 @@ class StopConfig:
         After each tuning's write, the oscillator stays at 0 this long (ECU time) while the
         instability detector watches; a tuning that oscillates by itself is never
         excited. 0 turns the quiet check off.
+    kick_periods : float
+        Before each later tuning's write, the oscillator runs this many periods at the last
+        tuning's measured point closest to -1 (its amplitude there), then stops as the
+        tuning lands: an unstable mode starts from that ringing, not from the noise, and
+        the quiet check sees it grow at once. 0 turns the kick off (the oscillator then
+        stops 0.25 s before the write).
     predict : bool
         When the tunings differ in one calibration, predict the next tuning's margins
         from those measured and do not write a tuning predicted below a threshold.
@@ -400,6 +406,7 @@ class StopConfig:
     growth_periods: int = 5
     daq_timeout_s: float = 1.0
     quiet_s: float = 2.0
+    kick_periods: float = 1.0
     predict: bool = True
     operating_point: tuple[OperatingPointRule, ...] = ()
     remeasure: int = 2

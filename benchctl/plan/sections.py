@@ -399,18 +399,20 @@ def read_stop(section: Section) -> StopConfig | None:
     growth_periods = section.integer("growth_periods", default=5, ge=1)
     daq_timeout_s = section.number("daq_timeout_s", default=1.0, gt=0)
     quiet_s = section.number("quiet_s", default=2.0, ge=0)
+    kick_periods = section.number("kick_periods", default=1.0, ge=0, le=5)
     predict = section.get("predict", _to_bool, default=True)
     remeasure = section.integer("remeasure", default=2, ge=0)
     operating_point = _operating_point(section)
     section.finish()
     if missing or watchdogs is None or operating_point is None or None in (
-            growth_factor, growth_periods, daq_timeout_s, quiet_s, predict, remeasure):
+            growth_factor, growth_periods, daq_timeout_s, quiet_s, kick_periods, predict, remeasure):
         return None
     if _invalid(section, "min_gain_margin_db", gm) or _invalid(section, "min_phase_margin_deg", pm):
         return None
     return StopConfig(min_gain_margin_db=gm, min_phase_margin_deg=pm, watchdogs=watchdogs,
                       growth_factor=growth_factor, growth_periods=growth_periods,  # type: ignore[arg-type]
                       daq_timeout_s=daq_timeout_s, quiet_s=quiet_s,  # type: ignore[arg-type]
+                      kick_periods=kick_periods,  # type: ignore[arg-type]
                       predict=predict, operating_point=operating_point,  # type: ignore[arg-type]
                       remeasure=remeasure)  # type: ignore[arg-type]
 

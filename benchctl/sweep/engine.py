@@ -39,6 +39,7 @@ from benchctl.report.serialize import margins_to_dict, point_to_dict
 from benchctl.sweep.forecast import TuningForecaster
 from benchctl.sweep.instability import InstabilityDetector
 from benchctl.sweep.instability_results import quiet_verdict
+from benchctl.sweep.kick import Kick, choose_kick
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.outcome import OutputFailed, SweepOutcome
 from benchctl.sweep.planner import PlannedPoint, make_planner
@@ -243,9 +244,11 @@ class Sweep:
             self.sinks.field("quiet_check_initial", self._quiet_check().to_dict())
             self._instability.commit_baseline()
         previous: list[PointEstimate] | None = None
+        amplitudes: list[float | None] = []  # the oscillator amplitude of each of previous's points
         for ti, tuning in enumerate(plan.tunings):
             if ti in self._start.finished:  # resumed: measured before; the forecast still learns it
                 previous = self._start.measured_points(ti)
+                amplitudes = []  # not known: no kick before the next tuning
                 self._forecast.tuning_measured(ti, compute_margins(previous) if previous else None)
                 continue
             state = TuningState(ti, tuning.name, self._start.measured_points(ti))
@@ -263,7 +266,11 @@ class Sweep:
                 self.sinks.tuning_field(ti, "prediction", forecast.to_dict())
             self.observer.tuning_started(ti, tuning)
             self._checkpoint(f"{TUNING_EVENT_PREFIX}{tuning.name}")
-            self._oscillator_off(rest_s=min(plan.stop.quiet_s, REST_BETWEEN_TUNINGS_S))
+            kick = choose_kick(previous, amplitudes, plan.stop.kick_periods) if previous and plan.stop.quiet_s > 0 else None
+            if kick is not None:  # the last tuning's weakest mode ringing as this one lands
+                self.sinks.tuning_field(ti, "kick", kick.to_dict())
+                self._kick(kick)
+            self._oscillator_off(rest_s=0.0 if kick is not None else min(plan.stop.quiet_s, REST_BETWEEN_TUNINGS_S))
             t_tuning = None
             for name, value in tuning.calibration.items():
                 t_tuning = self._write(name, value)
@@ -279,6 +286,7 @@ class Sweep:
                 state.planned.append(fp)
                 self._point_done(state, pi, fp, point)
             previous = list(state.measured)
+            amplitudes = [fp.amplitude if fp is not None else None for fp in state.planned]
             self._tuning_done(state)  # the oscillator still runs the last point meanwhile
         self._oscillator_off(rest_s=0.0)
 
@@ -296,6 +304,19 @@ class Sweep:
         self._instability.set_excitation(None, 0.0, t_off)
         if rest_s > 0:
             self._rest(rest_s, t_off)
+
+    def _kick(self, kick: Kick) -> None:
+        """The oscillator at ``kick``'s period and amplitude for its duration, watched."""
+        osc = self.plan.oscillator
+        self._event(f"kick: T={kick.period_s:g} s at amplitude {kick.amplitude:g} for {kick.duration_s:g} s "
+                    f"(|1 + L| = {kick.distance:.3g} there)")
+        self._ramp_amplitude(kick.amplitude)
+        t_written = self._write(osc.period, kick.period_s)
+        self._period_now_s = kick.period_s
+        self._write(osc.amplitude, kick.amplitude)
+        self._amplitude_now = kick.amplitude
+        self._instability.set_excitation(2.0 * math.pi / kick.period_s, kick.amplitude, t_written)
+        self._rest(kick.duration_s, t_written)
 
     def _measure_on_operating_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
         """Measure a point; one measured off the operating point is measured again."""

@@ -1,0 +1,98 @@
+"""The kick before a tuning write: the loop's weakest mode set ringing, so the quiet check
+sees at once whether the next tuning lets it grow.
+
+With the oscillator off, a new tuning's unstable mode starts from the noise: on the
+throttle model at P = 3.0-3.2 it took up to 5 s of ECU time to rise above it, and the quiet
+check passed. Started from a known amplitude instead, it grows (or decays) in plain sight
+from the write on. Where it starts matters: the mode a P-gain (or any loop-gain) change
+makes unstable is the one nearest the critical point, at the frequency where the measured
+``|1 + L(j omega)|`` is smallest (the modulus margin's frequency). So the last excitation
+before a tuning write is :data:`KICK_PERIODS` periods of the oscillator at the last
+tuning's measured point closest to -1, at the amplitude that point was measured with (the
+last tuning was stable there at that level: nothing new is asked of the engine), then the
+oscillator stops and the tuning is written at once.
+
+Measured in the sweep's own sequence (``benchmarks/safety_detector.py``, 8 seeds): throttle
+P = 2.1 -> 3.0 and -> 3.2, written 0.25 s after the oscillator stopped: tripped 1.15-5.35 s
+after the write, one seed missed in 6 s; kicked at the last tuning's point closest to -1:
+1.15 s every seed; no false trip at P = 2.6 (gain margin 0.6 dB).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from benchctl.estimation.types import PointEstimate
+
+KICK_PERIODS = 1.0
+"""Oscillator periods of the kick: one sets the mode ringing at the point's own amplitude
+(two gave the same detection time, with twice the throttle movement at the trip)."""
+
+
+@dataclass(frozen=True)
+class Kick:
+    """The excitation that ends a tuning, just before the next one is written.
+
+    Attributes
+    ----------
+    period_s : float
+        Oscillator period, in s (a measured point's).
+    amplitude : float
+        Oscillator amplitude the point was measured with.
+    duration_s : float
+        ECU time the kick runs, in s.
+    distance : float
+        ``|1 + L(j omega)|`` measured there (the smallest of the tuning's points).
+    """
+
+    period_s: float
+    amplitude: float
+    duration_s: float
+    distance: float
+
+    def to_dict(self) -> dict[str, float]:
+        """``results.json`` form."""
+        return {"period_s": self.period_s, "amplitude": self.amplitude, "duration_s": self.duration_s,
+                "distance_to_minus_1": self.distance}
+
+
+def distance_to_critical(gain_db: float, phase_deg: float) -> float:
+    """``|1 + L|`` for ``L`` of gain ``gain_db`` and phase ``phase_deg``."""
+    gain = 10.0 ** (gain_db / 20.0)
+    phase = math.radians(phase_deg)
+    return math.hypot(1.0 + gain * math.cos(phase), gain * math.sin(phase))
+
+
+def choose_kick(points: Sequence[PointEstimate], amplitudes: Sequence[float | None],
+                periods: float = KICK_PERIODS) -> Kick | None:
+    """The kick after a tuning measured at ``points`` (``amplitudes``: each one's, None unknown).
+
+    Parameters
+    ----------
+    points : sequence of PointEstimate
+        The tuning's measured points, in measuring order.
+    amplitudes : sequence of float or None
+        The oscillator amplitude each point was measured with (same order).
+    periods : float
+        Oscillator periods the kick lasts.
+
+    Returns
+    -------
+    Kick or None
+        None when no point has a finite response and a known amplitude, or ``periods`` is 0.
+    """
+    if periods <= 0.0:
+        return None
+    best: Kick | None = None
+    for point, amplitude in zip(points, amplitudes, strict=False):
+        if amplitude is None or not amplitude > 0.0:
+            continue
+        if not (math.isfinite(point.gain_db) and math.isfinite(point.phase_deg) and point.period_s > 0.0):
+            continue
+        distance = distance_to_critical(point.gain_db, point.phase_deg)
+        if best is None or distance < best.distance:
+            best = Kick(period_s=float(point.period_s), amplitude=float(amplitude),
+                        duration_s=periods * float(point.period_s), distance=distance)
+    return best
