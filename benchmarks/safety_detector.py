@@ -5,9 +5,11 @@ In-process (the simulated ECU stepped as fast as it goes, no XCP), each case of
 the quiet check before the first tuning, then per tuning the write, the quiet check
 (``stop.quiet_s`` = 2 s, oscillator off), the points, amplitude 0, a rest, and
 ``commit_baseline``; the last tuning is the one judged. Printed side by side for the
-rests between tunings compared (2 s: the engine today; 0.25 s: proposed; 0: the next
-tuning written as the oscillator stops), over ``--seeds`` seeds (noise, and the points'
-lengths, so the phase the oscillator stops at):
+rests between tunings compared (2 s: an earlier engine; 0.25 s: the engine without a kick,
+``stop.kick_periods: 0``; 0: the next tuning written as the oscillator stops) and the
+engine's default, the kick (one period at the last tuning's point closest to -1, then the
+write as the oscillator stops), over ``--seeds`` seeds (noise, and the points' lengths,
+so the phase the oscillator stops at):
 
 - an unstable last tuning: ECU time from its write to the trip (median over the seeds /
   worst of those that tripped, and the misses "m": not tripped within ``--last`` s), and
@@ -16,7 +18,7 @@ lengths, so the phase the oscillator stops at):
 - a stable one: false trips out of the seeds (0 expected).
 
     python benchmarks/safety_detector.py              # 8 seeds, about 3 minutes here
-    python benchmarks/safety_detector.py --seeds 3 --rests 2 0.25
+    python benchmarks/safety_detector.py --seeds 3 --rests 0.25
 """
 
 from __future__ import annotations
@@ -46,18 +48,19 @@ def _figures(values: list[float], fmt: str) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=8)
-    parser.add_argument("--rests", type=float, nargs="+", default=[2.0, 0.25, 0.0], help="rests between tunings, s")
+    parser.add_argument("--rests", type=float, nargs="+", default=[2.0, 0.25, 0.0], help="rests between tunings, s (then the kick)")
     parser.add_argument("--last", type=float, default=6.0, help="ECU time an unstable tuning is watched, s")
     args = parser.parse_args()
     t0 = time.monotonic()
-    header = f"{'case':42s}" + "".join(f" | rest {r:g} s{'':21s}" for r in args.rests)
+    variants: list[tuple[float, bool]] = [(r, False) for r in args.rests] + [(0.0, True)]
+    header = f"{'case':42s}" + "".join(f" | {'kick' if k else f'rest {r:g} s':9s}{'':17s}" for r, k in variants)
     print(f"{args.seeds} seeds; unstable: time to trip s (median/worst), misses; Ch pp at the trip over the last "
           f"stable tuning's (median/worst); stable: false trips")
     print(header)
     for case in SEQUENCE_CASES.values():
         cells = []
-        for rest in args.rests:
-            runs = [run_sequence_case(case, seed, rest_s=rest, last_s=args.last if case.unstable else None)
+        for rest, kick in variants:
+            runs = [run_sequence_case(case, seed, rest_s=rest, last_s=args.last if case.unstable else None, kick=kick)
                     for seed in range(args.seeds)]
             if case.unstable:
                 times = [r.time_to_trip_s for r in runs]

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from benchctl.sweep.instability import InstabilityConfig, InstabilityDetector, InstabilityTrip
+from benchctl.sweep.kick import KICK_SNR
 from sim.config import SimConfig
 from sim.ecu import CH, HW, OSC_AMPLITUDE_CAL, OSC_ENABLE_CAL, OSC_PERIOD_CAL, SimulatedEcu
 
@@ -51,6 +52,7 @@ class Stage:
     amplitude: float = 1.0
     tuning: bool = False
     commit_after: bool = False
+    kick_closed_loop: float | None = None  # a kick: |L / (1 + L)| there, for its amplitude (benchctl.sweep.kick)
 
 
 @dataclass(frozen=True)
@@ -127,10 +129,13 @@ def run_scenario(
                 det.set_excitation(None, 0.0, now)
             else:
                 period = float(stage.period_s)
+                amplitude = stage.amplitude
+                if stage.kick_closed_loop is not None and math.isfinite(det.quiet_baseline_amplitude):
+                    amplitude = min(amplitude, KICK_SNR * det.quiet_baseline_amplitude / stage.kick_closed_loop)
                 mem.set(OSC_PERIOD_CAL, period)
-                mem.set(OSC_AMPLITUDE_CAL, stage.amplitude)
+                mem.set(OSC_AMPLITUDE_CAL, amplitude)
                 mem.set(OSC_ENABLE_CAL, 1.0)
-                det.set_excitation(2.0 * math.pi / period, stage.amplitude, now - excitation_lead_s)
+                det.set_excitation(2.0 * math.pi / period, amplitude, now - excitation_lead_s)
         n_tasks = int(round(stage.duration_s / task_s))
         for first_task in range(0, n_tasks, block_tasks):
             size = min(block_tasks, n_tasks - first_task)
@@ -260,6 +265,7 @@ def sweep_sequence(
     seed: int = 0,
     last_s: float | None = None,
     probe_s: float = 0.0,
+    kick_periods_s: Sequence[tuple[float, float] | None] = (),
 ) -> list[Stage]:
     """The sweep's own sequence (``Sweep._run_sweep``), stage by stage.
 
@@ -272,7 +278,10 @@ def sweep_sequence(
     does; 0: the next tuning is written as the oscillator stops) and ``commit_baseline``. The last
     tuning runs for ``last_s`` from its write, if given (the time the detector is
     given), else through its points. ``probe_s`` > 0: the quiet check starts with the
-    oscillator on at the last period for that long (a kick; not what the engine does).
+    oscillator on at the last period for that long (not what the engine does).
+    ``kick_periods_s[ti]``: the engine's kick (:mod:`benchctl.sweep.kick`) before tuning
+    ``ti``'s write, ``(period_s, |L / (1 + L)| there)``: one period at that period, its
+    amplitude as the engine sets it (None or missing: the rest as before).
     """
     rng = np.random.default_rng(seed)
     rest = quiet_s if rest_s is None else rest_s
@@ -285,6 +294,10 @@ def sweep_sequence(
             dwell = max(min_dwell_s, dwell_periods * period) + float(rng.uniform(0.0, period))
             dwell = round(dwell / (BLOCK_TASKS * 0.01)) * BLOCK_TASKS * 0.01  # whole DAQ blocks
             points.append(Stage(dwell, period_s=period, amplitude=float(amp)))
+        kick = kick_periods_s[ti] if ti < len(kick_periods_s) else None
+        if kick is not None and ti > 0:  # the engine's kick replaced the rest before this write
+            stages.append(Stage(kick[0], period_s=kick[0], amplitude=_amplitude_at(periods_s, amplitude, kick[0]),
+                                kick_closed_loop=kick[1]))
         if probe_s > 0.0:
             stages.append(Stage(probe_s, calibration=calibration, period_s=periods_s[-1], tuning=True))
             stages.append(Stage(quiet_s - probe_s, period_s=None))
@@ -300,11 +313,33 @@ def sweep_sequence(
                 left -= point.duration_s
             break
         stages.extend(points)
-        if rest > 0.0 and not final:
+        kick_next = kick_periods_s[ti + 1] if ti + 1 < len(kick_periods_s) else None
+        if kick_next is not None and not final:
+            stages.append(Stage(0.0, period_s=KEEP, commit_after=True))  # the kick follows
+        elif rest > 0.0 and not final:
             stages.append(Stage(rest, period_s=None, commit_after=True))
         else:
             stages.append(Stage(0.0, period_s=None, commit_after=not final))
     return stages
+
+
+def _amplitude_at(periods_s: Sequence[float], amplitude: float | Sequence[float], period_s: float) -> float:
+    if isinstance(amplitude, float | int):
+        return float(amplitude)
+    return float(amplitude[list(periods_s).index(period_s)])
+
+
+def kick_periods(case: SequenceCase, seed: int = 1) -> list[tuple[float, float] | None]:
+    """The engine's kick before each tuning of ``case``: the previous tuning's period
+    (among the case's) where the linear truth's ``|1 + L|`` is smallest, with ``|L / (1 + L)|`` there."""
+    out: list[tuple[float, float] | None] = [None]
+    omegas = [2.0 * math.pi / p for p in case.periods_s]
+    for calibration in case.tunings[:-1]:
+        ecu = SimulatedEcu(sim_config(case.model, calibration, seed=seed, **dict(case.sim)))
+        response = np.asarray(ecu.truth(omegas).at(omegas))
+        i = int(np.argmin(np.abs(1.0 + response)))
+        out.append((case.periods_s[i], float(abs(response[i]) / abs(1.0 + response[i]))))
+    return out
 
 
 # -- the sweep's sequence, case by case (tests/test_sweep_instability.py, benchmarks/safety_detector.py)
@@ -362,12 +397,15 @@ def run_sequence_case(
     last_s: float | None = 6.0,
     detector_config: InstabilityConfig | None = None,
     block_tasks: int = BLOCK_TASKS,
+    kick: bool = False,
 ) -> ScenarioRun:
     """Run ``case`` in the sweep's sequence (:func:`sweep_sequence`); ``seed`` sets the
     noise and the points' lengths. The last tuning runs ``last_s`` from its write (None:
-    through its points)."""
+    through its points). ``kick``: the engine's kick before each later write
+    (:func:`kick_periods`) instead of the rest."""
     config = sim_config(case.model, case.tunings[0], seed=seed + 1, **dict(case.sim))
     amplitude = case.amplitude if isinstance(case.amplitude, float | int) else list(case.amplitude)
     stages = sweep_sequence(list(case.tunings), case.periods_s, amplitude=amplitude, rest_s=rest_s,
-                            dwell_periods=case.dwell_periods, seed=seed, last_s=last_s)
+                            dwell_periods=case.dwell_periods, seed=seed, last_s=last_s,
+                            kick_periods_s=kick_periods(case) if kick else ())
     return run_scenario(config, stages, detector_config, block_tasks=block_tasks)

@@ -141,10 +141,27 @@ def test_sweep_sequence_unstable_tuning_trips(case, rest_s, bound_s, seed):
     assert 14.0 < run.trip.omega_rad_s < 36.0
 
 
-@pytest.mark.parametrize("rest_s", [PROPOSED_REST_S, 2.0])
+@pytest.mark.parametrize("rest_s", [PROPOSED_REST_S])  # the engine's rest without a kick (stop.kick_periods: 0)
 @pytest.mark.parametrize("case", [name for name, c in SEQUENCE_CASES.items() if not c.unstable])
 def test_sweep_sequence_stable_tuning_never_trips(case, rest_s):
     run = run_sequence_case(SEQUENCE_CASES[case], 2, rest_s=rest_s, last_s=None)
+    assert run.trip is None, f"{case}: {run.trip.reason}"
+
+
+# the engine's default: the kick before every later tuning write (benchctl.sweep.kick)
+@pytest.mark.parametrize("case", [name for name, c in SEQUENCE_CASES.items() if c.unstable])
+@pytest.mark.parametrize("seed", [0, 7])  # seed 7: without the kick P = 3.0 was missed in 6 s, P = 3.2 took 5.35 s
+def test_kicked_unstable_tuning_trips_from_the_write_in_under_2_s(case, seed):
+    run = run_sequence_case(SEQUENCE_CASES[case], seed, rest_s=0.0, last_s=2.5, kick=True)
+    assert run.trip is not None, "no trip"
+    assert run.time_to_trip_s <= 1.7
+    assert run.growth_excited <= 10.0
+    assert 14.0 < run.trip.omega_rad_s < 36.0
+
+
+@pytest.mark.parametrize("case", [name for name, c in SEQUENCE_CASES.items() if not c.unstable])
+def test_kicked_stable_tuning_never_trips(case):
+    run = run_sequence_case(SEQUENCE_CASES[case], 3, rest_s=0.0, last_s=None, kick=True)
     assert run.trip is None, f"{case}: {run.trip.reason}"
 
 

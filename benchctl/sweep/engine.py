@@ -266,7 +266,9 @@ class Sweep:
                 self.sinks.tuning_field(ti, "prediction", forecast.to_dict())
             self.observer.tuning_started(ti, tuning)
             self._checkpoint(f"{TUNING_EVENT_PREFIX}{tuning.name}")
-            kick = choose_kick(previous, amplitudes, plan.stop.kick_periods) if previous and plan.stop.quiet_s > 0 else None
+            kick = choose_kick(previous, amplitudes, plan.stop.kick_periods,
+                               noise_amplitude=self._instability.quiet_baseline_amplitude
+                               ) if previous and plan.stop.quiet_s > 0 else None
             if kick is not None:  # the last tuning's weakest mode ringing as this one lands
                 self.sinks.tuning_field(ti, "kick", kick.to_dict())
                 self._kick(kick)

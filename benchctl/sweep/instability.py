@@ -241,6 +241,11 @@ class InstabilityDetector:
                 return trip
         return None
 
+    @property
+    def quiet_baseline_amplitude(self) -> float:
+        """Ch's largest noise line with the oscillator off on the last stable tuning (NaN: not learned)."""
+        return self._quiet_baseline
+
     def status(self) -> InstabilityStatus:
         """Live figures of the last analysed window."""
         a = self._last

@@ -15,7 +15,8 @@ oscillator stops and the tuning is written at once.
 Measured in the sweep's own sequence (``benchmarks/safety_detector.py``, 8 seeds): throttle
 P = 2.1 -> 3.0 and -> 3.2, written 0.25 s after the oscillator stopped: tripped 1.15-5.35 s
 after the write, one seed missed in 6 s; kicked at the last tuning's point closest to -1:
-1.15 s every seed; no false trip at P = 2.6 (gain margin 0.6 dB).
+1.15-1.35 s every seed; no false trip at P = 2.6 (gain margin 0.6 dB) nor on the other
+stable cases there.
 """
 
 from __future__ import annotations
@@ -27,8 +28,16 @@ from dataclasses import dataclass
 from benchctl.estimation.types import PointEstimate
 
 KICK_PERIODS = 1.0
-"""Oscillator periods of the kick: one sets the mode ringing at the point's own amplitude
-(two gave the same detection time, with twice the throttle movement at the trip)."""
+"""Oscillator periods of the kick: one sets the mode ringing (two gave the same detection
+time, with twice the throttle movement at the trip)."""
+
+KICK_SNR = 30.0
+"""The kick's amplitude gives Ch this many times the quiet noise line (the detector's quiet
+baseline) at the point, at most the point's own amplitude. Lower, a slowly growing mode
+(throttle P = 3.0: 0.37/s) is not seen at once (10x: 3 of 8 seeds missed in 6 s); higher,
+a fast one has grown further when it trips (loop 1.2 dB past the edge: Ch pp at the trip
+7-8x its level on the last stable tuning at 30x, 9-11x at 40x, 12-14x at the point's
+amplitude; the issue allows 10x)."""
 
 
 @dataclass(frozen=True)
@@ -66,7 +75,8 @@ def distance_to_critical(gain_db: float, phase_deg: float) -> float:
 
 
 def choose_kick(points: Sequence[PointEstimate], amplitudes: Sequence[float | None],
-                periods: float = KICK_PERIODS) -> Kick | None:
+                periods: float = KICK_PERIODS, noise_amplitude: float | None = None,
+                snr: float = KICK_SNR) -> Kick | None:
     """The kick after a tuning measured at ``points`` (``amplitudes``: each one's, None unknown).
 
     Parameters
@@ -77,6 +87,11 @@ def choose_kick(points: Sequence[PointEstimate], amplitudes: Sequence[float | No
         The oscillator amplitude each point was measured with (same order).
     periods : float
         Oscillator periods the kick lasts.
+    noise_amplitude : float, optional
+        The quiet noise line of Ch (same unit as Ch); None or not finite: the point's amplitude.
+    snr : float
+        Ch's forced amplitude at the point, ``amplitude |L| / |1 + L|``, is held at
+        ``snr * noise_amplitude`` or below.
 
     Returns
     -------
@@ -95,4 +110,9 @@ def choose_kick(points: Sequence[PointEstimate], amplitudes: Sequence[float | No
         if best is None or distance < best.distance:
             best = Kick(period_s=float(point.period_s), amplitude=float(amplitude),
                         duration_s=periods * float(point.period_s), distance=distance)
-    return best
+    if best is None or noise_amplitude is None or not (math.isfinite(noise_amplitude) and noise_amplitude > 0.0):
+        return best
+    point = next(p for p in points if float(p.period_s) == best.period_s)
+    closed_loop = 10.0 ** (point.gain_db / 20.0) / max(best.distance, 1e-9)  # |L / (1 + L)|: Ch per oscillator unit
+    amplitude = min(best.amplitude, snr * noise_amplitude / closed_loop)
+    return Kick(period_s=best.period_s, amplitude=amplitude, duration_s=best.duration_s, distance=best.distance)
