@@ -43,7 +43,7 @@ from benchctl.sweep.kick import Kick, choose_kick
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.outcome import OutputFailed, SweepOutcome
 from benchctl.sweep.planner import PlannedPoint, make_planner
-from benchctl.sweep.point import PointWindow
+from benchctl.sweep.point import PERIOD_MATCH_REL, PendingExcitation, PointWindow
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
 from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
@@ -152,6 +152,7 @@ class Sweep:
         self._planner = make_planner(plan)
         self._amplitude_now = 0.0
         self._period_now_s = 1.0
+        self._pending_excitation: PendingExcitation | None = None
         self._instability = InstabilityDetector()
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
@@ -303,7 +304,7 @@ class Sweep:
             return
         t_off = self._write(self.plan.oscillator.amplitude, 0.0)
         self._amplitude_now = 0.0
-        self._instability.set_excitation(None, 0.0, t_off)
+        self._quiet_excitation(t_off)
         if rest_s > 0:
             self._rest(rest_s, t_off)
 
@@ -313,12 +314,11 @@ class Sweep:
         self._event(f"kick: T={kick.period_s:g} s at amplitude {kick.amplitude:g} for {kick.duration_s:g} s "
                     f"(|1 + L| = {kick.distance:.3g} there)")
         self._ramp_amplitude(kick.amplitude)
-        t_written = self._write(osc.period, kick.period_s)
-        self._period_now_s = kick.period_s
-        self._write(osc.amplitude, kick.amplitude)
-        self._amplitude_now = kick.amplitude
-        self._instability.set_excitation(2.0 * math.pi / kick.period_s, kick.amplitude, t_written)
-        self._rest(kick.duration_s, t_written)
+        t_sent = self._clock.now_s
+        self._write(osc.period, kick.period_s)
+        t_amplitude = self._write(osc.amplitude, kick.amplitude)
+        self._excitation_written(kick.period_s, kick.amplitude, t_sent, t_amplitude)
+        self._rest(kick.duration_s, t_amplitude)
 
     def _measure_on_operating_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
         """Measure a point; one measured off the operating point is measured again."""
@@ -352,7 +352,7 @@ class Sweep:
         """Oscillator at 0 for ``stop.quiet_s`` of ECU time (from ``since_s``) while the detector watches."""
         required_s = self.plan.stop.quiet_s
         t0 = max(self._clock.now_s or 0.0, since_s if since_s is not None else -math.inf)
-        self._instability.set_excitation(None, 0.0, t0)
+        self._quiet_excitation(t0)
         self._event(f"quiet check: {required_s:g} s, oscillator at 0")
         try:
             self._rest(required_s, t0)
@@ -405,15 +405,17 @@ class Sweep:
         osc = plan.oscillator
         self._checkpoint(f"{POINT_EVENT_PREFIX}T={fp.period_s:g} s")
         self._ramp_amplitude(fp.amplitude)
+        t_sent = self._clock.now_s
         t_written = self._write(osc.period, fp.period_s)
-        self._period_now_s = fp.period_s
-        self._write(osc.amplitude, fp.amplitude)
-        self._amplitude_now = fp.amplitude
+        t_amplitude = self._write(osc.amplitude, fp.amplitude)
         if first and osc.enable:
-            self._write(osc.enable, 1)
-        self._instability.set_excitation(2.0 * math.pi / fp.period_s, fp.amplitude, t_written)
+            t_amplitude = self._write(osc.enable, 1)
+        self._excitation_written(fp.period_s, fp.amplitude, t_sent, t_amplitude)
         self.observer.point_update(PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written))
-        window = PointWindow(plan, fp, t_written, self._growth)
+        # the window (and its period timeout) from the last write: the first point of a
+        # tuning starts the oscillator with the amplitude (or enable) write, after the period's
+        t_last = max((t for t in (t_written, t_amplitude) if t is not None), default=None)
+        window = PointWindow(plan, fp, t_last, self._growth)
         while True:
             block = self._next_block()
             just_started = window.feed(block)
@@ -429,6 +431,32 @@ class Sweep:
                 if observation is not None:
                     self._planner.observe(observation)
                 return tracker.point()
+
+    def _excitation_written(self, period_s: float, amplitude: float, t_sent_s: float | None,
+                            t_amplitude_s: float | None) -> None:
+        """A period and an amplitude written: the detector learns them as the ECU runs them.
+
+        A new period (or the oscillator started) counts from the first sample whose period
+        signal shows it (:class:`PendingExcitation`, resolved in :meth:`_next_block` before
+        the detector sees that block), however late the write's stamp (taken after its
+        read-back: in a dry run at 40x on a loaded host the period was in effect 0.6 s of
+        ECU time before it); any sample after ``t_sent_s``, the last sample seen before the
+        writes, counts: the period signal showed another period (or 0) until then. An
+        amplitude change alone counts from its write.
+        """
+        omega = 2.0 * math.pi / period_s
+        running_same = self._amplitude_now > 0.0 and abs(self._period_now_s - period_s) <= PERIOD_MATCH_REL * period_s
+        self._period_now_s, self._amplitude_now = period_s, amplitude
+        if running_same:
+            self._pending_excitation = None
+            self._instability.set_excitation(omega, amplitude, t_amplitude_s)
+        else:
+            self._pending_excitation = PendingExcitation(omega, amplitude, period_s, t_sent_s)
+
+    def _quiet_excitation(self, t_s: float | None) -> None:
+        """The oscillator stopped (written at ``t_s``): the detector's quiet rules from there."""
+        self._pending_excitation = None
+        self._instability.set_excitation(None, 0.0, t_s)
 
     def _ramp_amplitude(self, target: float) -> None:
         """Change a running oscillator's amplitude in steps over one period, never as a step."""
@@ -468,6 +496,12 @@ class Sweep:
             if trip is not None:
                 raise StopSweep(str(trip))
         sig = self.plan.signals
+        pending = self._pending_excitation
+        if pending is not None and sig.period in block.values:
+            t_effect = pending.in_effect(block.ecu_time_s, block.values[sig.period])
+            if t_effect is not None:
+                self._pending_excitation = None
+                self._instability.set_excitation(pending.omega_rad_s, pending.amplitude, t_effect)
         unstable = self._instability.feed(block.ecu_time_s, block.values[sig.hw], block.values[sig.ch])
         if unstable is not None:
             self.sinks.field("instability_trip", unstable.to_dict())
