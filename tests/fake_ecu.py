@@ -69,6 +69,9 @@ class FakeEcu:
     extra: dict[str, Callable[[np.ndarray, FakeEcu], np.ndarray]] = field(default_factory=dict)
     writes: list[tuple[str, float]] = field(default_factory=list)
     restores: int = 0
+    stamp_lag_s: float = 0.0  # a write's ECU time stamp this much after it landed (a slow read-back)
+    period_zero_when_off: bool = False  # the period signal shows 0 with the oscillator off (as the simulator's)
+    landed: list[tuple[str, float, float]] = field(default_factory=list)  # (name, value, ECU time it landed)
 
     def __post_init__(self) -> None:
         self._originals: dict[str, float] = {}
@@ -108,7 +111,8 @@ class FakeEcu:
             self.values[name] = float(value)
             self.writes.append((name, float(value)))
             t = self._t_s
-        record = Record(name, float(value), float(value), t, restore)
+            self.landed.append((name, float(value), t))
+        record = Record(name, float(value), float(value), t + self.stamp_lag_s, restore)
         if self.on_write is not None:
             self.on_write(record)
         return record
@@ -156,7 +160,7 @@ class FakeEcu:
             HW: (hw_c * phase).imag + noise[0],
             CH: (ch_c * phase).imag + noise[1],
             OSC: amp * np.sin(w * t),
-            PER_NOW: np.full(n, period_s),
+            PER_NOW: np.full(n, 0.0 if self.period_zero_when_off and amp <= 0.0 else period_s),
         }
         values.update({name: f(t, self) for name, f in self.extra.items()})
         return Block(t, values)

@@ -296,6 +296,7 @@ def sweep_sequence(
             points.append(Stage(dwell, period_s=period, amplitude=float(amp)))
         kick = kick_periods_s[ti] if ti < len(kick_periods_s) else None
         if kick is not None and ti > 0:  # the engine's kick replaced the rest before this write
+            stages.append(Stage(0.01, period_s=None))  # from rest: the oscillator off for a task first
             stages.append(Stage(kick[0], period_s=kick[0], amplitude=_amplitude_at(periods_s, amplitude, kick[0]),
                                 kick_closed_loop=kick[1]))
         if probe_s > 0.0:

@@ -192,7 +192,9 @@ def test_point_off_the_operating_point_is_measured_again(tmp_path):
     assert [(d["signal"], d["value"], d["reference"]) for d in drift] == [("nEng", 1800.0, 2000.0)]
     assert "operating_point_drift" not in doc["tunings"][1]
     points = sum(len(t["points"]) for t in doc["tunings"])
-    assert ecu.period_writes() == points + 1 + 1  # one point measured twice, and the restore
+    kicks = sum(1 for t in doc["tunings"] if t.get("kick"))
+    assert kicks == 1  # before the second tuning's write
+    assert ecu.period_writes() == points + 1 + kicks + 1  # one point measured twice, the kick, and the restore
     # a point that never holds the operating point stops the sweep after stop.remeasure + 1 tries
     ecu = FakeEcu(extra={"nEng": lambda t, e: np.full(t.shape, 1800.0 if e.period_writes() else 2000.0)})
     _, outcome = run(plan, ecu, tmp_path / "2")
@@ -219,3 +221,30 @@ def test_tuning_predicted_below_the_threshold_is_never_written(tmp_path):
     crit = doc["critical"]  # truth: GM 0 dB at P = 4.28
     assert crit["calibration"] == "P" and crit["lo"] < 4.28 < crit["hi"] and abs(crit["value"] - 4.28) < 0.25
     assert outcome.safe_state_ok and ecu.values == ORIGINAL
+
+
+def test_detector_learns_each_excitation_when_the_period_is_in_effect(plan, tmp_path):
+    # every write's stamp 0.5 s after it landed (a read-back slow in ECU time): the detector
+    # must model the new sine from the first sample showing its period, not from the stamp
+    doc = FAKE_PLAN.replace("periods_s: [1.0, 0.5]", "periods_s: [0.5, 0.25]")
+    path = tmp_path / "lag.yaml"
+    path.write_text(doc)
+    ecu = FakeEcu(stamp_lag_s=0.5, period_zero_when_off=True)
+    sweep = Sweep(load_plan(path), ecu, out_dir=tmp_path / "out", safe_state_timeout_s=0.2)
+    starts: list[tuple[float, float]] = []
+    original = sweep._instability.set_excitation
+
+    def spy(omega, amplitude, t_s=None):
+        if omega is not None:
+            starts.append((omega, t_s))
+        original(omega, amplitude, t_s)
+
+    sweep._instability.set_excitation = spy
+    outcome = sweep.run()
+    assert outcome.status == "completed", outcome.stop_reason
+    # the oscillator starts with its period write (a new period) or its amplitude write (from rest)
+    starting = [(name, v, t) for name, v, t in ecu.landed if name in (PERIOD, AMP)]
+    assert len(starts) >= 5  # two points per tuning (and any the planner adds), the kick before the second
+    for omega, t_s in starts:
+        landed = max(t for _, _, t in starting if t <= t_s)  # the last of its writes that landed before
+        assert t_s - landed <= 0.0105, (omega, t_s, landed)  # the next 10 ms sample, not the stamp 0.5 s later

@@ -153,6 +153,7 @@ class Sweep:
         self._amplitude_now = 0.0
         self._period_now_s = 1.0
         self._pending_excitation: PendingExcitation | None = None
+        self._period_signal_now = math.nan  # the ECU's period signal in the last block
         self._instability = InstabilityDetector()
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
@@ -313,7 +314,7 @@ class Sweep:
         osc = self.plan.oscillator
         self._event(f"kick: T={kick.period_s:g} s at amplitude {kick.amplitude:g} for {kick.duration_s:g} s "
                     f"(|1 + L| = {kick.distance:.3g} there)")
-        self._ramp_amplitude(kick.amplitude)
+        self._oscillator_off(rest_s=0.0)  # from rest: no ramp from the last point's amplitude
         t_sent = self._clock.now_s
         self._write(osc.period, kick.period_s)
         t_amplitude = self._write(osc.amplitude, kick.amplitude)
@@ -450,8 +451,11 @@ class Sweep:
         if running_same:
             self._pending_excitation = None
             self._instability.set_excitation(omega, amplitude, t_amplitude_s)
-        else:
-            self._pending_excitation = PendingExcitation(omega, amplitude, period_s, t_sent_s)
+            return
+        # the period signal already showed this period (an ECU that reports the calibrated
+        # period with the oscillator off): the amplitude write starts it, from its stamp
+        shown = abs(self._period_signal_now - period_s) <= PERIOD_MATCH_REL * period_s
+        self._pending_excitation = PendingExcitation(omega, amplitude, period_s, t_amplitude_s if shown else t_sent_s)
 
     def _quiet_excitation(self, t_s: float | None) -> None:
         """The oscillator stopped (written at ``t_s``): the detector's quiet rules from there."""
@@ -497,11 +501,14 @@ class Sweep:
                 raise StopSweep(str(trip))
         sig = self.plan.signals
         pending = self._pending_excitation
-        if pending is not None and sig.period in block.values:
-            t_effect = pending.in_effect(block.ecu_time_s, block.values[sig.period])
-            if t_effect is not None:
-                self._pending_excitation = None
-                self._instability.set_excitation(pending.omega_rad_s, pending.amplitude, t_effect)
+        if sig.period in block.values:
+            period_signal = block.values[sig.period]
+            if pending is not None:
+                t_effect = pending.in_effect(block.ecu_time_s, period_signal)
+                if t_effect is not None:
+                    self._pending_excitation = None
+                    self._instability.set_excitation(pending.omega_rad_s, pending.amplitude, t_effect)
+            self._period_signal_now = float(period_signal[-1])
         unstable = self._instability.feed(block.ecu_time_s, block.values[sig.hw], block.values[sig.ch])
         if unstable is not None:
             self.sinks.field("instability_trip", unstable.to_dict())
