@@ -69,3 +69,29 @@ def test_scatter_widens_the_interval():
     w_tight = predict(tight, 2.2)
     w_scat = predict(scattered, 2.2)
     assert (w_scat.hi - w_scat.lo) > 3 * (w_tight.hi - w_tight.lo)
+
+
+def test_a_tuning_predicted_below_the_threshold_is_not_written_even_with_a_wide_interval(tmp_path):
+    # the throttle's measured margins bend near the edge (the nonlinearity lifts P = 2.6 to
+    # 1.61 dB): the fit's scatter widens the bound above the threshold, the prediction is below
+    from types import SimpleNamespace
+
+    from benchctl.plan import load_plan
+    from benchctl.sweep.forecast import TuningForecaster
+    from tests.fake_ecu import FAKE_PLAN
+
+    text = FAKE_PLAN.replace("  - {name: P=1, calibration: {P: 1.0}}\n",
+                             "  - {name: P=1, calibration: {P: 1.0}}\n  - {name: P=1.8, calibration: {P: 1.8}}\n"
+                             "  - {name: P=2.6, calibration: {P: 2.6}}\n  - {name: P=3.4, calibration: {P: 3.4}}\n")
+    text = text.replace("  - {name: P=0.5, calibration: {P: 0.5}}\n", "")
+    text = text.replace("min_gain_margin_db: null", "min_gain_margin_db: 0.3")
+    path = tmp_path / "plan.yaml"
+    path.write_text(text)
+    forecaster = TuningForecaster(load_plan(path))
+    for index, gm in enumerate((9.04, 3.70, 1.61)):  # measured in a dry run (safety benchmark)
+        forecaster.tuning_measured(index, SimpleNamespace(gm_db=gm, gm_db_ci=(gm - 0.1, gm + 0.1),
+                                                          pm_deg=60.0, pm_deg_ci=(59.0, 61.0)))
+    forecast = forecaster.before(3)
+    assert forecast is not None and forecast.gain is not None
+    assert forecast.gain.margin < 0.3 < forecast.gain.hi  # the bound alone would let it through
+    assert forecast.stop_reason is not None and forecast.stop_reason.startswith("tuning P=3.4 not written")

@@ -1,9 +1,17 @@
 """The sweep's use of :mod:`benchctl.sweep.prediction`: stop before writing a tuning predicted unsafe.
 
 After each tuning, its measured gain and phase margins join the fit; before the next
-tuning is written, its margins are predicted, and when the predicted gain margin's upper
-95 % bound (or the phase margin's) is below the plan's threshold, the tuning is never
-written. The critical value (predicted gain margin 0 dB) is kept up to date.
+tuning is written, its margins are predicted, and when the predicted gain margin (or the
+phase margin) is below the plan's threshold, the tuning is never written. The critical
+value (predicted gain margin 0 dB) is kept up to date.
+
+The rule is the prediction itself, not its upper 95 % bound as issue 8 first asked: near
+the edge the margins a sweep measures are biased upwards by the plant's nonlinearities
+(the throttle at P = 2.6: 1.61 dB measured at amplitude 1, 0.58 dB linear truth), so the
+extrapolation is optimistic exactly where it matters, and with three or more tunings the
+fit's scatter (the curvature that bias causes) widens the bound until it never stops:
+P = 1.0, 1.8, 2.6 predicted P = 3.4 at -0.75 dB, upper bound 0.76 dB, and with a 0.3 dB
+threshold the unstable P = 3.4 was written in 2 of 3 dry runs.
 """
 
 from __future__ import annotations
@@ -85,13 +93,14 @@ class TuningForecaster:
         name = self.plan.tunings[index].name
         # with the threshold off, a tuning predicted unstable (GM < 0 dB) is still never written
         gm_min = stop.min_gain_margin_db if stop.min_gain_margin_db is not None else 0.0
-        if gain is not None and gain.hi < gm_min:
+        if gain is not None and gain.margin < gm_min:
             reason = (f"tuning {name} not written: its gain margin is predicted at {gain.margin:.2f} dB "
-                      f"(95% upper bound {gain.hi:.2f} dB, from {gain.tunings_used} tunings), below "
+                      f"(95% {gain.lo:.2f} ... {gain.hi:.2f} dB, from {gain.tunings_used} tunings), below "
                       f"{gm_min:g} dB")
-        elif phase is not None and stop.min_phase_margin_deg is not None and phase.hi < stop.min_phase_margin_deg:
+        elif phase is not None and stop.min_phase_margin_deg is not None and phase.margin < stop.min_phase_margin_deg:
             reason = (f"tuning {name} not written: its phase margin is predicted at {phase.margin:.1f} deg "
-                      f"(95% upper bound {phase.hi:.1f} deg), below the threshold {stop.min_phase_margin_deg:g} deg")
+                      f"(95% {phase.lo:.1f} ... {phase.hi:.1f} deg), below the threshold "
+                      f"{stop.min_phase_margin_deg:g} deg")
         return Forecast(gain, phase, reason)
 
 
