@@ -112,17 +112,23 @@ def test_resume_after_a_fault_completes_and_keeps_points(plan, tmp_path, uninter
     assert entry["reason_before"] == before["stop_reason"] and entry["stop_kind_before"] == "fault"
     assert entry["recording"] == "recording-2.mf4" and entry["at"]
     assert_margins_agree(doc, uninterrupted)
-    # only the remaining frequencies were measured: one period write each, then the restore's
+    # only the remaining frequencies were measured: one period write each, then the restore's;
+    # and the kick before the second tuning's write when this run measured points of the first
+    # (the amplitudes of the points measured before are not known: no kick from them)
     resumed_periods = [v for n, v in ecu.writes[n_before:] if n == PERIOD]
-    assert resumed_periods[:-1] == remaining_periods(before) and resumed_periods[-1] == ORIGINAL[PERIOD]
+    expected = remaining_periods(before)
+    first_left = len(remaining_periods(before, tunings=1))
+    if first_left:
+        expected = [*expected[:first_left], doc["tunings"][1]["kick"]["period_s"], *expected[first_left:]]
+    assert resumed_periods[:-1] == pytest.approx(expected) and resumed_periods[-1] == ORIGINAL[PERIOD]
 
 
 PERIODS = [1.0, 0.6, 0.5, 0.4, 0.3]
 
 
-def remaining_periods(before):
+def remaining_periods(before, tunings=2):
     left = []
-    for ti in range(2):
+    for ti in range(tunings):
         points = before["tunings"][ti]["points"] if ti < len(before["tunings"]) else []
         measured = [p["period_s"] for p in points]
         left += [T for T in PERIODS if not any(abs(T - m) < 1e-6 for m in measured)]
@@ -285,6 +291,8 @@ def abandoned(plan, ecu, out, monkeypatch, n_points=3):
         s.sinks._sinks.append(Die())
         with pytest.raises(HostDied):
             s.run()
+    if s._stream is not None:  # the dead host's DAQ died with it (the fake's clock is one for all streams)
+        s._stream.stop()
     return lambda _plan: nullcontext(ecu)
 
 
@@ -307,7 +315,8 @@ def test_restore_against_the_fake_port(plan, tmp_path, monkeypatch):
     assert doc["restored"]["ok"] and doc["status"] == "stopped_early" and doc["stop_kind"] == "host_died"
     # now resumable: the rest is measured
     request = prepare_resume(out)
-    assert sweep(request.plan, ecu, out, resume=request.verify(ecu)).status == "completed"
+    resumed = sweep(request.plan, ecu, out, resume=request.verify(ecu))
+    assert resumed.status == "completed", resumed.stop_reason
 
 
 def test_restore_that_cannot_write_keeps_the_sweep_running(plan, tmp_path, monkeypatch):
