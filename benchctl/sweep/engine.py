@@ -39,10 +39,11 @@ from benchctl.report.serialize import margins_to_dict, point_to_dict
 from benchctl.sweep.forecast import TuningForecaster
 from benchctl.sweep.instability import InstabilityDetector
 from benchctl.sweep.instability_results import quiet_verdict
+from benchctl.sweep.kick import Kick, choose_kick
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.outcome import OutputFailed, SweepOutcome
 from benchctl.sweep.planner import PlannedPoint, make_planner
-from benchctl.sweep.point import PointWindow
+from benchctl.sweep.point import PERIOD_MATCH_REL, PendingExcitation, PointWindow
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
 from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
@@ -151,6 +152,8 @@ class Sweep:
         self._planner = make_planner(plan)
         self._amplitude_now = 0.0
         self._period_now_s = 1.0
+        self._pending_excitation: PendingExcitation | None = None
+        self._period_signal_now = math.nan  # the ECU's period signal in the last block
         self._instability = InstabilityDetector()
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
@@ -243,9 +246,11 @@ class Sweep:
             self.sinks.field("quiet_check_initial", self._quiet_check().to_dict())
             self._instability.commit_baseline()
         previous: list[PointEstimate] | None = None
+        amplitudes: list[float | None] = []  # the oscillator amplitude of each of previous's points
         for ti, tuning in enumerate(plan.tunings):
             if ti in self._start.finished:  # resumed: measured before; the forecast still learns it
                 previous = self._start.measured_points(ti)
+                amplitudes = []  # not known: no kick before the next tuning
                 self._forecast.tuning_measured(ti, compute_margins(previous) if previous else None)
                 continue
             state = TuningState(ti, tuning.name, self._start.measured_points(ti))
@@ -263,7 +268,13 @@ class Sweep:
                 self.sinks.tuning_field(ti, "prediction", forecast.to_dict())
             self.observer.tuning_started(ti, tuning)
             self._checkpoint(f"{TUNING_EVENT_PREFIX}{tuning.name}")
-            self._oscillator_off(rest_s=min(plan.stop.quiet_s, REST_BETWEEN_TUNINGS_S))
+            kick = choose_kick(previous, amplitudes, plan.stop.kick_periods,
+                               noise_amplitude=self._instability.quiet_baseline_amplitude
+                               ) if previous and plan.stop.quiet_s > 0 else None
+            if kick is not None:  # the last tuning's weakest mode ringing as this one lands
+                self.sinks.tuning_field(ti, "kick", kick.to_dict())
+                self._kick(kick)
+            self._oscillator_off(rest_s=0.0 if kick is not None else min(plan.stop.quiet_s, REST_BETWEEN_TUNINGS_S))
             t_tuning = None
             for name, value in tuning.calibration.items():
                 t_tuning = self._write(name, value)
@@ -279,6 +290,7 @@ class Sweep:
                 state.planned.append(fp)
                 self._point_done(state, pi, fp, point)
             previous = list(state.measured)
+            amplitudes = [fp.amplitude if fp is not None else None for fp in state.planned]
             self._tuning_done(state)  # the oscillator still runs the last point meanwhile
         self._oscillator_off(rest_s=0.0)
 
@@ -293,9 +305,21 @@ class Sweep:
             return
         t_off = self._write(self.plan.oscillator.amplitude, 0.0)
         self._amplitude_now = 0.0
-        self._instability.set_excitation(None, 0.0, t_off)
+        self._quiet_excitation(t_off)
         if rest_s > 0:
             self._rest(rest_s, t_off)
+
+    def _kick(self, kick: Kick) -> None:
+        """The oscillator at ``kick``'s period and amplitude for its duration, watched."""
+        osc = self.plan.oscillator
+        self._event(f"kick: T={kick.period_s:g} s at amplitude {kick.amplitude:g} for {kick.duration_s:g} s "
+                    f"(|1 + L| = {kick.distance:.3g} there)")
+        self._oscillator_off(rest_s=0.0)  # from rest: no ramp from the last point's amplitude
+        t_sent = self._clock.now_s
+        self._write(osc.period, kick.period_s)
+        t_amplitude = self._write(osc.amplitude, kick.amplitude)
+        self._excitation_written(kick.period_s, kick.amplitude, t_sent, t_amplitude)
+        self._rest(kick.duration_s, t_amplitude)
 
     def _measure_on_operating_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
         """Measure a point; one measured off the operating point is measured again."""
@@ -329,7 +353,7 @@ class Sweep:
         """Oscillator at 0 for ``stop.quiet_s`` of ECU time (from ``since_s``) while the detector watches."""
         required_s = self.plan.stop.quiet_s
         t0 = max(self._clock.now_s or 0.0, since_s if since_s is not None else -math.inf)
-        self._instability.set_excitation(None, 0.0, t0)
+        self._quiet_excitation(t0)
         self._event(f"quiet check: {required_s:g} s, oscillator at 0")
         try:
             self._rest(required_s, t0)
@@ -382,15 +406,17 @@ class Sweep:
         osc = plan.oscillator
         self._checkpoint(f"{POINT_EVENT_PREFIX}T={fp.period_s:g} s")
         self._ramp_amplitude(fp.amplitude)
+        t_sent = self._clock.now_s
         t_written = self._write(osc.period, fp.period_s)
-        self._period_now_s = fp.period_s
-        self._write(osc.amplitude, fp.amplitude)
-        self._amplitude_now = fp.amplitude
+        t_amplitude = self._write(osc.amplitude, fp.amplitude)
         if first and osc.enable:
-            self._write(osc.enable, 1)
-        self._instability.set_excitation(2.0 * math.pi / fp.period_s, fp.amplitude, t_written)
+            t_amplitude = self._write(osc.enable, 1)
+        self._excitation_written(fp.period_s, fp.amplitude, t_sent, t_amplitude)
         self.observer.point_update(PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written))
-        window = PointWindow(plan, fp, t_written, self._growth)
+        # the window (and its period timeout) from the last write: the first point of a
+        # tuning starts the oscillator with the amplitude (or enable) write, after the period's
+        t_last = max((t for t in (t_written, t_amplitude) if t is not None), default=None)
+        window = PointWindow(plan, fp, t_last, self._growth)
         while True:
             block = self._next_block()
             just_started = window.feed(block)
@@ -406,6 +432,35 @@ class Sweep:
                 if observation is not None:
                     self._planner.observe(observation)
                 return tracker.point()
+
+    def _excitation_written(self, period_s: float, amplitude: float, t_sent_s: float | None,
+                            t_amplitude_s: float | None) -> None:
+        """A period and an amplitude written: the detector learns them as the ECU runs them.
+
+        A new period (or the oscillator started) counts from the first sample whose period
+        signal shows it (:class:`PendingExcitation`, resolved in :meth:`_next_block` before
+        the detector sees that block), however late the write's stamp (taken after its
+        read-back: in a dry run at 40x on a loaded host the period was in effect 0.6 s of
+        ECU time before it); any sample after ``t_sent_s``, the last sample seen before the
+        writes, counts: the period signal showed another period (or 0) until then. An
+        amplitude change alone counts from its write.
+        """
+        omega = 2.0 * math.pi / period_s
+        running_same = self._amplitude_now > 0.0 and abs(self._period_now_s - period_s) <= PERIOD_MATCH_REL * period_s
+        self._period_now_s, self._amplitude_now = period_s, amplitude
+        if running_same:
+            self._pending_excitation = None
+            self._instability.set_excitation(omega, amplitude, t_amplitude_s)
+            return
+        # the period signal already showed this period (an ECU that reports the calibrated
+        # period with the oscillator off): the amplitude write starts it, from its stamp
+        shown = abs(self._period_signal_now - period_s) <= PERIOD_MATCH_REL * period_s
+        self._pending_excitation = PendingExcitation(omega, amplitude, period_s, t_amplitude_s if shown else t_sent_s)
+
+    def _quiet_excitation(self, t_s: float | None) -> None:
+        """The oscillator stopped (written at ``t_s``): the detector's quiet rules from there."""
+        self._pending_excitation = None
+        self._instability.set_excitation(None, 0.0, t_s)
 
     def _ramp_amplitude(self, target: float) -> None:
         """Change a running oscillator's amplitude in steps over one period, never as a step."""
@@ -445,6 +500,15 @@ class Sweep:
             if trip is not None:
                 raise StopSweep(str(trip))
         sig = self.plan.signals
+        pending = self._pending_excitation
+        if sig.period in block.values:
+            period_signal = block.values[sig.period]
+            if pending is not None:
+                t_effect = pending.in_effect(block.ecu_time_s, period_signal)
+                if t_effect is not None:
+                    self._pending_excitation = None
+                    self._instability.set_excitation(pending.omega_rad_s, pending.amplitude, t_effect)
+            self._period_signal_now = float(period_signal[-1])
         unstable = self._instability.feed(block.ecu_time_s, block.values[sig.hw], block.values[sig.ch])
         if unstable is not None:
             self.sinks.field("instability_trip", unstable.to_dict())
