@@ -1,6 +1,8 @@
 """Run the simulated ECU standalone: ``python -m sim --config FILE --interface virtual --channel NAME``.
 
-It serves XCP on CAN (``--channel``) or on Ethernet (``--eth udp:HOST:PORT`` or
+It serves XCP on CAN (``--channel``; classic CAN, 8-byte frames, unless ``--can-fd``:
+64-byte CAN FD frames with bit-rate switch, MAX_CTO = MAX_DTO = 64, as a plan's
+``sim.can_fd`` gives a dry run) or on Ethernet (``--eth udp:HOST:PORT`` or
 ``--eth tcp:HOST:PORT``, port 0 for a free one) until Ctrl-C (or SIGTERM), printing one
 status line. On Ethernet, once the socket is bound, that line is
 ``sim: serving XCP on udp:127.0.0.1:40123 (...)`` with the real port: a test can wait
@@ -25,6 +27,7 @@ import can
 
 from sim.bench import SimulatedBench
 from sim.config import SimConfig, SimConfigError, load_sim_config
+from sim.xcp.can_transport import CAN_FD, CLASSIC_CAN, CanFrameFormat
 from sim.xcp.eth_transport import EthSlaveTransport, parse_endpoint
 
 EXIT_OK = 0
@@ -47,6 +50,11 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument(
         "--eth", metavar="PROTO:HOST:PORT", help="XCP on Ethernet: udp:HOST:PORT or tcp:HOST:PORT (port 0: a free one)"
     )
+    frames = parser.add_mutually_exclusive_group()
+    frames.add_argument("--can-fd", dest="can_fd", action="store_true", default=False,
+                        help="XCP on CAN FD: frames up to 64 bytes, bit-rate switch, MAX_CTO/MAX_DTO 64")
+    frames.add_argument("--classic-can", dest="can_fd", action="store_false",
+                        help="XCP on classic CAN: 8-byte frames (the default; the config's can_fd is the dry run's)")
     parser.add_argument("--speed", type=float, help="simulated seconds per wall second (default: the config's speed)")
     parser.add_argument("--a2l", metavar="OUT", help="write the ECU's A2L file here before starting")
     parser.add_argument("--can-id-master", type=_int_auto, default=0x7E0, help="CAN id master -> slave (0x7E0)")
@@ -54,6 +62,42 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--extended-id", action="store_true", help="29-bit CAN ids")
     parser.add_argument("--seed-key", action="store_true", help="lock CAL/PAG and DAQ behind seed & key")
     return parser
+
+
+def frame_format_of(args: argparse.Namespace) -> CanFrameFormat:
+    """The CAN frame format the arguments ask for (classic CAN unless ``--can-fd``)."""
+    return CAN_FD if args.can_fd else CLASSIC_CAN
+
+
+def make_bench(args: argparse.Namespace, config: SimConfig, transport: EthSlaveTransport | None = None) -> SimulatedBench:
+    """The simulated bench the parsed arguments describe (not started).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        From :func:`build_parser`.
+    config : SimConfig
+        The simulator configuration (``--config``, or the default).
+    transport : EthSlaveTransport, optional
+        XCP on Ethernet instead of CAN (``--eth``).
+
+    Raises
+    ------
+    ValueError
+        Bad CAN ids or speed.
+    """
+    return SimulatedBench(
+        config,
+        channel=args.channel or "",
+        transport=transport,
+        interface=args.interface,
+        speed=config.speed if args.speed is None else args.speed,
+        can_id_master=args.can_id_master,
+        can_id_slave=args.can_id_slave,
+        extended_id=args.extended_id,
+        seed_key_required=True if args.seed_key else None,
+        frame_format=frame_format_of(args),
+    )
 
 
 def _error(message: str) -> None:
@@ -73,7 +117,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     int
         The exit code.
     """
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.eth and args.can_fd:
+        parser.error("--can-fd is for XCP on CAN (--channel), not --eth")
     try:
         endpoint = parse_endpoint(args.eth) if args.eth else None
     except ValueError as exc:
@@ -84,17 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = load_sim_config(args.config) if args.config else SimConfig.default()
         if endpoint is not None:
             transport = EthSlaveTransport(endpoint)
-        bench = SimulatedBench(
-            config,
-            channel=args.channel or "",
-            transport=transport,
-            interface=args.interface,
-            speed=config.speed if args.speed is None else args.speed,
-            can_id_master=args.can_id_master,
-            can_id_slave=args.can_id_slave,
-            extended_id=args.extended_id,
-            seed_key_required=True if args.seed_key else None,
-        )
+        bench = make_bench(args, config, transport)
     except SimConfigError as exc:
         if exc.file is None and args.config:  # raised while building the ECU: name the file
             exc = SimConfigError(exc.message, key=exc.key, file=args.config)
@@ -136,9 +173,11 @@ def _ready_line(bench: SimulatedBench, args: argparse.Namespace, transport: EthS
             f"MAX_CTO {transport.max_cto}, MAX_DTO {transport.max_dto}{locked}{faults}{a2l_note}); Ctrl-C to stop"
         )
     ids = bench.ids
+    frames = f"CAN FD, MAX_DLC {bench.frame_format.max_dlc}" if bench.frame_format.fd else "classic CAN"
     return (
-        f"sim: {config.model} model on {args.interface}:{args.channel}, XCP CAN ids 0x{ids.master:X}/0x{ids.slave:X}"
-        f"{' (29-bit)' if ids.extended else ''}, speed {bench.speed:g}x{locked}{faults}{a2l_note}; Ctrl-C to stop"
+        f"sim: {config.model} model on {args.interface}:{args.channel}, XCP on {frames}, CAN ids "
+        f"0x{ids.master:X}/0x{ids.slave:X}{' (29-bit)' if ids.extended else ''}, speed {bench.speed:g}x"
+        f"{locked}{faults}{a2l_note}; Ctrl-C to stop"
     )
 
 
