@@ -31,8 +31,9 @@ phase margin, modulus margin (on the frequencies evaluated). ``stable`` and
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from scipy import optimize
@@ -246,7 +247,7 @@ def describing_function_truth(
     omega_rad_s: Sequence[float] | np.ndarray,
     *,
     linear: Truth | None = None,
-    evaluator: DescribingFunction | None = None,
+    evaluator: DescribingFunction | Callable[[Any], np.ndarray] | None = None,
 ) -> Truth:
     """Frequency response and margins of the nonlinear loop at oscillator amplitude ``amplitude``.
 
@@ -266,7 +267,10 @@ def describing_function_truth(
         ``spectral_radius`` are taken over, and its phase at the lowest frequency picks
         the phase branch. Computed when not given.
     evaluator : DescribingFunction, optional
-        A cache to reuse (same config, calibration and amplitude).
+        A cache to reuse (same config, calibration and amplitude), or any evaluator of
+        ``N`` at an array of frequencies, such as
+        :class:`sim.df_schedule.ScheduledDescribingFunction` (an amplitude per frequency;
+        ``amplitude`` is then unused).
 
     Returns
     -------

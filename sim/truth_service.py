@@ -11,6 +11,11 @@ them here when the calibration was not foreseen.
 
 Results are JSON-ready dicts (``Truth.to_dict()``); the key of a calibration is its
 sorted ``(name, value)`` items as the ECU holds them (F32-rounded).
+
+Where the frequencies or the amplitudes are the sweep's choice (``frequencies: auto``,
+amplitude control), the describing function cannot be computed ahead: the sweep asks
+for it once a tuning's points are measured (:meth:`TruthService.submit_measured`, in
+the same worker, :func:`compute_measured_df`), at each point's frequency and amplitude.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import struct
 import subprocess
 import sys
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
@@ -42,7 +47,8 @@ class TruthPair:
         The linearised loop (``sim.truth``).
     describing_function : dict or None
         The nonlinear loop at the oscillator amplitude (``sim.describing_function``),
-        plus ``amplitude``; None when no amplitude was given.
+        with the amplitude it is at (:func:`describing_function_dict`); None when no
+        amplitude was given.
     """
 
     linear: dict[str, Any]
@@ -58,21 +64,91 @@ def calibration_key(calibration: Mapping[str, float]) -> CalibrationKey:
                         if name not in _OSCILLATOR_CALIBRATIONS))
 
 
-def compute_truths(config: SimConfig, calibration: Mapping[str, float], amplitude: float | None,
-                   omegas: Sequence[float]) -> TruthPair:
-    """Both truths of one calibration (runs in the worker, or in the caller's thread)."""
-    from sim.describing_function import describing_function_truth
+AMPLITUDE_FROM_PLAN = "plan"
+"""``amplitude_source`` of a describing-function truth at the plan's amplitude and frequencies."""
+AMPLITUDE_FROM_POINTS = "measured points"
+"""``amplitude_source`` of one at the measured points' frequencies and amplitudes."""
+
+
+def describing_function_dict(truth: Any, amplitude_at: Callable[[float], float], *, amplitude: float | None,
+                             source: str) -> dict[str, Any]:
+    """A describing-function ``Truth`` as JSON-ready data, with the amplitude it is at.
+
+    ``Truth.to_dict()`` plus ``amplitude`` (one amplitude for all, or None when it differs
+    per point), ``amplitude_source`` (:data:`AMPLITUDE_FROM_PLAN` or
+    :data:`AMPLITUDE_FROM_POINTS`), ``amplitude`` on every point and ``gm_amplitude`` /
+    ``pm_amplitude`` in the margins (the amplitude at the crossing; None without one).
+    """
+    out = truth.to_dict()
+    for point in out["points"]:
+        point["amplitude"] = float(amplitude_at(point["omega_rad_s"]))
+    margins = out["margins"]
+    for key, omega_key in (("gm_amplitude", "omega_pc_rad_s"), ("pm_amplitude", "omega_gc_rad_s")):
+        omega = margins.get(omega_key)
+        margins[key] = float(amplitude_at(omega)) if omega is not None else None
+    out["amplitude"] = None if amplitude is None else float(amplitude)
+    out["amplitude_source"] = source
+    return out
+
+
+def _set_calibration(config: SimConfig, calibration: Mapping[str, float]) -> Any:
     from sim.ecu import SimulatedEcu
 
     ecu = SimulatedEcu(config)
     for name, value in calibration.items():
         ecu.memory.set(name, value)
+    return ecu
+
+
+def compute_truths(config: SimConfig, calibration: Mapping[str, float], amplitude: float | None,
+                   omegas: Sequence[float]) -> TruthPair:
+    """Both truths of one calibration (runs in the worker, or in the caller's thread)."""
+    from sim.describing_function import describing_function_truth
+
+    ecu = _set_calibration(config, calibration)
     linear = ecu.truth()
     df = None
     if amplitude is not None and amplitude > 0.0 and len(omegas):
         truth = describing_function_truth(config, ecu.calibration_values(), amplitude, omegas, linear=linear)
-        df = {**truth.to_dict(), "amplitude": float(amplitude)}
+        a = float(amplitude)
+        df = describing_function_dict(truth, lambda _w: a, amplitude=a, source=AMPLITUDE_FROM_PLAN)
     return TruthPair(linear.to_dict(), df)
+
+
+def compute_measured_df(config: SimConfig, calibration: Mapping[str, float], omegas: Sequence[float],
+                        amplitudes: Sequence[float]) -> dict[str, Any]:
+    """The describing-function truth at measured points: each at its frequency and amplitude.
+
+    Parameters
+    ----------
+    config : SimConfig
+    calibration : mapping
+        The calibration the points were measured at.
+    omegas, amplitudes : sequence of float
+        Each measured point's frequency (rad/s) and oscillator amplitude.
+
+    Returns
+    -------
+    dict
+        :func:`describing_function_dict` of the truth along the points'
+        :class:`~sim.df_schedule.AmplitudeSchedule` (crossings searched between the lowest
+        and the highest frequency).
+    """
+    from sim.describing_function import describing_function_truth
+    from sim.df_schedule import AmplitudeSchedule, ScheduledDescribingFunction
+
+    schedule = AmplitudeSchedule.from_points(omegas, amplitudes)
+    ecu = _set_calibration(config, calibration)
+    values = ecu.calibration_values()
+    linear = ecu.truth()
+    evaluator = ScheduledDescribingFunction(config, values, schedule, loop=ecu.linear_loop())
+    truth = describing_function_truth(config, values, schedule.amplitude[0], schedule.omega_rad_s,
+                                      linear=linear, evaluator=evaluator)
+    return describing_function_dict(truth, schedule.at, amplitude=schedule.constant, source=AMPLITUDE_FROM_POINTS)
+
+
+_TASKS: dict[str, Callable[..., Any]] = {"truths": compute_truths, "measured_df": compute_measured_df}
+"""What the worker computes, by the request's name."""
 
 
 def expected_calibrations(config: SimConfig, steps: Sequence[Mapping[str, float]]) -> list[dict[str, float]]:
@@ -98,7 +174,7 @@ class WorkerError(RuntimeError):
 
 
 class _Worker:
-    """One ``python -m sim.truth_service`` child: pickled ``compute_truths`` arguments in, results out.
+    """One ``python -m sim.truth_service`` child: pickled ``(task name, arguments)`` in, results out.
 
     A plain subprocess, not :mod:`multiprocessing`: a spawned multiprocessing child
     re-imports the parent's ``__main__`` (a script without a main guard would run its
@@ -112,16 +188,16 @@ class _Worker:
             [sys.executable, "-m", "sim.truth_service"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
         )
-        self._futures: collections.deque[Future[TruthPair]] = collections.deque()
+        self._futures: collections.deque[Future[Any]] = collections.deque()
         self._lock = threading.Lock()
         self._reader = threading.Thread(target=self._read, name="truth-worker-reader", daemon=True)
         self._reader.start()
 
-    def submit(self, arguments: tuple[Any, ...]) -> Future[TruthPair]:
-        future: Future[TruthPair] = Future()
+    def submit(self, task: str, arguments: tuple[Any, ...]) -> Future[Any]:
+        future: Future[Any] = Future()
         with self._lock:
             try:
-                _write_message(self._process.stdin, arguments)
+                _write_message(self._process.stdin, (task, arguments))
             except (OSError, ValueError) as exc:
                 future.set_exception(WorkerError(f"truth worker: {exc}"))
                 return future
@@ -179,14 +255,14 @@ def _read_message(stream: Any) -> Any:
 
 
 def _serve(stdin: Any, stdout: Any) -> None:
-    """The worker's loop: ``(ok, TruthPair or error text)`` per request, until stdin closes."""
+    """The worker's loop: ``(ok, result or error text)`` per request, until stdin closes."""
     while True:
         try:
-            arguments = _read_message(stdin)
+            task, arguments = _read_message(stdin)
         except EOFError:
             return
         try:
-            answer: tuple[bool, Any] = (True, compute_truths(*arguments))
+            answer: tuple[bool, Any] = (True, _TASKS[task](*arguments))
         except Exception as exc:  # noqa: BLE001 - the worker's edge: report, keep serving
             answer = (False, f"{type(exc).__name__}: {exc}")
         _write_message(stdout, answer)
@@ -223,7 +299,8 @@ class TruthService:
         for calibration in calibrations:
             key = calibration_key(calibration)
             if key not in self._pending and key not in self._done:
-                self._pending[key] = self._worker.submit((self.config, dict(calibration), self.amplitude, self.omegas))
+                self._pending[key] = self._worker.submit(
+                    "truths", (self.config, dict(calibration), self.amplitude, self.omegas))
 
     def get(self, calibration: Mapping[str, float]) -> TruthPair:
         """Both truths of ``calibration``: from the worker if foreseen, else computed here."""
@@ -242,6 +319,24 @@ class TruthService:
             pair = compute_truths(self.config, calibration, self.amplitude, self.omegas)
         self._done[key] = pair
         return pair
+
+    def submit_measured(self, calibration: Mapping[str, float], omegas: Sequence[float],
+                        amplitudes: Sequence[float]) -> Future[dict[str, Any]]:
+        """Start :func:`compute_measured_df` in the worker (computed here, done, without one)."""
+        arguments = (self.config, dict(calibration), tuple(map(float, omegas)), tuple(map(float, amplitudes)))
+        if self._worker is not None:
+            return self._worker.submit("measured_df", arguments)
+        future: Future[dict[str, Any]] = Future()
+        future.set_result(compute_measured_df(*arguments))
+        return future
+
+    def measured(self, future: Future[dict[str, Any]], calibration: Mapping[str, float], omegas: Sequence[float],
+                 amplitudes: Sequence[float]) -> dict[str, Any]:
+        """The result of :meth:`submit_measured`; computed here when the worker failed."""
+        try:
+            return future.result()
+        except WorkerError:
+            return compute_measured_df(self.config, calibration, omegas, amplitudes)
 
     def close(self) -> None:
         """Stop the worker (pending work is cancelled). Idempotent."""

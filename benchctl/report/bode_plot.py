@@ -159,9 +159,8 @@ def render_bode(
     figure.legend(handles=handles, loc="outside right upper", fontsize=8,
                   title="tuning: margins", title_fontsize=9)
     has_truth = any((t.get("truth") or {}).get("points") for t in tunings)
-    df_amplitudes = sorted({(t.get("truth") or {}).get("describing_function", {}).get("amplitude")
-                            for t in tunings if ((t.get("truth") or {}).get("describing_function") or {}).get("points")})
-    figure.legend(handles=_key_handles(has_truth, df_amplitudes), loc="outside right lower", fontsize=8)
+    figure.legend(handles=_key_handles(has_truth, _df_amplitude_text(tunings)), loc="outside right lower",
+                  fontsize=8)
     figure.suptitle(title or results.get("plan") or "benchctl sweep", fontsize=13)
     status = results["status"]
     ax_gain.set_title(status_text(results), fontsize=9, loc="left",
@@ -379,7 +378,26 @@ def _style_axes(ax_gain: Any, ax_phase: Any, omega_lim: tuple[float, float]) -> 
     ax_gain.tick_params(labelbottom=False)
 
 
-def _key_handles(has_truth: bool, df_amplitudes: Sequence[float] = ()) -> list[Line2D]:
+def _df_amplitude_text(tunings: Sequence[Mapping[str, Any]]) -> str:
+    """The amplitudes of the tunings' describing-function truths: ``1`` or ``0.25-2 (the points')``."""
+    single: set[float] = set()
+    per_point: list[float] = []
+    for tuning in tunings:
+        df = (tuning.get("truth") or {}).get("describing_function") or {}
+        if not df.get("points"):
+            continue
+        if df.get("amplitude") is not None and df.get("amplitude_source") != "measured points":
+            single.add(float(df["amplitude"]))
+        else:
+            per_point += [float(p["amplitude"]) for p in df["points"] if p.get("amplitude") is not None]
+    parts = [", ".join(f"{a:g}" for a in sorted(single))] if single else []
+    if per_point:
+        lo, hi = min(per_point), max(per_point)
+        parts.append(f"{lo:.3g}" + (f"-{hi:.3g}" if hi > lo else "") + " (each point's)")
+    return "; ".join(parts)
+
+
+def _key_handles(has_truth: bool, df_amplitudes: str = "") -> list[Line2D]:
     """Legend entries explaining the symbols, in neutral grey."""
     grey = "0.35"
     handles = [
@@ -392,7 +410,6 @@ def _key_handles(has_truth: bool, df_amplitudes: Sequence[float] = ()) -> list[L
         handles.insert(2, Line2D([], [], color=grey, linestyle="--", linewidth=0.9,
                                  label="truth, linearised (dry run)"))
     if df_amplitudes:
-        amplitudes = ", ".join(f"{a:g}" for a in df_amplitudes)
         handles.insert(3 if has_truth else 2, Line2D([], [], color=grey, linestyle=":", linewidth=0.9,
-                                                     label=f"truth, describing function at A = {amplitudes}"))
+                                                     label=f"truth, describing function at A = {df_amplitudes}"))
     return handles

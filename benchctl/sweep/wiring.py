@@ -109,7 +109,7 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
         with SimulatedBench(sim_config, channel=channel, speed=speed,
                             can_id_master=transport.can_id_master,
                             can_id_slave=transport.can_id_slave, frame_format=frame_format) as bench, \
-                DryRunTruth(plan, sim_config, bench) as truth:
+                DryRunTruth(plan, sim_config, bench, results_path=out_dir / "results.json") as truth:
             a2l_path = bench.write_a2l(out_dir / "sim.a2l")
             base = plan.ecu
             ecu_config = EcuConfig(
@@ -123,8 +123,10 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
                 symbols=(),
                 limits=dict(base.limits) if base else {},
             )
-            return _run_sweep(plan, ecu_config, out_dir, observer,
-                              truth=truth, resume=resume, symbols=simulator_symbols(bench.ecu))
+            outcome = _run_sweep(plan, ecu_config, out_dir, observer,
+                                 truth=truth, resume=resume, symbols=simulator_symbols(bench.ecu))
+            truth.finish()  # auto / amplitude control: the describing function at the measured points
+            return outcome
     finally:
         sys.setswitchinterval(previous_interval)
 
