@@ -26,7 +26,9 @@ def test_valid_plan_prints_the_summary(capsys):
     assert "9 tunings x 8 frequencies = 72 points" in out
     # refine (the default in adaptive mode) adds a point in the 3-octave gap: 1.41 s
     assert "Refined: up to 10 points per tuning may be added" in out and "1.414 s" in out
-    assert "Bench time in total:   min 12m55s" in out
+    # 12m55s of points, plus 10 quiet checks of 2 s and 8 rests of 0.25 s between the 9 tunings
+    assert "Bench time in total:   min 13m17s" in out
+    assert "10 quiet checks of 2 s" in out and "8 rests of 0.25 s between tunings" in out
     for name in ("cVcAesCt_B_ThrCtrlFbSel", "tVcAesCt_fac_ThrCtrlPCmp", "cVcAesCo_t_OscrPerd"):
         assert name in out
     assert "0.2, 0.4, 0.6, 0.8, 1, 1.2, 1.4, 2, 2.1" in out

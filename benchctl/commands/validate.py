@@ -118,6 +118,27 @@ def _excitation_lines(summary: PlanSummary) -> list[str]:
     return lines
 
 
+def _counted_lines(summary: PlanSummary) -> list[str]:
+    """What the bench-time estimate counts, one item a line."""
+    lines = ["settling and measuring every point, and each period switch"]
+    if summary.excitation.mode != "static":
+        lines.append("the points the sweep may add or choose (above)")
+    o = summary.overhead
+    if o.quiet_checks:
+        lines.append(f"{o.quiet_checks} quiet checks of {o.quiet_s:g} s (before the first tuning and "
+                     "after each tuning's write)")
+    if o.rests:
+        lines.append(f"{o.rests} rests of {o.rest_s:g} s between tunings (oscillator off before the write)")
+    ramps = o.ramps_per_tuning
+    if ramps.max_s > 0:
+        span = format_duration(ramps.max_s) if ramps.min_s == ramps.max_s else _range_text(ramps)
+        lines.append(f"amplitude ramps over 3/4 of a period: {span} per tuning")
+    lines.append(f"together {format_duration(o.total.typical_s)} of the total outside the points")
+    lines.append("not counted: points measured again off the operating point, link faults, the host's "
+                 "own delays (a dry run's grow with its speed), the start of DAQ, the safe state")
+    return lines
+
+
 def _stop_lines(stop: StopConfig) -> list[str]:
     lines = []
     for value, what, unit in ((stop.min_gain_margin_db, "gain margin", "dB"),
@@ -175,6 +196,9 @@ def _print_summary(out: Console, summary: PlanSummary, path: str) -> None:
         out.print(line, markup=False)
     out.print(f"Bench time per tuning: {_range_text(summary.per_tuning)}", markup=False)
     out.print(f"Bench time in total:   {_range_text(summary.total)}", style="bold", markup=False)
+    out.print("Counted in the bench time:", markup=False)
+    for line in _counted_lines(summary):
+        out.print(f"  - {line}", markup=False)
 
     writes = Table(title="Calibrations written (each restored to its value from before the sweep)",
                    title_justify="left")

@@ -10,7 +10,19 @@ settling periods:
 - plus the period switch: at least nothing, typically :data:`SWITCH_TYPICAL_S`, at most
   ``period_timeout_s``.
 
-A plan's total is that sum over the frequencies, times the number of tunings.
+A plan's total is that sum over the frequencies, times the number of tunings, plus
+what the sweep does around the points (:class:`OverheadSummary`):
+
+- the quiet checks, ``stop.quiet_s`` of oscillator at 0: once after the setup is
+  written (the bench time starts at that first write) and once after each tuning's
+  write;
+- the rest between tunings: the oscillator is stopped :data:`REST_BETWEEN_TUNINGS_S`
+  (at most ``stop.quiet_s``) before every tuning's write but the first;
+- the amplitude ramps: a running oscillator's amplitude changed by more than
+  :data:`AMPLITUDE_STEP_REL` is ramped in :data:`AMPLITUDE_RAMP_STEPS` steps over one
+  period of the previous point (``(steps - 1) / steps`` of it). With the plan's own
+  amplitudes these are known; with an amplitude range (chosen per point) none at
+  least, every point but a tuning's first at most, half of them typically.
 
 Frequencies the sweep chooses (``refine``, ``auto``) are estimated per tuning, as an
 :class:`ExcitationSummary`:
@@ -33,6 +45,13 @@ from pathlib import Path
 
 from benchctl.ecu.config import CanTransport
 from benchctl.plan.model import AmplitudeRange, Plan, ResponseLimit, SettleConfig, StopConfig
+
+REST_BETWEEN_TUNINGS_S = 0.25
+"""The sweep's rest, oscillator off, before each later tuning's write (``benchctl.sweep.engine``'s)."""
+AMPLITUDE_RAMP_STEPS = 4
+"""Steps of an amplitude ramp over one period (``benchctl.sweep.engine``'s)."""
+AMPLITUDE_STEP_REL = 0.1
+"""A relative amplitude change up to this is written as a step (``benchctl.sweep.engine``'s)."""
 
 SWITCH_TYPICAL_S = 0.5
 """Typical time to write a new period and amplitude, read them back and see the period
@@ -129,6 +148,34 @@ class ExcitationSummary:
 
 
 @dataclass(frozen=True)
+class OverheadSummary:
+    """Bench time the sweep spends around the points (see the module docstring), in s.
+
+    Attributes
+    ----------
+    quiet_s : float
+        ``stop.quiet_s``: one quiet check (0: off).
+    quiet_checks : int
+        How many: before the first tuning and after each tuning's write.
+    rest_s : float
+        The rest before each later tuning's write.
+    rests : int
+        How many (tunings - 1).
+    ramps_per_tuning : DurationRange
+        Amplitude ramps in one tuning.
+    total : DurationRange
+        All of it over the plan.
+    """
+
+    quiet_s: float = 0.0
+    quiet_checks: int = 0
+    rest_s: float = 0.0
+    rests: int = 0
+    ramps_per_tuning: DurationRange = field(default_factory=lambda: DurationRange(0.0, 0.0, 0.0))
+    total: DurationRange = field(default_factory=lambda: DurationRange(0.0, 0.0, 0.0))
+
+
+@dataclass(frozen=True)
 class CalibrationSummary:
     """One calibration the plan writes.
 
@@ -168,9 +215,9 @@ class PlanSummary:
     points : tuple of PointSummary
         Frequencies in sweep order.
     per_tuning : DurationRange
-        Bench time of one tuning (every frequency).
+        Bench time of one tuning (every frequency, its quiet check, rest and ramps).
     total : DurationRange
-        Bench time of the whole plan.
+        Bench time of the whole plan (``overhead`` included).
     calibrations : tuple of CalibrationSummary
     signals : tuple of str
         Recorded measurements.
@@ -199,6 +246,7 @@ class PlanSummary:
     stop: StopConfig
     output_dir: Path
     excitation: ExcitationSummary = field(default_factory=ExcitationSummary)
+    overhead: OverheadSummary = field(default_factory=OverheadSummary)
 
     @property
     def measurements(self) -> int:
@@ -265,10 +313,14 @@ def summarize(plan: Plan) -> PlanSummary:
         total = DurationRange(excitation.first_tuning.min_s + later.min_s,
                               excitation.first_tuning.typical_s + later.typical_s,
                               excitation.added_per_tuning.max_s * len(plan.tunings))
+    overhead = _overhead(plan, excitation)
+    tunings = max(len(plan.tunings), 1)
+    per_tuning = per_tuning + overhead.total.scaled(1.0 / tunings)
+    total = total + overhead.total
     return PlanSummary(
         name=plan.name, description=plan.description, source=plan.source, target=_target(plan),
         dry_run_only=plan.dry_run_only, tunings=tuple(t.name for t in plan.tunings), points=points,
-        per_tuning=per_tuning, total=total, excitation=excitation,
+        per_tuning=per_tuning, total=total, excitation=excitation, overhead=overhead,
         calibrations=_calibrations(plan), signals=plan.signals.recorded(), event=plan.signals.event,
         estimator=plan.frequencies.estimator, settle=plan.settle, stop=plan.stop,
         output_dir=plan.output.directory,
@@ -311,6 +363,42 @@ def _excitation(plan: Plan) -> ExcitationSummary:
         common, mode="refined", certain_added_periods_s=tuple(2.0 * math.pi / w for w in certain),
         max_points_per_tuning=len(freq.periods_s) + freq.refine.max_added,
         added_per_tuning=DurationRange(typical.min_s, typical.typical_s, most.max_s))
+
+
+def _overhead(plan: Plan, excitation: ExcitationSummary) -> OverheadSummary:
+    quiet_s = plan.stop.quiet_s
+    tunings = len(plan.tunings)
+    checks = (tunings + 1) if quiet_s > 0 else 0
+    rest_s = min(quiet_s, REST_BETWEEN_TUNINGS_S)
+    rests = max(tunings - 1, 0) if rest_s > 0 else 0
+    ramps = _ramps_per_tuning(plan, excitation)
+    fixed_s = checks * quiet_s + rests * rest_s
+    total = DurationRange(fixed_s, fixed_s, fixed_s) + ramps.scaled(tunings)
+    return OverheadSummary(quiet_s=quiet_s, quiet_checks=checks, rest_s=rest_s, rests=rests,
+                           ramps_per_tuning=ramps, total=total)
+
+
+def _ramps_per_tuning(plan: Plan, excitation: ExcitationSummary) -> DurationRange:
+    """Amplitude ramps in one tuning: over ``(steps - 1) / steps`` of the previous point's period."""
+    ramp = (AMPLITUDE_RAMP_STEPS - 1) / AMPLITUDE_RAMP_STEPS
+    freq = plan.frequencies
+    if freq.amplitude_range is None:  # the plan's amplitudes, in the plan's order
+        known_s = 0.0
+        for before, after in zip(freq.points[:-1], freq.points[1:]):
+            a, b = before.amplitude, after.amplitude
+            if a > 0.0 and abs(b - a) > AMPLITUDE_STEP_REL * max(a, b):
+                known_s += ramp * before.period_s
+        return DurationRange(known_s, known_s, known_s)
+    if freq.auto is not None:  # typically four points at the band's centre; at most max_points at its longest period
+        lo, hi = freq.auto.lo_rad_s, freq.auto.hi_rad_s
+        typical_s = 3 * ramp * 2.0 * math.pi / math.sqrt(lo * hi)
+        max_s = max(freq.auto.max_points - 1, 0) * ramp * max(freq.auto.periods_s)
+        return DurationRange(0.0, 0.5 * typical_s, max_s)
+    periods = list(freq.periods_s) + list(excitation.certain_added_periods_s)
+    typical_s = ramp * (sum(periods) - periods[-1]) if periods else 0.0
+    points = max(excitation.max_points_per_tuning, len(periods))
+    max_s = max(points - 1, 0) * ramp * max(periods, default=0.0)
+    return DurationRange(0.0, 0.5 * typical_s, max_s)
 
 
 def _log_grid(lo: float, hi: float, step_octaves: float) -> list[float]:
