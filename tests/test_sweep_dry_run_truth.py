@@ -51,3 +51,9 @@ def test_an_amplitude_controlled_dry_run_reports_the_truth_at_each_points_amplit
         assert df["margins"]["gm_db"] == pytest.approx(truth["margins"]["gm_db"], abs=0.05)
         assert df["margins"]["gm_amplitude"] is not None
     assert len(used) > 1  # the amplitudes did differ: the truth followed them
+
+
+def test_the_mode_is_the_simulators_amplitude_source() -> None:
+    from sim.truth_service import AMPLITUDE_FROM_PLAN, AMPLITUDE_FROM_POINTS
+
+    assert (MODE_PLAN, MODE_MEASURED) == (AMPLITUDE_FROM_PLAN, AMPLITUDE_FROM_POINTS)

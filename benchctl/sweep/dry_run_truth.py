@@ -145,6 +145,9 @@ class DryRunTruth:
             name = tuning.get("name")
             if name in self._submitted or name not in self._calibration_of:
                 continue
+            known = (tuning.get("truth") or {}).get("describing_function")
+            if isinstance(known, dict) and known.get("amplitude_source") == MODE_MEASURED:
+                continue  # a resumed sweep's tuning, finished by the run before
             measured = [(float(p["omega_rad_s"]), float(p["amplitude"])) for p in tuning.get("points") or []
                         if p.get("omega_rad_s") and p.get("amplitude")]
             if not measured:
