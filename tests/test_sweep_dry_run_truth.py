@@ -28,6 +28,10 @@ def test_the_describing_function_is_taken_at_the_measured_points_when_the_sweep_
 def test_an_amplitude_controlled_dry_run_reports_the_truth_at_each_points_amplitude(tmp_path: Path) -> None:
     path = short_plan(tmp_path, periods_s=(0.5, 0.3, 0.2))
     plan = yaml.safe_load(path.read_text())
+    # K = 0.5 and 1 (GM 16 and 10 dB): K = 2 rings near its -180 deg crossing and the instability
+    # detector, not what this test is about, sometimes stops it
+    plan["tunings"] = [{"name": "K=0.5", "calibration": {"loop_gain": 0.5}},
+                       {"name": "K=1", "calibration": {"loop_gain": 1.0}}]
     plan["frequencies"]["amplitude"] = {"min": 0.3, "max": 2.0, "start": 1.0}
     plan["frequencies"]["response"] = {"signal": "hw", "max": 1.2}
     plan["frequencies"]["refine"] = False
