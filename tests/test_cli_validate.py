@@ -26,8 +26,10 @@ def test_valid_plan_prints_the_summary(capsys):
     assert "9 tunings x 8 frequencies = 72 points" in out
     # refine (the default in adaptive mode) adds a point in the 3-octave gap: 1.41 s
     assert "Refined: up to 10 points per tuning may be added" in out and "1.414 s" in out
-    # 12m55s of points, plus 10 quiet checks of 2 s and 8 rests of 0.25 s between the 9 tunings
-    assert "Bench time in total:   min 13m17s" in out
+    # 12m55s of points, plus 10 quiet checks of 2 s and 8 kicks of at least 0.2 s (one period
+    # at the plan's shortest) before the later tunings' writes
+    assert "Bench time in total:   min 13m16s" in out
+    assert "8 kicks before a tuning's write, min 0.2s, typical 0.4s, max 5.0s each" in out
     assert "10 quiet checks of 2 s" in out and "8 rests of 0.25 s between tunings" in out
     for name in ("cVcAesCt_B_ThrCtrlFbSel", "tVcAesCt_fac_ThrCtrlPCmp", "cVcAesCo_t_OscrPerd"):
         assert name in out

@@ -43,9 +43,15 @@ def test_total_is_tunings_times_the_sum_over_frequencies(tmp_path):
     plan = load_plan(write(tmp_path, edit(BASE_PLAN, "mode: adaptive", "mode: fixed\n    measure_periods: 10\n    settle_periods: 2\n    period_timeout_s: 1")))
     summary = summarize(plan)
     per_point = [(2 + 10) * 2.0, (2 + 10) * 0.5]
-    quiet = 2.0 * (2 + 1) + REST_BETWEEN_TUNINGS_S * (2 - 1)  # quiet checks before and per tuning, one rest
-    assert summary.overhead.total.min_s == summary.overhead.total.max_s == pytest.approx(quiet)
-    assert summary.per_tuning.min_s == pytest.approx(sum(per_point) + quiet / 2)
+    # quiet checks before and per tuning; one kick before the second tuning's write, of one
+    # period at one of the plan's points (0.5 s at least, 2 s at most, the median typically)
+    quiet = 2.0 * (2 + 1)
+    assert (summary.overhead.kicks, summary.overhead.rests) == (1, 0)
+    assert summary.overhead.kick == DurationRange(0.5, 2.0, 2.0)
+    assert summary.overhead.total.min_s == pytest.approx(quiet + 0.5)
+    assert summary.overhead.total.max_s == pytest.approx(quiet + 2.0)
+    quiet += 2.0  # the typical kick
+    assert summary.per_tuning.min_s == pytest.approx(sum(per_point) + (quiet - 2.0 + 0.5) / 2)
     assert summary.per_tuning.max_s == pytest.approx(sum(per_point) + 2 * 1.0 + quiet / 2)
     assert summary.total.typical_s == pytest.approx(2 * (sum(per_point) + 2 * SWITCH_TYPICAL_S) + quiet)
     assert summary.measurements == 4
@@ -106,8 +112,9 @@ def test_the_overhead_counts_quiet_checks_rests_and_amplitude_ramps(tmp_path):
     """Two tunings: a quiet check before them and after each write, one rest between them; the
     plan's amplitude falls from 1 to 0.5 between its 2 s and 0.5 s points: a ramp over 3/4 of 2 s."""
     text = edit(BASE_PLAN, "amplitude: 1.0", "amplitudes: [1.0, 0.5]\n  refine: false")
-    overhead = summarize(load_plan(write(tmp_path, edit(text, "stop:", "stop:\n  quiet_s: 1.5")))).overhead
+    overhead = summarize(load_plan(write(tmp_path, edit(text, "stop:", "stop:\n  quiet_s: 1.5\n  kick_periods: 0")))).overhead
     assert (overhead.quiet_checks, overhead.quiet_s, overhead.rests, overhead.rest_s) == (3, 1.5, 1, 0.25)
+    assert overhead.kicks == 0  # the kick off: the rest instead
     ramp = (AMPLITUDE_RAMP_STEPS - 1) / AMPLITUDE_RAMP_STEPS * 2.0
     assert overhead.ramps_per_tuning == DurationRange(ramp, ramp, ramp)
     assert overhead.total.typical_s == pytest.approx(3 * 1.5 + 0.25 + 2 * ramp)

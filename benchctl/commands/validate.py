@@ -129,6 +129,8 @@ def _counted_lines(summary: PlanSummary) -> list[str]:
                      "after each tuning's write)")
     if o.rests:
         lines.append(f"{o.rests} rests of {o.rest_s:g} s between tunings (oscillator off before the write)")
+    if o.kicks:
+        lines.append(f"{o.kicks} kicks before a tuning's write, {_range_text(o.kick)} each")
     ramps = o.ramps_per_tuning
     if ramps.max_s > 0:
         span = format_duration(ramps.max_s) if ramps.min_s == ramps.max_s else _range_text(ramps)

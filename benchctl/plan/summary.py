@@ -16,8 +16,11 @@ what the sweep does around the points (:class:`OverheadSummary`):
 - the quiet checks, ``stop.quiet_s`` of oscillator at 0: once after the setup is
   written (the bench time starts at that first write) and once after each tuning's
   write;
-- the rest between tunings: the oscillator is stopped :data:`REST_BETWEEN_TUNINGS_S`
-  (at most ``stop.quiet_s``) before every tuning's write but the first;
+- the kick before every tuning's write but the first (``stop.kick_periods`` periods of
+  the oscillator at one of the last tuning's points, the one closest to -1: at least at
+  the plan's shortest period, typically its median one, at most its longest); with the
+  kick off, the rest instead: the oscillator is stopped :data:`REST_BETWEEN_TUNINGS_S`
+  (at most ``stop.quiet_s``) before the write;
 - the amplitude ramps: a running oscillator's amplitude changed by more than
   :data:`AMPLITUDE_STEP_REL` is ramped in :data:`AMPLITUDE_RAMP_STEPS` steps over one
   period of the previous point (``(steps - 1) / steps`` of it). With the plan's own
@@ -160,7 +163,11 @@ class OverheadSummary:
     rest_s : float
         The rest before each later tuning's write.
     rests : int
-        How many (tunings - 1).
+        How many (tunings - 1; 0 with the kick on).
+    kicks : int
+        Kicks before a tuning's write (tunings - 1; 0 with the kick or the quiet check off).
+    kick : DurationRange
+        One kick.
     ramps_per_tuning : DurationRange
         Amplitude ramps in one tuning.
     total : DurationRange
@@ -171,6 +178,8 @@ class OverheadSummary:
     quiet_checks: int = 0
     rest_s: float = 0.0
     rests: int = 0
+    kicks: int = 0
+    kick: DurationRange = field(default_factory=lambda: DurationRange(0.0, 0.0, 0.0))
     ramps_per_tuning: DurationRange = field(default_factory=lambda: DurationRange(0.0, 0.0, 0.0))
     total: DurationRange = field(default_factory=lambda: DurationRange(0.0, 0.0, 0.0))
 
@@ -370,12 +379,18 @@ def _overhead(plan: Plan, excitation: ExcitationSummary) -> OverheadSummary:
     tunings = len(plan.tunings)
     checks = (tunings + 1) if quiet_s > 0 else 0
     rest_s = min(quiet_s, REST_BETWEEN_TUNINGS_S)
-    rests = max(tunings - 1, 0) if rest_s > 0 else 0
+    kick_periods = plan.stop.kick_periods if quiet_s > 0 else 0.0
+    kicks = max(tunings - 1, 0) if kick_periods > 0 else 0
+    rests = max(tunings - 1, 0) if rest_s > 0 and not kicks else 0
+    periods = sorted(plan.frequencies.auto.periods_s if plan.frequencies.auto is not None
+                     else plan.frequencies.periods_s)
+    kick = (DurationRange(kick_periods * periods[0], kick_periods * periods[len(periods) // 2],
+                          kick_periods * periods[-1]) if kicks and periods else DurationRange(0.0, 0.0, 0.0))
     ramps = _ramps_per_tuning(plan, excitation)
     fixed_s = checks * quiet_s + rests * rest_s
-    total = DurationRange(fixed_s, fixed_s, fixed_s) + ramps.scaled(tunings)
-    return OverheadSummary(quiet_s=quiet_s, quiet_checks=checks, rest_s=rest_s, rests=rests,
-                           ramps_per_tuning=ramps, total=total)
+    total = DurationRange(fixed_s, fixed_s, fixed_s) + ramps.scaled(tunings) + kick.scaled(kicks)
+    return OverheadSummary(quiet_s=quiet_s, quiet_checks=checks, rest_s=rest_s, rests=rests, kicks=kicks,
+                           kick=kick, ramps_per_tuning=ramps, total=total)
 
 
 def _ramps_per_tuning(plan: Plan, excitation: ExcitationSummary) -> DurationRange:
