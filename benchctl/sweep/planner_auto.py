@@ -76,6 +76,7 @@ class _Proposal:
     plan_index: int | None = None
     ci_gain_db: float | None = None
     ci_phase_deg: float | None = None
+    loose: bool = False  # nothing is read there: the coarse/gap targets
 
 
 class AdaptivePlanner:
@@ -97,6 +98,7 @@ class AdaptivePlanner:
         self._seeds: tuple[_Proposal, ...] = ()
         self._carried: tuple[Bracket, ...] = ()
         self._measured_phase_ci: list[tuple[float, float]] = []
+        self._planned_log: dict[int, PlannedPoint] = {}
 
     @classmethod
     def from_plan(cls, plan: Plan) -> AdaptivePlanner:
@@ -115,6 +117,7 @@ class AdaptivePlanner:
     def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None) -> None:
         """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings."""
         self._previous = tuple(previous or ())
+        self._planned_log = {}
         s = self.settings
         if not self.auto:
             self._seeds = tuple(_Proposal(_TWO_PI / p, "plan", "the plan's frequency", i)
@@ -129,16 +132,35 @@ class AdaptivePlanner:
         if not carried:
             self._seeds = self._coarse_seeds()
             return
+        self._seeds = tuple(self._carried_seeds(carried, reading))
+
+    def _carried_seeds(self, carried: Sequence[Bracket], reading: ResponseReading | None) -> list[_Proposal]:
+        """Points around the previous tuning's crossings, -180 deg crossings first (the
+        shortest periods, highest first), then 0 dB crossings: an amplitude change ramps
+        over the old point's period, so the long periods come last. A -180 deg crossing
+        whose margin may be the reported one gets a third point at its predicted
+        frequency (the local fit it needs, measured while the periods are short); one
+        whose margin cannot be (outside ``refine_window_db`` / ``refine_window_deg``)
+        gets the loose targets: nothing is read there."""
+        s = self.settings
+        candidates = set(_relevant(reading.brackets if reading else (), s.refine_window_db, s.refine_window_deg))
         seeds: list[_Proposal] = []
-        ordered = sorted(carried, key=lambda b: (b.kind != "phase", -b.omega_rad_s))
-        for b in ordered:
+        for b in sorted(carried, key=lambda b: (b.kind != "phase", -b.omega_rad_s)):
             what = _what(b)
-            for shift in (s.bracket_half_octaves, -s.bracket_half_octaves):
+            relevant = b in candidates
+            shifts = [s.bracket_half_octaves, -s.bracket_half_octaves]
+            if b.kind == "phase" and relevant:
+                shifts.append(0.0)  # last: its amplitude is interpolated between the pair
+            for shift in shifts:
                 omega = self._into_band(shifted_octaves(b.predicted_omega_rad_s, shift))
-                if not too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
-                    seeds.append(_Proposal(omega, "bracket",
-                                           f"bracket the previous tuning's {what}"))
-        self._seeds = tuple(seeds)
+                if too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
+                    continue
+                why = (f"at the previous tuning's {what}" if shift == 0.0
+                       else f"bracket the previous tuning's {what}")
+                if not relevant:
+                    why += " (its margin cannot be the reported one: loose targets)"
+                seeds.append(_Proposal(omega, "bracket", why, loose=not relevant))
+        return seeds
 
     def observe(self, observation: ResponseObservation) -> None:
         """Pass a measured excursion to the amplitude controller."""
@@ -154,11 +176,15 @@ class AdaptivePlanner:
         if not self.auto and n >= len(s.plan_periods_s) + s.max_added:
             return None
         if n < len(self._seeds):
-            return self._planned(self._seeds[n], measured)
+            return self._logged(n, self._planned(self._seeds[n], measured))
         if not self.auto and not s.refine:
             return None
         proposal = self._next_proposal(measured)
-        return None if proposal is None else self._planned(proposal, measured)
+        return None if proposal is None else self._logged(n, self._planned(proposal, measured))
+
+    def _logged(self, n: int, planned: PlannedPoint) -> PlannedPoint:
+        self._planned_log[n] = planned
+        return planned
 
     # -- what to measure ----------------------------------------------------------------
 
@@ -284,6 +310,9 @@ class AdaptivePlanner:
                 why = "no local fit yet"
             else:
                 why = f"margin {b.margin:.2f} on the line, {b.margin_fit:.2f} on the local fit"
+            if not math.isfinite(tolerance):  # only narrowed: nothing is read there
+                return _Proposal(omega, "bracket", f"narrow the bracket of the {_what(b)} ({why}; its "
+                                 "margin cannot be the reported one: loose targets)", loose=True)
             role: PointRole = "refine"
             return _Proposal(omega, role, f"refine the {_what(b)} ({why})")
         return None
@@ -350,6 +379,18 @@ class AdaptivePlanner:
 
     # -- helpers ------------------------------------------------------------------------
 
+    def _held_amplitude(self, n: int, chosen: float) -> float | None:
+        """The last point's amplitude instead of a higher ``chosen`` one, when the engine
+        would ramp to it over the last point's period and that period is long
+        (``hold_ramp_period_s``). A lower amplitude is never held: it keeps the response
+        inside its limit."""
+        last = self._planned_log.get(n - 1)
+        if last is None or self.amplitude is None or last.period_s < self.settings.hold_ramp_period_s:
+            return None
+        if chosen <= last.amplitude or last.amplitude < self.amplitude.range.min:
+            return None
+        return last.amplitude
+
     def _coarse_seeds(self) -> tuple[_Proposal, ...]:
         lo, hi = self.settings.band_rad_s  # type: ignore[misc]
         grid = log_grid(lo, hi, self.settings.coarse_octaves)
@@ -378,9 +419,13 @@ class AdaptivePlanner:
             amplitude = choice.amplitude
             if choice.limited_by.startswith("amplitude.min:"):
                 reason += f"; {choice.limited_by} ({choice.predicted_response:.3g})"
+            held = self._held_amplitude(len(measured), amplitude)
+            if held is not None:
+                amplitude = held
+                reason += f"; amplitude held at {held:.3g} (a ramp at the last period would take longer)"
         ci_gain = ci_phase = None
         max_periods = None
-        if proposal.role in ("coarse", "gap"):
+        if proposal.role in ("coarse", "gap") or proposal.loose:
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
             max_periods = s.loose_max_periods
         elif proposal.role in ("bracket", "refine"):

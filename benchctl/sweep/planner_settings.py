@@ -66,6 +66,12 @@ class PlacementSettings:
         point there, at the sweep's longest periods, is the dearest of the tuning; the
         phase read there is smooth). A -180 deg crossing always needs the fit: the gain
         there often peaks (a resonance), and the straight line overstates the margin.
+    max_phase_step_deg : float
+        Adjacent points whose phases differ by more than this get a point between them.
+    hold_ramp_period_s : float
+        After a point at least this long in period, the next point keeps its amplitude
+        rather than raise it: the engine ramps a change over the old period (and a lower
+        amplitude keeps the response inside its limit; only the SNR drops).
     """
 
     band_rad_s: tuple[float, float] | None = None
@@ -97,6 +103,7 @@ class PlacementSettings:
     restart_octaves: float = 1.5
     unfitted_gain_octaves: float = 0.5
     max_phase_step_deg: float = 90.0
+    hold_ramp_period_s: float = 1.5
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PlacementSettings:
