@@ -139,8 +139,10 @@ def test_refine_adds_a_point_inside_a_wide_bracket():
     run = rehearse(_refined(periods), [loop_of(1.0)], MODEL, seed=0)[0]
     added = run.planned[len(periods):]
     assert added and 15.7 < added[0].omega_rad_s < 25.1
-    refine = [p for p in added if p.role == "refine"]
-    assert refine and all(p.ci_gain_db <= 0.25 for p in refine)  # the critical CI target
+    refine = [i for i, p in enumerate(run.planned) if p.added and p.role == "refine"]
+    # the plan's targets, tightened near the crossing by the settle rule: the critical CI target
+    assert refine and all(run.planned[i].ci_gain_db is None for i in refine)
+    assert all(run.points[i].gain_ci_half_width_db <= 0.25 + 1e-9 for i in refine)
     truth = throttle_truth(1.0)
     assert _bracket_octaves([p.omega_rad_s for p in run.points], truth.omega_pc_rad_s) <= 0.5
     assert abs(run.margins.gm_db - truth.gm_db) <= 0.5
@@ -170,10 +172,12 @@ def test_coarse_and_gap_points_are_measured_loosely():
     run = rehearse(_auto(), LOOPS[:1], MODEL, seed=0)[0]
     coarse = [p for p in run.planned if p.role == "coarse"]
     assert coarse and all(p.ci_gain_db == 1.0 and p.ci_phase_deg == 6.0 and p.max_periods == 12 for p in coarse)
-    refine = [p for p in run.planned if p.role == "refine"]
-    assert refine and all(p.ci_gain_db <= 0.25 and p.ci_phase_deg <= 1.5 for p in refine)
-    closer = [p for p in refine if "closer" in p.reason]  # the margin's CI asked for more
+    refine = [i for i, p in enumerate(run.planned) if p.role == "refine"]
+    assert refine and all(run.points[i].gain_ci_half_width_db <= 0.25 + 1e-9
+                          and run.points[i].phase_ci_half_width_deg <= 1.5 + 1e-9 for i in refine)
+    closer = [run.planned[i] for i in refine if "closer" in run.planned[i].reason]  # the margin's CI asked for more
     assert all(p.ci_gain_db < 0.25 or p.ci_phase_deg < 1.5 for p in closer)
+    assert all(p.ci_gain_db is None for i, p in enumerate(run.planned) if i in refine and p not in closer)
 
 
 def test_next_point_is_a_pure_function_of_what_was_measured():

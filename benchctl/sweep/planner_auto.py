@@ -35,17 +35,23 @@ A point is never placed within ``min_spacing_octaves`` of one already measured i
 tuning; a tuning ends after ``max_points`` points (auto) or ``max_added`` added points
 (refine), or when nothing is left to do. Seeds of the plan keep the plan's CI targets;
 coarse and gap points get targets ``loose_ci_factor`` times the plan's and at most
-``loose_max_periods`` periods (nothing is read there); bracket and refine points get
-the critical targets.
+``loose_max_periods`` periods (nothing is read there), as do the points around a
+crossing whose margin cannot be the reported one; bracket and refine points get the
+plan's targets, which the settle rule tightens by ``critical_ci_factor`` when the
+point's own estimate lies near a crossing (a bracket placed where the previous
+tuning's crossing was is measured no longer than that if the crossing moved away);
+a re-measure at a crossing gets the targets its margin needs.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from benchctl.estimation.types import PointEstimate
+import numpy as np
+
+from benchctl.estimation.types import PointEstimate, wrap_deg
 from benchctl.plan.model import Plan
 from benchctl.sweep.amplitude import AmplitudeController
 from benchctl.sweep.placement import (
@@ -99,6 +105,7 @@ class AdaptivePlanner:
         self._carried: tuple[Bracket, ...] = ()
         self._measured_phase_ci: list[tuple[float, float]] = []
         self._planned_log: dict[int, PlannedPoint] = {}
+        self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
 
     @classmethod
     def from_plan(cls, plan: Plan) -> AdaptivePlanner:
@@ -118,6 +125,10 @@ class AdaptivePlanner:
         """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings."""
         self._previous = tuple(previous or ())
         self._planned_log = {}
+        if index == 0 or not self._previous:
+            self._history = []
+        if self._previous:
+            self._history.append(self._previous)
         s = self.settings
         if not self.auto:
             self._seeds = tuple(_Proposal(_TWO_PI / p, "plan", "the plan's frequency", i)
@@ -343,7 +354,7 @@ class AdaptivePlanner:
             frequencies = sorted(set(frequencies))
         widest = sorted(gaps(frequencies, s.max_gap_octaves), key=lambda g: -octaves_between(*g))
         if self.auto and self._carried:
-            widest = [g for g in widest if self._previous_came_near(*g)]
+            widest = [g for g in widest if self._previous_came_near(*g, reading)]
         steps = reading.phase_steps(s.max_phase_step_deg)
         for a, b in steps:
             omega = geometric_mean(a, b)
@@ -358,24 +369,47 @@ class AdaptivePlanner:
                              f"{octaves_between(a, b):.1f} octaves apart")
         return None
 
-    def _previous_came_near(self, lo_rad_s: float, hi_rad_s: float) -> bool:
-        """Whether the previous tuning, between ``lo`` and ``hi``, came near a crossing."""
+    def _previous_came_near(self, lo_rad_s: float, hi_rad_s: float, reading: ResponseReading) -> bool:
+        """Whether the previous tuning, between ``lo`` and ``hi``, came near a crossing.
+
+        When this tuning has measured both ends, the previous tuning's points inside are
+        taken with the change measured at the ends (this tuning minus the previous one,
+        gain in dB and phase in deg, interpolated in log frequency between the ends):
+        the prediction a gap's interior is skipped on is the previous response moved as
+        this tuning was measured to move there, not the previous response as it was.
+        When the previous tuning skipped the gap, the latest earlier tuning that
+        measured inside it stands in (with the change measured from it), and only if
+        this tuning measured both ends."""
         s = self.settings
-        previous = read_response(self._previous)
         margin = s.near_resolution_octaves  # the gap's ends are this tuning's points: not its inside
-        inside = [i for i, w in enumerate(previous.omega_rad_s)
-                  if octaves_between(lo_rad_s, w) > margin and octaves_between(w, hi_rad_s) > margin
-                  and lo_rad_s < w < hi_rad_s]
-        if not inside:
+        for points in reversed(self._history or [self._previous]):
+            # the latest tuning that measured inside the gap (a tuning that skipped it did not)
+            previous = read_response(points)
+            inside = [i for i, w in enumerate(previous.omega_rad_s)
+                      if octaves_between(lo_rad_s, w) > margin and octaves_between(w, hi_rad_s) > margin
+                      and lo_rad_s < w < hi_rad_s]
+            if inside:
+                break
+        else:
             return True
-        if any(lo_rad_s < b.omega_rad_s < hi_rad_s and b not in self._carried for b in previous.brackets):
+        if points is not self._previous and not self._carried_from(lo_rad_s, hi_rad_s, reading):
+            return True
+        change = _change_between(previous, reading, lo_rad_s, hi_rad_s)
+        if any(lo_rad_s < b.omega_rad_s < hi_rad_s and (points is not self._previous or b not in self._carried)
+               for b in previous.brackets):
             return True
         for i in inside:
-            phase, gain = previous.phase_deg[i], previous.gain_db[i]
+            d_gain, d_phase = change(previous.omega_rad_s[i])
+            phase, gain = previous.phase_deg[i] + d_phase, previous.gain_db[i] + d_gain
             level = -180.0 + 360.0 * round((phase + 180.0) / 360.0)
             if abs(phase - level) <= s.watch_phase_deg or abs(gain) <= s.watch_gain_db:
                 return True
         return False
+
+    def _carried_from(self, lo_rad_s: float, hi_rad_s: float, reading: ResponseReading) -> bool:
+        """Whether this tuning measured both ends of the gap (the change from an older
+        tuning is then measured there, not assumed)."""
+        return lo_rad_s in reading.omega_rad_s and hi_rad_s in reading.omega_rad_s
 
     # -- helpers ------------------------------------------------------------------------
 
@@ -428,16 +462,44 @@ class AdaptivePlanner:
         if proposal.role in ("coarse", "gap") or proposal.loose:
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
             max_periods = s.loose_max_periods
-        elif proposal.role in ("bracket", "refine"):
-            ci_gain = s.critical_ci_factor * s.ci_gain_db
-            ci_phase = s.critical_ci_factor * s.ci_phase_deg
-        if proposal.ci_gain_db is not None and ci_gain is not None:
-            ci_gain = min(ci_gain, proposal.ci_gain_db)
-        if proposal.ci_phase_deg is not None and ci_phase is not None:
-            ci_phase = min(ci_phase, proposal.ci_phase_deg)
+        elif proposal.ci_gain_db is not None or proposal.ci_phase_deg is not None:
+            # a re-measure at a crossing: the targets its margin needs, at most the critical ones
+            ci_gain = min(s.critical_ci_factor * s.ci_gain_db, proposal.ci_gain_db or math.inf)
+            ci_phase = min(s.critical_ci_factor * s.ci_phase_deg, proposal.ci_phase_deg or math.inf)
+        # else (bracket, refine, plan): the plan's targets, tightened by critical_ci_factor
+        # only if the point's own estimate lies near a crossing (the settle rule): a point
+        # placed to bracket a crossing that has moved away is not measured as a bracket end
         return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason)
+
+
+def _change_between(previous: ResponseReading, reading: ResponseReading, lo_rad_s: float,
+                    hi_rad_s: float) -> Callable[[float], tuple[float, float]]:
+    """``omega -> (gain dB, phase deg)`` change from the previous tuning to this one,
+    linear in log frequency between ``lo`` and ``hi`` where this tuning measured both
+    (else no change)."""
+    measured = list(reading.omega_rad_s)
+    if (lo_rad_s not in measured or hi_rad_s not in measured or len(previous.omega_rad_s) < 2
+            or hi_rad_s <= lo_rad_s):
+        return lambda _omega: (0.0, 0.0)
+    u_prev = np.log(np.asarray(previous.omega_rad_s, dtype=float))
+
+    def at(omega: float) -> tuple[float, float]:
+        i = measured.index(omega)
+        u = math.log(omega)
+        gain = reading.gain_db[i] - float(np.interp(u, u_prev, previous.gain_db))
+        phase = wrap_deg(reading.phase_deg[i] - float(np.interp(u, u_prev, previous.phase_deg)))
+        return gain, phase
+
+    (g_lo, p_lo), (g_hi, p_hi) = at(lo_rad_s), at(hi_rad_s)
+    u_lo, u_hi = math.log(lo_rad_s), math.log(hi_rad_s)
+
+    def change(omega: float) -> tuple[float, float]:
+        x = min(max((math.log(omega) - u_lo) / (u_hi - u_lo), 0.0), 1.0)
+        return g_lo + x * (g_hi - g_lo), p_lo + x * (p_hi - p_lo)
+
+    return change
 
 
 def _relevant(brackets: Sequence[Bracket], window_db: float, window_deg: float) -> list[Bracket]:
