@@ -18,7 +18,9 @@ and calibration writes with their ECU times) and splits the bench time into:
     from the period in effect to the first sample the estimate uses (transient
     dropped by the settle rules or the split-half check).
 ``minimum``
-    the estimate's first ``settle.min_periods`` periods (what any point costs).
+    the estimate's first periods, as many as the settle rule accepts at the least
+    (``settle.min_periods``, and 2 per split-half check, 1 where the transient is
+    modelled): what any point at that period costs.
 ``integrate``
     the periods measured beyond that, to meet the point's CI targets (or until its
     ``max_periods``).
@@ -89,6 +91,20 @@ def _texts(mdf, name: str) -> list[tuple[float, str]]:
             for t, s in zip(sig.timestamps, sig.samples)]
 
 
+def least_periods(min_periods: int, period_s: float) -> int:
+    """The fewest periods the settle rule accepts at this period (``settle.min_periods``,
+    and two per split-half, one per half where the transient is modelled)."""
+    from benchctl.estimation.settling import (
+        DEFAULT_TRANSIENT_TAUS_S,
+        MIN_HALF_PERIODS,
+        MIN_HALF_PERIODS_MODELLED,
+    )
+    from benchctl.estimation.sinefit import TRANSIENT_MIN_PERIOD_FACTOR
+
+    modelled = period_s >= TRANSIENT_MIN_PERIOD_FACTOR * max(DEFAULT_TRANSIENT_TAUS_S)
+    return max(min_periods, 2 * (MIN_HALF_PERIODS_MODELLED if modelled else MIN_HALF_PERIODS))
+
+
 def breakdown(out_dir: Path) -> list[TuningTime]:
     """Bench time per tuning and point, by part (see the module docstring)."""
     from asammdf import MDF
@@ -134,7 +150,7 @@ def breakdown(out_dir: Path) -> list[TuningTime]:
             host_s = first_write - t_next
             switch_s = t_effect - period_write
             measured = max(t_end - t_start, 0.0)
-            minimum = min(measured, min_periods * period)
+            minimum = min(measured, least_periods(min_periods, period) * period)
             points.append(PointTime(p.get("role", "plan"), float(p["omega_rad_s"]), period, n, {
                 "host": host_s, "ramp": ramp_s, "switch": switch_s,
                 "discard": max(t_start - t_effect, 0.0), "minimum": minimum,

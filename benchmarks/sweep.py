@@ -12,6 +12,7 @@ what a sweep at that amplitude should measure on the nonlinear plant).
     python benchmarks/sweep.py --model linear      # nonlinearities off, noise 5 % of amplitude
     python benchmarks/sweep.py --only adaptive --transport both   # classic CAN vs CAN FD
     python benchmarks/sweep.py --only adaptive --extra-p 2.6      # add a tuning P = 2.6
+    python benchmarks/sweep.py --only fixed auto --times          # where the bench time goes
 
 Errors are counted where both the estimate and the truth exist. A crossing the plan's
 frequencies do not resolve (a true -180 deg crossing between two measured points that
@@ -31,6 +32,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from auto_time import breakdown  # noqa: E402
+from auto_time import report as time_report  # noqa: E402
 
 from benchctl.plan import load_plan  # noqa: E402
 from benchctl.sweep.wiring import dry_run  # noqa: E402
@@ -83,6 +87,10 @@ def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
         outcome = dry_run(plan, Path(tmp) / "out", speed=speed)
         wall_s = time.monotonic() - t0
         doc = json.loads(outcome.results_path.read_text())
+        try:
+            times = time_report(breakdown(outcome.results_path.parent), doc["bench_time_s"])
+        except Exception as exc:  # noqa: BLE001 - a figure missing, not a failed benchmark
+            times = f"(no breakdown: {exc})"
     rows = []
 
     def err(est: dict, truth: dict, key: str) -> float | None:
@@ -98,7 +106,8 @@ def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
     points = sum(len(t["points"]) for t in doc["tunings"])
     added = sum(bool(p.get("added")) for t in doc["tunings"] for p in t["points"])
     return {"name": f"{name}/{transport}", "plan": name, "status": doc["status"], "reason": doc["stop_reason"],
-            "bench_time_s": doc["bench_time_s"], "wall_s": wall_s, "rows": rows, "points": points, "added": added}
+            "bench_time_s": doc["bench_time_s"], "wall_s": wall_s, "rows": rows, "points": points, "added": added,
+            "times": times}
 
 
 def fmt(x, digits=2):
@@ -114,6 +123,8 @@ def main() -> int:
     parser.add_argument("--transport", choices=("fd", "classic", "both"), default="fd",
                         help="the dry run's XCP transport (both: classic CAN and CAN FD side by side)")
     parser.add_argument("--extra-p", type=float, default=None, help="append a tuning with this P (GM threshold off)")
+    parser.add_argument("--times", action="store_true",
+                        help="print where the bench time went for every plan (always for auto)")
     args = parser.parse_args()
     names = args.only if args.only else ["adaptive", "fixed"]
     transports = ["classic", "fd"] if args.transport == "both" else [args.transport]
@@ -137,6 +148,9 @@ def main() -> int:
         r["gm_median"] = sorted(gm_errs)[len(gm_errs) // 2] if gm_errs else None
         print(f"worst |GM err| {fmt(r['gm_max'])} dB (median {fmt(r['gm_median'])}), "
               f"worst |PM err| {fmt(r['pm_max'], 1)} deg")
+        if args.times or r["plan"] == "auto":
+            print("where the bench time went (s; benchmarks/auto_time.py):")
+            print(r["times"])
     if len(results) == 2 and len(transports) == 2:
         c, f = results
         print(f"\nclassic CAN vs CAN FD: wall {c['wall_s']:.1f} s vs {f['wall_s']:.1f} s, "

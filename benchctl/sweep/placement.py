@@ -18,7 +18,7 @@ width, are small enough.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -378,3 +378,44 @@ def too_close(omega_rad_s: float, taken: Sequence[float], min_octaves: float) ->
 def shifted_octaves(omega_rad_s: float, octaves: float) -> float:
     """``omega * 2 ** octaves``."""
     return omega_rad_s * math.exp(octaves * _LN2)
+
+
+def response_change(previous: ResponseReading, reading: ResponseReading, lo_rad_s: float,
+                    hi_rad_s: float) -> Callable[[float], tuple[float, float]]:
+    """The change from an earlier tuning to this one across a gap, measured at its ends.
+
+    Parameters
+    ----------
+    previous, reading : ResponseReading
+        The earlier tuning's points and this tuning's.
+    lo_rad_s, hi_rad_s : float
+        The gap's ends.
+
+    Returns
+    -------
+    callable
+        ``omega -> (gain change in dB, phase change in deg)``: this tuning minus the
+        earlier one (interpolated at the end), at both ends, and linear in log frequency
+        between them (held outside); no change unless this tuning measured both ends.
+    """
+    measured = list(reading.omega_rad_s)
+    if (lo_rad_s not in measured or hi_rad_s not in measured or len(previous.omega_rad_s) < 2
+            or hi_rad_s <= lo_rad_s):
+        return lambda _omega: (0.0, 0.0)
+    u_prev = np.log(np.asarray(previous.omega_rad_s, dtype=float))
+
+    def at(omega: float) -> tuple[float, float]:
+        i = measured.index(omega)
+        u = math.log(omega)
+        gain = reading.gain_db[i] - float(np.interp(u, u_prev, previous.gain_db))
+        phase = wrap_deg(reading.phase_deg[i] - float(np.interp(u, u_prev, previous.phase_deg)))
+        return gain, phase
+
+    (g_lo, p_lo), (g_hi, p_hi) = at(lo_rad_s), at(hi_rad_s)
+    u_lo, u_hi = math.log(lo_rad_s), math.log(hi_rad_s)
+
+    def change(omega: float) -> tuple[float, float]:
+        x = min(max((math.log(omega) - u_lo) / (u_hi - u_lo), 0.0), 1.0)
+        return g_lo + x * (g_hi - g_lo), p_lo + x * (p_hi - p_lo)
+
+    return change

@@ -46,12 +46,10 @@ a re-measure at a crossing gets the targets its margin needs.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
-from benchctl.estimation.types import PointEstimate, wrap_deg
+from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import Plan
 from benchctl.sweep.amplitude import AmplitudeController
 from benchctl.sweep.placement import (
@@ -63,6 +61,7 @@ from benchctl.sweep.placement import (
     log_grid,
     octaves_between,
     read_response,
+    response_change,
     shifted_octaves,
     too_close,
 )
@@ -394,7 +393,7 @@ class AdaptivePlanner:
             return True
         if points is not self._previous and not self._carried_from(lo_rad_s, hi_rad_s, reading):
             return True
-        change = _change_between(previous, reading, lo_rad_s, hi_rad_s)
+        change = response_change(previous, reading, lo_rad_s, hi_rad_s)
         if any(lo_rad_s < b.omega_rad_s < hi_rad_s and (points is not self._previous or b not in self._carried)
                for b in previous.brackets):
             return True
@@ -472,34 +471,6 @@ class AdaptivePlanner:
         return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason)
-
-
-def _change_between(previous: ResponseReading, reading: ResponseReading, lo_rad_s: float,
-                    hi_rad_s: float) -> Callable[[float], tuple[float, float]]:
-    """``omega -> (gain dB, phase deg)`` change from the previous tuning to this one,
-    linear in log frequency between ``lo`` and ``hi`` where this tuning measured both
-    (else no change)."""
-    measured = list(reading.omega_rad_s)
-    if (lo_rad_s not in measured or hi_rad_s not in measured or len(previous.omega_rad_s) < 2
-            or hi_rad_s <= lo_rad_s):
-        return lambda _omega: (0.0, 0.0)
-    u_prev = np.log(np.asarray(previous.omega_rad_s, dtype=float))
-
-    def at(omega: float) -> tuple[float, float]:
-        i = measured.index(omega)
-        u = math.log(omega)
-        gain = reading.gain_db[i] - float(np.interp(u, u_prev, previous.gain_db))
-        phase = wrap_deg(reading.phase_deg[i] - float(np.interp(u, u_prev, previous.phase_deg)))
-        return gain, phase
-
-    (g_lo, p_lo), (g_hi, p_hi) = at(lo_rad_s), at(hi_rad_s)
-    u_lo, u_hi = math.log(lo_rad_s), math.log(hi_rad_s)
-
-    def change(omega: float) -> tuple[float, float]:
-        x = min(max((math.log(omega) - u_lo) / (u_hi - u_lo), 0.0), 1.0)
-        return g_lo + x * (g_hi - g_lo), p_lo + x * (p_hi - p_lo)
-
-    return change
 
 
 def _relevant(brackets: Sequence[Bracket], window_db: float, window_deg: float) -> list[Bracket]:

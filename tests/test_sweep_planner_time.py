@@ -1,0 +1,96 @@
+"""The auto planner's bench-time rules, against the throttle loop's exact response
+(:mod:`benchctl.sweep.rehearsal`, seeded noise): later tunings measure only what the
+margins are read from, points that read nothing are loose, an amplitude is held
+rather than ramped over a long period, and a gap is skipped only where the previous
+tuning's points, moved as this tuning was measured to move, stay far from a crossing."""
+
+from __future__ import annotations
+
+import cmath
+import math
+
+import numpy as np
+from throttle_loops import THESIS_P, loop_of, throttle_truth
+
+from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
+from benchctl.sweep.amplitude import AmplitudeController
+from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
+from benchctl.sweep.rehearsal import MeasurementModel, rehearse
+
+MODEL = MeasurementModel(SettleConfig(min_periods=4))
+BAND = (1.0, 35.0)
+LOOPS = [loop_of(p) for p in THESIS_P]
+
+
+def _auto(amplitude: AmplitudeController | None = None) -> AdaptivePlanner:
+    return AdaptivePlanner(PlacementSettings(band_rad_s=BAND), amplitude)
+
+
+def test_later_tunings_measure_the_phase_crossing_first_with_its_fit_point_and_the_0db_pair_last():
+    runs = rehearse(_auto(), LOOPS, MODEL, seed=0)
+    for p_gain, run in zip(THESIS_P[3:], runs[3:]):
+        periods = [p.period_s for p in run.planned]
+        assert len(periods) == 5, (p_gain, [(p.role, p.omega_rad_s) for p in run.planned])
+        hi, lo, centre = (p.omega_rad_s for p in run.planned[:3])
+        assert lo < centre < hi and max(periods[:3]) < 1.0  # short periods first
+        assert min(periods[3:]) > 3.0                         # the 0 dB pair last
+        truth = throttle_truth(p_gain)
+        assert lo <= truth.omega_pc_rad_s <= hi
+        gains = sorted(p.omega_rad_s for p in run.planned[3:])
+        assert gains[0] <= truth.omega_gc_rad_s <= gains[1]
+        assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
+
+
+def test_points_around_a_crossing_whose_margin_cannot_be_reported_take_the_loose_targets():
+    """P = 0.2's -180 deg crossings at 9.1 and 20.4 rad/s lie 10 dB and more above its
+    19.2 dB gain margin: they are bracketed, loosely; the one at 5.5 rad/s is read."""
+    runs = rehearse(_auto(), LOOPS[:2], MODEL, seed=0)
+    loose = [p for run in runs for p in run.planned if "cannot be the reported one" in p.reason]
+    assert {p.role for p in loose} == {"bracket"}
+    assert len(loose) >= 3 and all(p.ci_gain_db == 1.0 and p.ci_phase_deg == 6.0 and p.max_periods == 12
+                                   for p in loose)
+    read = [p for p in runs[0].planned if p.role == "refine" and 5.0 < p.omega_rad_s < 6.0]
+    assert read and all(p.max_periods is None for p in read)
+
+
+def test_an_amplitude_is_held_rather_than_raised_over_a_long_period():
+    controller = AmplitudeController(AmplitudeRange(0.05, 2.0, 0.5), ResponseLimit("hw", 3.0))
+    runs = rehearse(_auto(controller), LOOPS[:4], MODEL, seed=0)
+    held = 0
+    for run in runs:
+        for a, b in zip(run.planned[:-1], run.planned[1:]):
+            if a.period_s >= 1.5:
+                assert b.amplitude <= a.amplitude + 1e-12, (a, b)
+            held += "amplitude held" in b.reason
+        assert max(run.hw_amplitudes) <= 3.0
+    assert held >= 1
+
+
+def _phase_shifted(loop, shift_deg: float):
+    factor = cmath.exp(1j * math.radians(shift_deg))
+    return lambda omega: loop(omega) * factor
+
+
+def test_a_gap_is_skipped_only_where_the_measured_change_keeps_the_prediction_far_from_a_crossing():
+    """P = 0.6 measures inside 1.5-19 rad/s (its phase there stays 45 deg and more above
+    -180 deg); the same loop again skips that gap. A loop 40 deg lower in phase
+    everywhere moves the prediction there within reach of -180 deg, measured at the
+    gap's ends: the gap is measured (from the older tuning's points, the one before
+    skipped it) and the crossings it hides are bracketed."""
+    l6 = LOOPS[2]
+    same = rehearse(_auto(), [*LOOPS[:3], l6, l6], MODEL, seed=0)
+    assert any(p.role == "gap" for p in same[2].planned)
+    assert not any(p.role == "gap" for run in same[3:] for p in run.planned)
+    shifted = _phase_shifted(l6, -40.0)
+    runs = rehearse(_auto(), [*LOOPS[:3], l6, shifted], MODEL, seed=0)
+    assert not any(p.role == "gap" for p in runs[3].planned)
+    assert any(p.role == "gap" for p in runs[4].planned)
+    omegas = sorted(p.omega_rad_s for p in runs[4].points)
+    grid = np.geomspace(1.6, 17.0, 2000)
+    phase = np.unwrap(np.angle([shifted(w) for w in grid]))
+    hidden = grid[1:][np.diff(np.floor((np.degrees(phase) + 180.0) / 360.0)) != 0]
+    assert hidden.size  # the shifted loop does cross -180 deg inside the gap
+    for omega_x in hidden:
+        below = [w for w in omegas if w <= omega_x]
+        above = [w for w in omegas if w >= omega_x]
+        assert below and above and math.log2(min(above) / max(below)) <= 0.5, omega_x
