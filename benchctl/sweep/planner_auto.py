@@ -82,6 +82,7 @@ class _Proposal:
     ci_gain_db: float | None = None
     ci_phase_deg: float | None = None
     loose: bool = False  # nothing is read there: the coarse/gap targets
+    far_end: bool = False  # the far end of a bracket read near its other end: the plan's targets
 
 
 class AdaptivePlanner:
@@ -159,9 +160,14 @@ class AdaptivePlanner:
             what = _what(b)
             relevant = b in candidates
             shifts = [s.bracket_half_octaves, -s.bracket_half_octaves]
+            far = [False, False]
             if b.kind == "phase" and relevant:
                 shifts.append(0.0)  # last: its amplitude is interpolated between the pair
-            for shift in shifts:
+                far.append(False)
+            elif b.kind == "gain" and relevant and s.read_offset_octaves > 0:
+                # read near one end, the far end measured to the plan's targets only
+                shifts, far = [2 * s.bracket_half_octaves - s.read_offset_octaves, -s.read_offset_octaves], [True, False]
+            for shift, far_end in zip(shifts, far):
                 omega = self._into_band(shifted_octaves(b.predicted_omega_rad_s, shift))
                 if too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
                     continue
@@ -169,7 +175,9 @@ class AdaptivePlanner:
                        else f"bracket the previous tuning's {what}")
                 if not relevant:
                     why += " (its margin cannot be the reported one: loose targets)"
-                seeds.append(_Proposal(omega, "bracket", why, loose=not relevant))
+                elif far_end:
+                    why += " (the far end: the margin is read near the other end)"
+                seeds.append(_Proposal(omega, "bracket", why, loose=not relevant, far_end=far_end))
         return seeds
 
     def observe(self, observation: ResponseObservation) -> None:
@@ -458,7 +466,9 @@ class AdaptivePlanner:
                 reason += f"; amplitude held at {held:.3g} (a ramp at the last period would take longer)"
         ci_gain = ci_phase = None
         max_periods = None
-        if proposal.role in ("coarse", "gap") or proposal.loose:
+        if proposal.far_end:
+            ci_gain, ci_phase = s.ci_gain_db, s.ci_phase_deg
+        elif proposal.role in ("coarse", "gap") or proposal.loose:
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
             max_periods = s.loose_max_periods
         elif proposal.ci_gain_db is not None or proposal.ci_phase_deg is not None:

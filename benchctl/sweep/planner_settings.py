@@ -72,6 +72,13 @@ class PlacementSettings:
         After a point at least this long in period, the next point keeps its amplitude
         rather than raise it: the engine ramps a change over the old period (and a lower
         amplitude keeps the response inside its limit; only the SNR drops).
+    read_offset_octaves : float
+        Auto, later tunings: the pair around a previous 0 dB crossing is placed with one
+        point this far below the predicted crossing (where the phase margin is read,
+        the interpolation weighs it most) and the other ``2 * bracket_half_octaves``
+        above it, at the plan's CI targets without the critical tightening (its weight
+        in the margin is small; the margin's own CI is still checked). 0: a symmetric
+        pair, both at the critical targets.
     """
 
     band_rad_s: tuple[float, float] | None = None
@@ -104,6 +111,7 @@ class PlacementSettings:
     unfitted_gain_octaves: float = 0.5
     max_phase_step_deg: float = 90.0
     hold_ramp_period_s: float = 1.5
+    read_offset_octaves: float = 0.05
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PlacementSettings:
