@@ -31,6 +31,10 @@ matters):
    reported one (more than ``refine_window_db`` / ``refine_window_deg`` above the
    smallest) are only bracketed.
 
+After a point at a long period (``hold_ramp_period_s``) a bracket with an end there is
+refined first, before the steps above: the first long-period point after short ones
+pays the longest transient, so the long periods are measured together.
+
 A point is never placed within ``min_spacing_octaves`` of one already measured in the
 tuning; a tuning ends after ``max_points`` points (auto) or ``max_added`` added points
 (refine), or when nothing is left to do. Seeds of the plan keep the plan's CI targets;
@@ -212,6 +216,13 @@ class AdaptivePlanner:
         self._measured_phase_ci = [(p.omega_rad_s, p.phase_ci_half_width_deg) for p in measured
                                    if math.isfinite(p.omega_rad_s)]
         reading = read_response(measured, near_phase_deg=s.near_phase_deg, near_gain_db=s.near_gain_db)
+        last = measured[-1] if measured else None
+        if last is not None and last.period_s >= s.hold_ramp_period_s and math.isfinite(last.omega_rad_s):
+            # at a long period: refine a crossing next to it before leaving (the first long
+            # point after short ones pays the longest transient)
+            near = self._refinement(reading, taken, near_rad_s=last.omega_rad_s)
+            if near is not None:
+                return near
         for step in (self._restart, self._gap, self._near_miss, self._refinement):
             proposal = step(reading, taken)
             if proposal is not None:
@@ -301,13 +312,17 @@ class AdaptivePlanner:
         return _Proposal(omega, "refine", f"read the {_what(b)} closer: margin +/-{b.margin_half_width:.2f} "
                          f"from the points' CIs, {tolerance:g} wanted", ci_gain_db=ci_gain, ci_phase_deg=ci_phase)
 
-    def _refinement(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
+    def _refinement(self, reading: ResponseReading, taken: list[float], near_rad_s: float | None = None
+                    ) -> _Proposal | None:
+        """The next point inside a bracket (``near_rad_s``: only a bracket with an end there)."""
         s = self.settings
         measured_ci = self._measured_phase_ci
         phase = sorted(reading.brackets_of("phase"), key=lambda b: b.margin)
         gain = sorted(reading.brackets_of("gain"), key=lambda b: abs(b.margin))
         candidates = set(_relevant(reading.brackets, s.refine_window_db, s.refine_window_deg))
         for b in phase + gain:
+            if near_rad_s is not None and near_rad_s not in (b.omega_lo_rad_s, b.omega_hi_rad_s):
+                continue
             tolerance = s.gm_tolerance_db if b.kind == "phase" else s.pm_tolerance_deg
             if b not in candidates:
                 tolerance = math.inf  # cannot be the reported margin: bracketing is enough
