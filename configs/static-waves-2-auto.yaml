@@ -65,12 +65,9 @@ frequencies:
   settle:
     mode: adaptive
     settle_periods: 3           # at most this many discarded as transient after a period switch
-    min_periods: 2              # the CI targets decide. At periods of 2 s and more the
-                                # transient is modelled and the split-half check works on
-                                # one-period halves, so 2 periods are the least (at 5 s and
-                                # 4 s, near the 0 dB crossing, the loop answers with 30 dB
-                                # SNR: +/-0.02 dB, +/-0.2 deg after 4 periods); shorter
-                                # periods take 4 at least (two per half) whatever this says
+    min_periods: 4              # the CI targets decide; 4 is the least the split-half check
+                                # against a slow transient needs (at 5 s and 4 s the loop
+                                # answers with 30 dB SNR: +/-0.02 dB, +/-0.2 deg)
     max_periods: 60
     max_time_s: 120
     ci_gain_db: 0.5             # 95 % confidence half-width targets

@@ -12,9 +12,11 @@ import math
 import numpy as np
 from throttle_loops import THESIS_P, loop_of, throttle_truth
 
+from benchctl.plan import load_plan
 from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
 from benchctl.sweep.amplitude import AmplitudeController
 from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
+from benchctl.sweep.point import point_criteria
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
 
 MODEL = MeasurementModel(SettleConfig(min_periods=4))
@@ -106,3 +108,25 @@ def test_after_a_long_period_the_crossing_next_to_it_is_refined_before_the_sweep
     assert all(p.role == "refine" and "0 dB crossing" in p.reason and p.period_s > 3.0 for p in after)
     truth = throttle_truth(0.2)
     assert abs(run.margins.pm_deg - truth.pm_deg) <= 2.0 and abs(run.margins.gm_db - truth.gm_db) <= 0.5
+
+
+def test_points_that_read_nothing_take_the_loose_min_periods_and_read_points_the_plans():
+    plan = load_plan("configs/static-waves-2-auto.yaml")
+    runs = rehearse(_auto(), LOOPS[:4], MODEL, seed=0)
+    loose = read = 0
+    for run in runs:
+        for planned, point in zip(run.planned, run.points):
+            nothing_read = (planned.role in ("coarse", "gap") or "cannot be the reported one" in planned.reason
+                            or "the far end" in planned.reason)
+            criteria = point_criteria(plan, planned)
+            if nothing_read:
+                loose += 1
+                assert planned.min_periods == 2 and criteria.min_periods == 2, planned
+            else:
+                read += 1
+                assert planned.min_periods is None and criteria.min_periods == plan.settle.min_periods == 4
+            assert point.periods_used >= criteria.min_periods
+    assert loose >= 10 and read >= 10
+    far = [p for run in runs[1:] for p in run.planned if "the far end" in p.reason]
+    assert far and all(p.ci_gain_db == plan.settle.ci_gain_db and p.ci_phase_deg == plan.settle.ci_phase_deg
+                       for p in far)

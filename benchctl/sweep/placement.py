@@ -419,3 +419,24 @@ def response_change(previous: ResponseReading, reading: ResponseReading, lo_rad_
         return g_lo + x * (g_hi - g_lo), p_lo + x * (p_hi - p_lo)
 
     return change
+
+
+def relevant_brackets(brackets: Sequence[Bracket], window_db: float, window_deg: float) -> list[Bracket]:
+    """The brackets whose margin is within the window of the smallest of their kind."""
+    phase = [b for b in brackets if b.kind == "phase"]
+    gain = [b for b in brackets if b.kind == "gain"]
+    out = []
+    if phase:
+        smallest = min(b.margin for b in phase)
+        out += [b for b in phase if b.margin <= smallest + window_db]
+    if gain:
+        smallest = min(abs(b.margin) for b in gain)
+        out += [b for b in gain if abs(b.margin) <= smallest + window_deg]
+    return out
+
+
+def what_crossing(b: Bracket) -> str:
+    """``"-180 deg crossing near 5.5 rad/s"`` or ``"0 dB crossing near 1.45 rad/s"``."""
+    if b.kind == "phase":
+        return f"{b.level:g} deg crossing near {b.predicted_omega_rad_s:.3g} rad/s"
+    return f"0 dB crossing near {b.predicted_omega_rad_s:.3g} rad/s"

@@ -21,7 +21,7 @@ Any of them may set the amplitude per point through an
 
 What the engine must do with a :class:`PlannedPoint`: write ``period_s``; ramp the
 oscillator amplitude to ``amplitude`` when it changes (not a step: over at least one
-period); settle with the per-point CI targets and ``max_periods`` when given (they
+period); settle with the per-point CI targets, ``max_periods`` and ``min_periods`` when given (they
 replace the plan's targets and ``critical_ci_factor`` is not applied on top); record
 ``amplitude``, ``role``, ``added`` and ``reason`` with the point in ``results.json``;
 and, when the plan limits a recorded signal (``response.signal`` not ``hw``/``ch``),
@@ -63,6 +63,9 @@ class PlannedPoint:
         plan's, with its ``critical_ci_factor``).
     max_periods : int or None
         This point's most measured periods, replacing the plan's (``None``: the plan's).
+    min_periods : int or None
+        This point's fewest measured periods, replacing the plan's (``None``: the
+        plan's); the settle rule's own floor (the split-half check) still applies.
     reason : str
         Why the point is measured (for ``results.json`` and the display), e.g.
         ``"bracket the -180 deg crossing near 5.52 rad/s (0.74 octave wide)"``.
@@ -76,6 +79,7 @@ class PlannedPoint:
     ci_phase_deg: float | None = None
     max_periods: int | None = None
     reason: str = ""
+    min_periods: int | None = None
 
     @property
     def omega_rad_s(self) -> float:

@@ -65,9 +65,11 @@ from benchctl.sweep.placement import (
     log_grid,
     octaves_between,
     read_response,
+    relevant_brackets,
     response_change,
     shifted_octaves,
     too_close,
+    what_crossing,
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
@@ -140,7 +142,7 @@ class AdaptivePlanner:
             self._carried = ()
             return
         reading = read_response(self._previous) if self._previous else None
-        carried = tuple(b for b in _relevant(reading.brackets if reading else (),
+        carried = tuple(b for b in relevant_brackets(reading.brackets if reading else (),
                                              s.carry_window_db, s.carry_window_deg)
                         if self._in_band(b.predicted_omega_rad_s))
         self._carried = carried
@@ -158,10 +160,10 @@ class AdaptivePlanner:
         whose margin cannot be (outside ``refine_window_db`` / ``refine_window_deg``)
         gets the loose targets: nothing is read there."""
         s = self.settings
-        candidates = set(_relevant(reading.brackets if reading else (), s.refine_window_db, s.refine_window_deg))
+        candidates = set(relevant_brackets(reading.brackets if reading else (), s.refine_window_db, s.refine_window_deg))
         seeds: list[_Proposal] = []
         for b in sorted(carried, key=lambda b: (b.kind != "phase", -b.omega_rad_s)):
-            what = _what(b)
+            what = what_crossing(b)
             relevant = b in candidates
             shifts = [s.bracket_half_octaves, -s.bracket_half_octaves]
             far = [False, False]
@@ -247,7 +249,7 @@ class AdaptivePlanner:
                     continue
                 if not too_close(seed.omega_rad_s, taken, 0.5 * s.coarse_octaves):
                     return _Proposal(seed.omega_rad_s, "coarse",
-                                     f"coarse pass: the previous tuning's {_what(b)} is not bracketed")
+                                     f"coarse pass: the previous tuning's {what_crossing(b)} is not bracketed")
         return None
 
     def _rebracketed(self, carried: Bracket, reading: ResponseReading) -> bool:
@@ -280,7 +282,7 @@ class AdaptivePlanner:
         omega = self._into_band(math.exp(u))
         if too_close(omega, taken, s.min_spacing_octaves):
             return None
-        return _Proposal(omega, "bracket", f"the previous tuning's {_what(carried)} moved: extend the pair")
+        return _Proposal(omega, "bracket", f"the previous tuning's {what_crossing(carried)} moved: extend the pair")
 
     @staticmethod
     def _level_distance(carried: Bracket, reading: ResponseReading, lo: float, hi: float
@@ -309,7 +311,7 @@ class AdaptivePlanner:
         # max_periods and max_time_s, may not allow more): nothing more to gain
         if len(near) >= 2 or any(ci <= 1.01 * ci_phase for ci in near):
             return None
-        return _Proposal(omega, "refine", f"read the {_what(b)} closer: margin +/-{b.margin_half_width:.2f} "
+        return _Proposal(omega, "refine", f"read the {what_crossing(b)} closer: margin +/-{b.margin_half_width:.2f} "
                          f"from the points' CIs, {tolerance:g} wanted", ci_gain_db=ci_gain, ci_phase_deg=ci_phase)
 
     def _refinement(self, reading: ResponseReading, taken: list[float], near_rad_s: float | None = None
@@ -319,7 +321,7 @@ class AdaptivePlanner:
         measured_ci = self._measured_phase_ci
         phase = sorted(reading.brackets_of("phase"), key=lambda b: b.margin)
         gain = sorted(reading.brackets_of("gain"), key=lambda b: abs(b.margin))
-        candidates = set(_relevant(reading.brackets, s.refine_window_db, s.refine_window_deg))
+        candidates = set(relevant_brackets(reading.brackets, s.refine_window_db, s.refine_window_deg))
         for b in phase + gain:
             if near_rad_s is not None and near_rad_s not in (b.omega_lo_rad_s, b.omega_hi_rad_s):
                 continue
@@ -344,10 +346,10 @@ class AdaptivePlanner:
             else:
                 why = f"margin {b.margin:.2f} on the line, {b.margin_fit:.2f} on the local fit"
             if not math.isfinite(tolerance):  # only narrowed: nothing is read there
-                return _Proposal(omega, "bracket", f"narrow the bracket of the {_what(b)} ({why}; its "
+                return _Proposal(omega, "bracket", f"narrow the bracket of the {what_crossing(b)} ({why}; its "
                                  "margin cannot be the reported one: loose targets)", loose=True)
             role: PointRole = "refine"
-            return _Proposal(omega, role, f"refine the {_what(b)} ({why})")
+            return _Proposal(omega, role, f"refine the {what_crossing(b)} ({why})")
         return None
 
     def _near_miss(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
@@ -480,12 +482,13 @@ class AdaptivePlanner:
                 amplitude = held
                 reason += f"; amplitude held at {held:.3g} (a ramp at the last period would take longer)"
         ci_gain = ci_phase = None
-        max_periods = None
+        max_periods = min_periods = None
         if proposal.far_end:
             ci_gain, ci_phase = s.ci_gain_db, s.ci_phase_deg
+            min_periods = s.loose_min_periods
         elif proposal.role in ("coarse", "gap") or proposal.loose:
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
-            max_periods = s.loose_max_periods
+            max_periods, min_periods = s.loose_max_periods, s.loose_min_periods
         elif proposal.ci_gain_db is not None or proposal.ci_phase_deg is not None:
             # a re-measure at a crossing: the targets its margin needs, at most the critical ones
             ci_gain = min(s.critical_ci_factor * s.ci_gain_db, proposal.ci_gain_db or math.inf)
@@ -495,24 +498,5 @@ class AdaptivePlanner:
         # placed to bracket a crossing that has moved away is not measured as a bracket end
         return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
-                            ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason)
-
-
-def _relevant(brackets: Sequence[Bracket], window_db: float, window_deg: float) -> list[Bracket]:
-    """The brackets whose margin is within the window of the smallest of their kind."""
-    phase = [b for b in brackets if b.kind == "phase"]
-    gain = [b for b in brackets if b.kind == "gain"]
-    out = []
-    if phase:
-        smallest = min(b.margin for b in phase)
-        out += [b for b in phase if b.margin <= smallest + window_db]
-    if gain:
-        smallest = min(abs(b.margin) for b in gain)
-        out += [b for b in gain if abs(b.margin) <= smallest + window_deg]
-    return out
-
-
-def _what(b: Bracket) -> str:
-    if b.kind == "phase":
-        return f"{b.level:g} deg crossing near {b.predicted_omega_rad_s:.3g} rad/s"
-    return f"0 dB crossing near {b.predicted_omega_rad_s:.3g} rad/s"
+                            ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
+                            min_periods=min_periods)

@@ -43,6 +43,11 @@ class PlacementSettings:
         CI targets of coarse and gap points, times the plan's.
     loose_max_periods : int
         Most measured periods of a coarse or gap point.
+    loose_min_periods : int
+        Fewest measured periods of a point where no margin is read (coarse, gap, loose,
+        and the far end of a 0 dB pair), replacing ``settle.min_periods``: the settle
+        rule's own floor still holds (2 where the transient is modelled, at periods of
+        2 s and more, else 4 for the split-half check).
     bracket_half_octaves : float
         Half-width of the pair placed around a previous tuning's crossing.
     min_spacing_octaves : float
@@ -96,6 +101,7 @@ class PlacementSettings:
     critical_ci_factor: float = 0.5
     loose_ci_factor: float = 2.0
     loose_max_periods: int = 12
+    loose_min_periods: int = 2
     bracket_half_octaves: float = 0.1
     min_spacing_octaves: float = 0.03
     near_phase_deg: float = 20.0

@@ -31,7 +31,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
     """The plan's settle criteria with the planned point's overrides.
 
     A planner's CI targets replace the plan's, and ``critical_ci_factor`` is not applied
-    on top of them (the planner already chose them for the point's role).
+    on top of them (the planner already chose them for the point's role); its
+    ``max_periods`` and ``min_periods`` replace the plan's.
     """
     criteria = settle_criteria(plan.settle)
     changes: dict[str, object] = {}
@@ -43,6 +44,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
         changes["critical_ci_factor"] = 1.0
     if planned.max_periods is not None:
         changes["max_periods"] = planned.max_periods
+    if planned.min_periods is not None:
+        changes["min_periods"] = planned.min_periods
     return dataclasses.replace(criteria, **changes) if changes else criteria  # type: ignore[arg-type]
 
 

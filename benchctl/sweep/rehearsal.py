@@ -81,10 +81,11 @@ class MeasurementModel:
         rel = self.relative_std_one_period(response, point.amplitude, point.period_s)
         need = max(((_Z95 * rel * _DB_PER_REL) / ci_gain) ** 2,
                    ((_Z95 * rel * _DEG_PER_RAD) / ci_phase) ** 2)
-        n = max(s.min_periods, int(math.ceil(need)))
+        least = point.min_periods if point.min_periods is not None else s.min_periods
+        n = max(least, int(math.ceil(need)))
         cap = point.max_periods if point.max_periods is not None else s.max_periods
         by_time = int((s.max_time_s - s.settle_periods * point.period_s) // point.period_s)
-        cap = max(min(cap, by_time), s.min_periods)
+        cap = max(min(cap, by_time), least)
         return min(n, cap), n <= cap
 
     def point_time_s(self, point: PlannedPoint, periods: int) -> float:
