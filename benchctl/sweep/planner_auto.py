@@ -31,12 +31,20 @@ matters):
    reported one (more than ``refine_window_db`` / ``refine_window_deg`` above the
    smallest) are only bracketed.
 
+After a point at a long period (``hold_ramp_period_s``) a bracket with an end there is
+refined first, before the steps above: the first long-period point after short ones
+pays the longest transient, so the long periods are measured together.
+
 A point is never placed within ``min_spacing_octaves`` of one already measured in the
 tuning; a tuning ends after ``max_points`` points (auto) or ``max_added`` added points
 (refine), or when nothing is left to do. Seeds of the plan keep the plan's CI targets;
 coarse and gap points get targets ``loose_ci_factor`` times the plan's and at most
-``loose_max_periods`` periods (nothing is read there); bracket and refine points get
-the critical targets.
+``loose_max_periods`` periods (nothing is read there), as do the points around a
+crossing whose margin cannot be the reported one; bracket and refine points get the
+plan's targets, which the settle rule tightens by ``critical_ci_factor`` when the
+point's own estimate lies near a crossing (a bracket placed where the previous
+tuning's crossing was is measured no longer than that if the crossing moved away);
+a re-measure at a crossing gets the targets its margin needs.
 """
 
 from __future__ import annotations
@@ -57,8 +65,11 @@ from benchctl.sweep.placement import (
     log_grid,
     octaves_between,
     read_response,
+    relevant_brackets,
+    response_change,
     shifted_octaves,
     too_close,
+    what_crossing,
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
@@ -76,6 +87,8 @@ class _Proposal:
     plan_index: int | None = None
     ci_gain_db: float | None = None
     ci_phase_deg: float | None = None
+    loose: bool = False  # nothing is read there: the coarse/gap targets
+    far_end: bool = False  # the far end of a bracket read near its other end: the plan's targets
 
 
 class AdaptivePlanner:
@@ -97,6 +110,8 @@ class AdaptivePlanner:
         self._seeds: tuple[_Proposal, ...] = ()
         self._carried: tuple[Bracket, ...] = ()
         self._measured_phase_ci: list[tuple[float, float]] = []
+        self._planned_log: dict[int, PlannedPoint] = {}
+        self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
 
     @classmethod
     def from_plan(cls, plan: Plan) -> AdaptivePlanner:
@@ -115,6 +130,11 @@ class AdaptivePlanner:
     def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None) -> None:
         """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings."""
         self._previous = tuple(previous or ())
+        self._planned_log = {}
+        if index == 0 or not self._previous:
+            self._history = []
+        if self._previous:
+            self._history.append(self._previous)
         s = self.settings
         if not self.auto:
             self._seeds = tuple(_Proposal(_TWO_PI / p, "plan", "the plan's frequency", i)
@@ -122,23 +142,49 @@ class AdaptivePlanner:
             self._carried = ()
             return
         reading = read_response(self._previous) if self._previous else None
-        carried = tuple(b for b in _relevant(reading.brackets if reading else (),
+        carried = tuple(b for b in relevant_brackets(reading.brackets if reading else (),
                                              s.carry_window_db, s.carry_window_deg)
                         if self._in_band(b.predicted_omega_rad_s))
         self._carried = carried
         if not carried:
             self._seeds = self._coarse_seeds()
             return
+        self._seeds = tuple(self._carried_seeds(carried, reading))
+
+    def _carried_seeds(self, carried: Sequence[Bracket], reading: ResponseReading | None) -> list[_Proposal]:
+        """Points around the previous tuning's crossings, -180 deg crossings first (the
+        shortest periods, highest first), then 0 dB crossings: an amplitude change ramps
+        over the old point's period, so the long periods come last. A -180 deg crossing
+        whose margin may be the reported one gets a third point at its predicted
+        frequency (the local fit it needs, measured while the periods are short); one
+        whose margin cannot be (outside ``refine_window_db`` / ``refine_window_deg``)
+        gets the loose targets: nothing is read there."""
+        s = self.settings
+        candidates = set(relevant_brackets(reading.brackets if reading else (), s.refine_window_db, s.refine_window_deg))
         seeds: list[_Proposal] = []
-        ordered = sorted(carried, key=lambda b: (b.kind != "phase", -b.omega_rad_s))
-        for b in ordered:
-            what = _what(b)
-            for shift in (s.bracket_half_octaves, -s.bracket_half_octaves):
+        for b in sorted(carried, key=lambda b: (b.kind != "phase", -b.omega_rad_s)):
+            what = what_crossing(b)
+            relevant = b in candidates
+            shifts = [s.bracket_half_octaves, -s.bracket_half_octaves]
+            far = [False, False]
+            if b.kind == "phase" and relevant:
+                shifts.append(0.0)  # last: its amplitude is interpolated between the pair
+                far.append(False)
+            elif b.kind == "gain" and relevant and s.read_offset_octaves > 0:
+                # read near one end, the far end measured to the plan's targets only
+                shifts, far = [2 * s.bracket_half_octaves - s.read_offset_octaves, -s.read_offset_octaves], [True, False]
+            for shift, far_end in zip(shifts, far):
                 omega = self._into_band(shifted_octaves(b.predicted_omega_rad_s, shift))
-                if not too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
-                    seeds.append(_Proposal(omega, "bracket",
-                                           f"bracket the previous tuning's {what}"))
-        self._seeds = tuple(seeds)
+                if too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
+                    continue
+                why = (f"at the previous tuning's {what}" if shift == 0.0
+                       else f"bracket the previous tuning's {what}")
+                if not relevant:
+                    why += " (its margin cannot be the reported one: loose targets)"
+                elif far_end:
+                    why += " (the far end: the margin is read near the other end)"
+                seeds.append(_Proposal(omega, "bracket", why, loose=not relevant, far_end=far_end))
+        return seeds
 
     def observe(self, observation: ResponseObservation) -> None:
         """Pass a measured excursion to the amplitude controller."""
@@ -154,11 +200,15 @@ class AdaptivePlanner:
         if not self.auto and n >= len(s.plan_periods_s) + s.max_added:
             return None
         if n < len(self._seeds):
-            return self._planned(self._seeds[n], measured)
+            return self._logged(n, self._planned(self._seeds[n], measured))
         if not self.auto and not s.refine:
             return None
         proposal = self._next_proposal(measured)
-        return None if proposal is None else self._planned(proposal, measured)
+        return None if proposal is None else self._logged(n, self._planned(proposal, measured))
+
+    def _logged(self, n: int, planned: PlannedPoint) -> PlannedPoint:
+        self._planned_log[n] = planned
+        return planned
 
     # -- what to measure ----------------------------------------------------------------
 
@@ -168,6 +218,13 @@ class AdaptivePlanner:
         self._measured_phase_ci = [(p.omega_rad_s, p.phase_ci_half_width_deg) for p in measured
                                    if math.isfinite(p.omega_rad_s)]
         reading = read_response(measured, near_phase_deg=s.near_phase_deg, near_gain_db=s.near_gain_db)
+        last = measured[-1] if measured else None
+        if last is not None and last.period_s >= s.hold_ramp_period_s and math.isfinite(last.omega_rad_s):
+            # at a long period: refine a crossing next to it before leaving (the first long
+            # point after short ones pays the longest transient)
+            near = self._refinement(reading, taken, near_rad_s=last.omega_rad_s)
+            if near is not None:
+                return near
         for step in (self._restart, self._gap, self._near_miss, self._refinement):
             proposal = step(reading, taken)
             if proposal is not None:
@@ -192,7 +249,7 @@ class AdaptivePlanner:
                     continue
                 if not too_close(seed.omega_rad_s, taken, 0.5 * s.coarse_octaves):
                     return _Proposal(seed.omega_rad_s, "coarse",
-                                     f"coarse pass: the previous tuning's {_what(b)} is not bracketed")
+                                     f"coarse pass: the previous tuning's {what_crossing(b)} is not bracketed")
         return None
 
     def _rebracketed(self, carried: Bracket, reading: ResponseReading) -> bool:
@@ -225,7 +282,7 @@ class AdaptivePlanner:
         omega = self._into_band(math.exp(u))
         if too_close(omega, taken, s.min_spacing_octaves):
             return None
-        return _Proposal(omega, "bracket", f"the previous tuning's {_what(carried)} moved: extend the pair")
+        return _Proposal(omega, "bracket", f"the previous tuning's {what_crossing(carried)} moved: extend the pair")
 
     @staticmethod
     def _level_distance(carried: Bracket, reading: ResponseReading, lo: float, hi: float
@@ -254,16 +311,20 @@ class AdaptivePlanner:
         # max_periods and max_time_s, may not allow more): nothing more to gain
         if len(near) >= 2 or any(ci <= 1.01 * ci_phase for ci in near):
             return None
-        return _Proposal(omega, "refine", f"read the {_what(b)} closer: margin +/-{b.margin_half_width:.2f} "
+        return _Proposal(omega, "refine", f"read the {what_crossing(b)} closer: margin +/-{b.margin_half_width:.2f} "
                          f"from the points' CIs, {tolerance:g} wanted", ci_gain_db=ci_gain, ci_phase_deg=ci_phase)
 
-    def _refinement(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
+    def _refinement(self, reading: ResponseReading, taken: list[float], near_rad_s: float | None = None
+                    ) -> _Proposal | None:
+        """The next point inside a bracket (``near_rad_s``: only a bracket with an end there)."""
         s = self.settings
         measured_ci = self._measured_phase_ci
         phase = sorted(reading.brackets_of("phase"), key=lambda b: b.margin)
         gain = sorted(reading.brackets_of("gain"), key=lambda b: abs(b.margin))
-        candidates = set(_relevant(reading.brackets, s.refine_window_db, s.refine_window_deg))
+        candidates = set(relevant_brackets(reading.brackets, s.refine_window_db, s.refine_window_deg))
         for b in phase + gain:
+            if near_rad_s is not None and near_rad_s not in (b.omega_lo_rad_s, b.omega_hi_rad_s):
+                continue
             tolerance = s.gm_tolerance_db if b.kind == "phase" else s.pm_tolerance_deg
             if b not in candidates:
                 tolerance = math.inf  # cannot be the reported margin: bracketing is enough
@@ -284,8 +345,11 @@ class AdaptivePlanner:
                 why = "no local fit yet"
             else:
                 why = f"margin {b.margin:.2f} on the line, {b.margin_fit:.2f} on the local fit"
+            if not math.isfinite(tolerance):  # only narrowed: nothing is read there
+                return _Proposal(omega, "bracket", f"narrow the bracket of the {what_crossing(b)} ({why}; its "
+                                 "margin cannot be the reported one: loose targets)", loose=True)
             role: PointRole = "refine"
-            return _Proposal(omega, role, f"refine the {_what(b)} ({why})")
+            return _Proposal(omega, role, f"refine the {what_crossing(b)} ({why})")
         return None
 
     def _near_miss(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
@@ -314,7 +378,7 @@ class AdaptivePlanner:
             frequencies = sorted(set(frequencies))
         widest = sorted(gaps(frequencies, s.max_gap_octaves), key=lambda g: -octaves_between(*g))
         if self.auto and self._carried:
-            widest = [g for g in widest if self._previous_came_near(*g)]
+            widest = [g for g in widest if self._previous_came_near(*g, reading)]
         steps = reading.phase_steps(s.max_phase_step_deg)
         for a, b in steps:
             omega = geometric_mean(a, b)
@@ -329,26 +393,61 @@ class AdaptivePlanner:
                              f"{octaves_between(a, b):.1f} octaves apart")
         return None
 
-    def _previous_came_near(self, lo_rad_s: float, hi_rad_s: float) -> bool:
-        """Whether the previous tuning, between ``lo`` and ``hi``, came near a crossing."""
+    def _previous_came_near(self, lo_rad_s: float, hi_rad_s: float, reading: ResponseReading) -> bool:
+        """Whether the previous tuning, between ``lo`` and ``hi``, came near a crossing.
+
+        When this tuning has measured both ends, the previous tuning's points inside are
+        taken with the change measured at the ends (this tuning minus the previous one,
+        gain in dB and phase in deg, interpolated in log frequency between the ends):
+        the prediction a gap's interior is skipped on is the previous response moved as
+        this tuning was measured to move there, not the previous response as it was.
+        When the previous tuning skipped the gap, the latest earlier tuning that
+        measured inside it stands in (with the change measured from it), and only if
+        this tuning measured both ends."""
         s = self.settings
-        previous = read_response(self._previous)
         margin = s.near_resolution_octaves  # the gap's ends are this tuning's points: not its inside
-        inside = [i for i, w in enumerate(previous.omega_rad_s)
-                  if octaves_between(lo_rad_s, w) > margin and octaves_between(w, hi_rad_s) > margin
-                  and lo_rad_s < w < hi_rad_s]
-        if not inside:
+        for points in reversed(self._history or [self._previous]):
+            # the latest tuning that measured inside the gap (a tuning that skipped it did not)
+            previous = read_response(points)
+            inside = [i for i, w in enumerate(previous.omega_rad_s)
+                      if octaves_between(lo_rad_s, w) > margin and octaves_between(w, hi_rad_s) > margin
+                      and lo_rad_s < w < hi_rad_s]
+            if inside:
+                break
+        else:
             return True
-        if any(lo_rad_s < b.omega_rad_s < hi_rad_s and b not in self._carried for b in previous.brackets):
+        if points is not self._previous and not self._carried_from(lo_rad_s, hi_rad_s, reading):
+            return True
+        change = response_change(previous, reading, lo_rad_s, hi_rad_s)
+        if any(lo_rad_s < b.omega_rad_s < hi_rad_s and (points is not self._previous or b not in self._carried)
+               for b in previous.brackets):
             return True
         for i in inside:
-            phase, gain = previous.phase_deg[i], previous.gain_db[i]
+            d_gain, d_phase = change(previous.omega_rad_s[i])
+            phase, gain = previous.phase_deg[i] + d_phase, previous.gain_db[i] + d_gain
             level = -180.0 + 360.0 * round((phase + 180.0) / 360.0)
             if abs(phase - level) <= s.watch_phase_deg or abs(gain) <= s.watch_gain_db:
                 return True
         return False
 
+    def _carried_from(self, lo_rad_s: float, hi_rad_s: float, reading: ResponseReading) -> bool:
+        """Whether this tuning measured both ends of the gap (the change from an older
+        tuning is then measured there, not assumed)."""
+        return lo_rad_s in reading.omega_rad_s and hi_rad_s in reading.omega_rad_s
+
     # -- helpers ------------------------------------------------------------------------
+
+    def _held_amplitude(self, n: int, chosen: float) -> float | None:
+        """The last point's amplitude instead of a higher ``chosen`` one, when the engine
+        would ramp to it over the last point's period and that period is long
+        (``hold_ramp_period_s``). A lower amplitude is never held: it keeps the response
+        inside its limit."""
+        last = self._planned_log.get(n - 1)
+        if last is None or self.amplitude is None or last.period_s < self.settings.hold_ramp_period_s:
+            return None
+        if chosen <= last.amplitude or last.amplitude < self.amplitude.range.min:
+            return None
+        return last.amplitude
 
     def _coarse_seeds(self) -> tuple[_Proposal, ...]:
         lo, hi = self.settings.band_rad_s  # type: ignore[misc]
@@ -378,38 +477,26 @@ class AdaptivePlanner:
             amplitude = choice.amplitude
             if choice.limited_by.startswith("amplitude.min:"):
                 reason += f"; {choice.limited_by} ({choice.predicted_response:.3g})"
+            held = self._held_amplitude(len(measured), amplitude)
+            if held is not None:
+                amplitude = held
+                reason += f"; amplitude held at {held:.3g} (a ramp at the last period would take longer)"
         ci_gain = ci_phase = None
-        max_periods = None
-        if proposal.role in ("coarse", "gap"):
+        max_periods = min_periods = None
+        if proposal.far_end:
+            ci_gain, ci_phase = s.ci_gain_db, s.ci_phase_deg
+            min_periods = s.loose_min_periods
+        elif proposal.role in ("coarse", "gap") or proposal.loose:
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
-            max_periods = s.loose_max_periods
-        elif proposal.role in ("bracket", "refine"):
-            ci_gain = s.critical_ci_factor * s.ci_gain_db
-            ci_phase = s.critical_ci_factor * s.ci_phase_deg
-        if proposal.ci_gain_db is not None and ci_gain is not None:
-            ci_gain = min(ci_gain, proposal.ci_gain_db)
-        if proposal.ci_phase_deg is not None and ci_phase is not None:
-            ci_phase = min(ci_phase, proposal.ci_phase_deg)
+            max_periods, min_periods = s.loose_max_periods, s.loose_min_periods
+        elif proposal.ci_gain_db is not None or proposal.ci_phase_deg is not None:
+            # a re-measure at a crossing: the targets its margin needs, at most the critical ones
+            ci_gain = min(s.critical_ci_factor * s.ci_gain_db, proposal.ci_gain_db or math.inf)
+            ci_phase = min(s.critical_ci_factor * s.ci_phase_deg, proposal.ci_phase_deg or math.inf)
+        # else (bracket, refine, plan): the plan's targets, tightened by critical_ci_factor
+        # only if the point's own estimate lies near a crossing (the settle rule): a point
+        # placed to bracket a crossing that has moved away is not measured as a bracket end
         return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
-                            ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason)
-
-
-def _relevant(brackets: Sequence[Bracket], window_db: float, window_deg: float) -> list[Bracket]:
-    """The brackets whose margin is within the window of the smallest of their kind."""
-    phase = [b for b in brackets if b.kind == "phase"]
-    gain = [b for b in brackets if b.kind == "gain"]
-    out = []
-    if phase:
-        smallest = min(b.margin for b in phase)
-        out += [b for b in phase if b.margin <= smallest + window_db]
-    if gain:
-        smallest = min(abs(b.margin) for b in gain)
-        out += [b for b in gain if abs(b.margin) <= smallest + window_deg]
-    return out
-
-
-def _what(b: Bracket) -> str:
-    if b.kind == "phase":
-        return f"{b.level:g} deg crossing near {b.predicted_omega_rad_s:.3g} rad/s"
-    return f"0 dB crossing near {b.predicted_omega_rad_s:.3g} rad/s"
+                            ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
+                            min_periods=min_periods)

@@ -43,6 +43,11 @@ class PlacementSettings:
         CI targets of coarse and gap points, times the plan's.
     loose_max_periods : int
         Most measured periods of a coarse or gap point.
+    loose_min_periods : int
+        Fewest measured periods of a point where no margin is read (coarse, gap, loose,
+        and the far end of a 0 dB pair), replacing ``settle.min_periods``: the settle
+        rule's own floor still holds (2 where the transient is modelled, at periods of
+        2 s and more, else 4 for the split-half check).
     bracket_half_octaves : float
         Half-width of the pair placed around a previous tuning's crossing.
     min_spacing_octaves : float
@@ -66,6 +71,19 @@ class PlacementSettings:
         point there, at the sweep's longest periods, is the dearest of the tuning; the
         phase read there is smooth). A -180 deg crossing always needs the fit: the gain
         there often peaks (a resonance), and the straight line overstates the margin.
+    max_phase_step_deg : float
+        Adjacent points whose phases differ by more than this get a point between them.
+    hold_ramp_period_s : float
+        After a point at least this long in period, the next point keeps its amplitude
+        rather than raise it: the engine ramps a change over the old period (and a lower
+        amplitude keeps the response inside its limit; only the SNR drops).
+    read_offset_octaves : float
+        Auto, later tunings: the pair around a previous 0 dB crossing is placed with one
+        point this far below the predicted crossing (where the phase margin is read,
+        the interpolation weighs it most) and the other ``2 * bracket_half_octaves``
+        above it, at the plan's CI targets without the critical tightening (its weight
+        in the margin is small; the margin's own CI is still checked). 0: a symmetric
+        pair, both at the critical targets.
     """
 
     band_rad_s: tuple[float, float] | None = None
@@ -83,6 +101,7 @@ class PlacementSettings:
     critical_ci_factor: float = 0.5
     loose_ci_factor: float = 2.0
     loose_max_periods: int = 12
+    loose_min_periods: int = 2
     bracket_half_octaves: float = 0.1
     min_spacing_octaves: float = 0.03
     near_phase_deg: float = 20.0
@@ -97,6 +116,8 @@ class PlacementSettings:
     restart_octaves: float = 1.5
     unfitted_gain_octaves: float = 0.5
     max_phase_step_deg: float = 90.0
+    hold_ramp_period_s: float = 1.5
+    read_offset_octaves: float = 0.05
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PlacementSettings:
