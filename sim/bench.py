@@ -13,12 +13,15 @@ One runner thread owns the ECU. Each base tick (1 ms simulated) it
 2. calls ``ecu.step()``,
 3. samples the DAQ lists bound to the event channels that fired and sends their frames.
 
-Simulated time is paced against the wall clock with ``speed`` (simulated seconds per
-wall second): the runner computes how many ticks are due since the start and runs them
-in a burst, so it catches up when late instead of drifting. Between bursts it waits on
-the bus (at least 1 ms, so at high speed the ticks of one wall millisecond run together),
-and a command that arrives meanwhile is answered at once. ``speed=float("inf")`` (or 0)
-runs as fast as the CPU allows.
+Simulated time is paced by :mod:`sim.lockstep`. Free-running (the default), against the
+wall clock with ``speed`` (simulated seconds per wall second): the runner computes how
+many ticks are due since the start and runs them in a burst, so it catches up when late
+instead of drifting; ``speed=float("inf")`` (or 0) runs as fast as the CPU allows. In
+lockstep (``lockstep=LockstepGate(...)``, what a dry run uses) the clock runs at most
+``lead_s`` ahead of the DAQ the master consumed, as fast as ``speed`` allows, and at real
+time beyond. Between bursts the runner waits on the bus (at least 1 ms, so at high speed
+the ticks of one wall millisecond run together), and a command that arrives meanwhile
+is answered at once.
 
 Example
 -------
@@ -45,6 +48,7 @@ from sim.config import SimConfig
 from sim.ecu import SimulatedEcu
 from sim.fault_injector import FaultInjector, FaultRecord, Outgoing
 from sim.faults import Reset
+from sim.lockstep import FreeRunningPacer, LockstepGate, LockstepPacer, Pacer
 from sim.xcp.can_transport import CLASSIC_CAN, CanFrameFormat, CanIds, CanSlaveTransport
 from sim.xcp.eth_transport import EthSlaveTransport
 from sim.xcp.options import SlaveOptions
@@ -137,6 +141,11 @@ class SimulatedBench:
         Classic CAN (default: MAX_CTO = MAX_DTO = 8) or CAN FD
         (``CanFrameFormat.can_fd()``: MAX_CTO = MAX_DTO = ``max_dlc``, 64 by default,
         frames padded to the discrete FD lengths, bit-rate switch).
+    lockstep : LockstepGate or None
+        Pace the clock in lockstep with the DAQ the master consumed
+        (:class:`~sim.lockstep.LockstepPacer`): at most ``lockstep.lead_s`` ahead of it
+        as fast as allowed (``speed`` is then an upper bound, ``inf`` for none), beyond
+        that at real time. None: free-running at ``speed``.
 
     Raises
     ------
@@ -159,6 +168,7 @@ class SimulatedBench:
         clock_offset_us: int = 0,
         transport: SlaveTransport | None = None,
         frame_format: CanFrameFormat = CLASSIC_CAN,
+        lockstep: LockstepGate | None = None,
     ) -> None:
         if math.isnan(speed) or speed < 0:
             raise ValueError(f"speed must be > 0 (or 0/inf for as fast as possible), not {speed}")
@@ -166,6 +176,7 @@ class SimulatedBench:
         self.channel = channel
         self.interface = interface
         self.speed = math.inf if speed == 0 else float(speed)
+        self.lockstep = lockstep
         self.ids = CanIds(master=can_id_master, slave=can_id_slave, extended=extended_id)
         self.ecu = SimulatedEcu(self.config)
         locked = self.config.seed_key if seed_key_required is None else seed_key_required
@@ -404,28 +415,34 @@ class SimulatedBench:
         if transport_reset is not None:
             transport_reset()
 
+    def _pacer(self) -> Pacer:
+        tick_s = self.ecu.base_tick_s
+        if self.lockstep is not None:
+            return LockstepPacer(self.lockstep, self.speed, tick_s)
+        return FreeRunningPacer(self.speed, tick_s)
+
     def _run(self) -> None:
         transport = self._transport
         assert transport is not None
-        tick_s = self.ecu.base_tick_s
-        fast = math.isinf(self.speed)
-        wall_start_s = time.perf_counter()
-        start_ticks = self._ticks
+        fast = math.isinf(self.speed) and self.lockstep is None
+        pacer = self._pacer()
+        pacer.restart(time.perf_counter(), self._ticks)
+        ecu, slave = self.ecu, self.slave
+        tick_s = ecu.base_tick_s
         try:
             while not self._stop_event.is_set():
                 if self._pause_event.is_set():
                     self._serve(transport, MIN_WAIT_S)
-                    wall_start_s, start_ticks = time.perf_counter(), self._ticks  # pace from the resume
+                    pacer.restart(time.perf_counter(), self._ticks)  # pace from the resume
                     continue
                 if fast:
                     due = MAX_BURST_TICKS
                 else:
-                    target_ticks = int((time.perf_counter() - wall_start_s) * self.speed / tick_s)
-                    due = target_ticks - (self._ticks - start_ticks)
+                    now_s = time.perf_counter()
+                    due = pacer.due(now_s, self._ticks, ecu.timestamp_us + slave.clock_offset_us)
                     self._lag_s = max(0, due - 1) * tick_s
                     if due <= 0:
-                        next_tick_wall_s = wall_start_s + (self._ticks - start_ticks + 1) * tick_s / self.speed
-                        wait_s = min(MAX_WAIT_S, max(MIN_WAIT_S, next_tick_wall_s - time.perf_counter()))
+                        wait_s = min(MAX_WAIT_S, max(MIN_WAIT_S, pacer.wait_s(now_s, self._ticks)))
                         self._serve(transport, wait_s)
                         continue
                 for _ in range(min(due, MAX_BURST_TICKS)):

@@ -24,6 +24,10 @@ Keys (see ``configs/sim-throttle.yaml`` for a commented example):
 ``faults``           faults to inject, a list of ``{kind: ..., ...}`` (see ``sim.faults``)
 ``can_fd``           the dry run's XCP transport: CAN FD, MAX_CTO/MAX_DTO 64, one DAQ frame
                      per sample (true, default), or classic CAN, 8-byte frames (false)
+``pacing``           the dry run's clock (``sim.lockstep``): ``lockstep`` (default), at most
+                     0.3 s of ECU time ahead of the DAQ the sweep consumed, ``speed`` an
+                     upper bound; or ``free_running``, ``speed`` against the wall clock,
+                     capped to what the transport's DAQ stream sustains
 """
 
 from __future__ import annotations
@@ -212,6 +216,10 @@ class LoopParams:
     delay_s: float = field(default=0.04, metadata=_NONNEG)
 
 
+PACINGS = ("lockstep", "free_running")
+"""The dry run's clock pacings (:mod:`sim.lockstep`)."""
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """The whole simulator configuration (see the module docstring for the keys)."""
@@ -229,10 +237,13 @@ class SimConfig:
     seed_key: bool = False
     faults: tuple[FaultSpec, ...] = field(default=(), metadata={"parse": parse_faults})
     can_fd: bool = True
+    pacing: str = "lockstep"
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise SimConfigError(f"must be one of {', '.join(MODELS)}, not {self.model!r}", key="model")
+        if self.pacing not in PACINGS:
+            raise SimConfigError(f"must be one of {', '.join(PACINGS)}, not {self.pacing!r}", key="pacing")
         ticks = self.task_period_s / BASE_TICK_S
         if abs(ticks - round(ticks)) > 1e-9 or round(ticks) < 1:
             raise SimConfigError("must be a whole number of 1 ms ticks", key="task_period_s")

@@ -35,9 +35,10 @@ DAQ_BLOCK_ECU_S = 0.5
 
 def start_stream(link: XcpLink, config: EcuConfig, table: SymbolTable, signals: Sequence[str],
                  event: int | str, sink: DaqSink, *, flush_interval_s: float, block_samples: int | None,
-                 on_stopped: Callable[[], None]) -> DaqStream:
+                 on_stopped: Callable[[], None], block_s: float | None = None) -> DaqStream:
     """Set up and start one DAQ list with timestamps; see :meth:`EcuSession.start_daq`.
 
+    ``block_s`` (default :data:`DAQ_BLOCK_ECU_S`) sets ``block_samples`` when that is None.
     ``on_stopped`` is called once the stream has been stopped (on the ECU and the host).
     """
     info_ecu = link.info
@@ -54,7 +55,7 @@ def start_stream(link: XcpLink, config: EcuConfig, table: SymbolTable, signals: 
                                 [(s.name, s.address, s.extension, s.dtype) for s in symbols])
     rate_hz = 1.0 / info.cycle_s if info.cycle_s else 1000.0
     if block_samples is None:
-        block_samples = max(1, round(DAQ_BLOCK_ECU_S * rate_hz))
+        block_samples = max(1, round((DAQ_BLOCK_ECU_S if block_s is None else block_s) * rate_hz))
     capacity = max(DAQ_BUFFER_MIN_SAMPLES, 8 * block_samples, int(DAQ_BUFFER_S * rate_hz))
     buffer = SampleBuffer(len(symbols), capacity, block_samples)
     watch = FrameWatch()

@@ -119,8 +119,10 @@ class EcuSession:
 
     def __init__(self, config: EcuConfig, *, bus: can.BusABC | None = None,
                  on_write: Callable[[WriteRecord], None] | None = None,
-                 symbols: SymbolTable | None = None, on_link_event: LinkEventHook | None = None) -> None:
+                 symbols: SymbolTable | None = None, on_link_event: LinkEventHook | None = None,
+                 daq_block_s: float | None = None) -> None:
         self.config = config
+        self.daq_block_s = daq_block_s
         self.symbols = symbols if symbols is not None else build_symbol_table(config)
         seed_key = load_seed_key(config.seed_key) if config.seed_key else None
         self._monitor = LinkMonitor(on_link_event)
@@ -469,7 +471,9 @@ class EcuSession:
             Hand over as soon as this many samples are waiting; default
             ``DAQ_BLOCK_ECU_S`` of ECU time at the event's rate, so a block never holds
             more than that, however fast the ECU's clock runs (a dry run's simulator
-            runs it many times faster than the host's ``flush_interval_s``).
+            runs it many times faster than the host's ``flush_interval_s``); the
+            session's ``daq_block_s`` replaces ``DAQ_BLOCK_ECU_S`` if given (a dry run's
+            0.1 s: its clock waits for the blocks the sweep consumed).
 
         Returns
         -------
@@ -488,7 +492,7 @@ class EcuSession:
             raise DaqError("a DAQ stream is already running; stop it first")
         self._stream = start_stream(self._link, self.config, self.symbols, signals, event, sink,
                                     flush_interval_s=flush_interval_s, block_samples=block_samples,
-                                    on_stopped=self._stream_stopped)
+                                    block_s=self.daq_block_s, on_stopped=self._stream_stopped)
         return self._stream
 
     def _stream_stopped(self) -> None:

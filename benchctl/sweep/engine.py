@@ -116,6 +116,9 @@ class Sweep:
         How long the safe state keeps trying; default the plan's ``ecu.safe_state_timeout_s``.
     resume : ResumeState, optional
         Where to start (:mod:`benchctl.sweep.resume`); default a new sweep.
+    pace : callable, optional
+        Dry run only: called with the last ECU time of each DAQ block the sweep takes
+        (the simulator's clock runs in lockstep with it: :mod:`sim.lockstep`).
     """
 
     def __init__(
@@ -129,12 +132,14 @@ class Sweep:
         sinks: list[SweepSink] | None = None,
         safe_state_timeout_s: float | None = None,
         resume: ResumeState | None = None,
+        pace: Callable[[float], None] | None = None,
     ) -> None:
         self.plan = plan
         self.ecu = ecu
         self.out_dir = Path(out_dir)
         self.observer = observer or NullObserver()
         self._truth = truth
+        self._pace = pace
         self._safe_state_timeout_s = safe_state_timeout_s
         self._blocks: queue.Queue[DaqBlockLike] = queue.Queue()
         self._stream: DaqStreamPort | None = None
@@ -436,6 +441,8 @@ class Sweep:
                 continue
             if len(block.ecu_time_s):
                 break
+        if self._pace is not None:
+            self._pace(float(block.ecu_time_s[-1]))
         self.sinks.samples(block)
         self._check_outputs()
         t_prev = self._clock.now_s
@@ -504,6 +511,8 @@ class Sweep:
             if len(block.ecu_time_s):
                 self.sinks.samples(block)
                 self._clock.now_s = float(block.ecu_time_s[-1])
+                if self._pace is not None:
+                    self._pace(self._clock.now_s)
 
     def _finish(self, status: str, reason: str | None, report: SafeStateReport) -> Path | None:
         clock = self._clock

@@ -25,6 +25,11 @@ from benchctl.sweep.engine import Sweep, SweepOutcome
 from benchctl.sweep.observer import SweepObserver
 from benchctl.sweep.resume import ResumeRequest
 
+LOCKSTEP_DAQ_BLOCK_S = 0.1
+"""A lockstep dry run's DAQ blocks, ECU seconds: well under the clock's lead
+(:data:`sim.lockstep.DEFAULT_LEAD_S`, 0.3 s), so blocks are handed over by count, never
+by the stream's 50 ms wall-clock flush, and the watchdogs see each sample sooner."""
+
 DRY_RUN_SWITCH_INTERVAL_S = 0.0002
 """GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with a short one
 (facts file), and the sweep's thread waits less for the GIL the simulator holds, which
@@ -33,15 +38,16 @@ at 40x is bench time (static-waves-2: 987 s at 0.2 ms, 1038 s at 1 ms)."""
 
 def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
                observer: SweepObserver | None, truth: Callable[[], Any] | None = None,
-               resume: ResumeRequest | None = None, symbols: Any = None) -> SweepOutcome:
+               resume: ResumeRequest | None = None, symbols: Any = None,
+               pace: Callable[[float], None] | None = None, daq_block_s: float | None = None) -> SweepOutcome:
     from benchctl.ecu.session import EcuSession
 
-    session = EcuSession(ecu_config, symbols=symbols)
+    session = EcuSession(ecu_config, symbols=symbols, daq_block_s=daq_block_s)
     session.open()
     try:
         start = resume.verify(session) if resume is not None else None  # refused: nothing written
         return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth, resume=start,
-                     safe_state_timeout_s=ecu_config.safe_state_timeout_s).run()
+                     safe_state_timeout_s=ecu_config.safe_state_timeout_s, pace=pace).run()
     finally:
         session.close()
 
@@ -80,8 +86,12 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     plan : Plan
     out_dir : Path
     speed : float, optional
-        Simulated seconds per wall second; default the plan's ``sim.speed``. Either is
-        capped to what the transport sustains (:mod:`benchctl.sweep.dry_run_speed`).
+        Simulated seconds per wall second; default the plan's ``sim.speed``. In lockstep
+        (``sim.pacing``, the default) an upper bound: the clock runs at most
+        :data:`sim.lockstep.DEFAULT_LEAD_S` ahead of the DAQ the sweep consumed, as fast
+        as the host allows up to ``speed``, at real time beyond. Free-running, the speed
+        against the wall clock, capped to what the transport sustains
+        (:mod:`benchctl.sweep.dry_run_speed`).
     observer : SweepObserver, optional
     resume : ResumeRequest, optional
         Continue that sweep (against a new simulator, in the initial state).
@@ -89,16 +99,22 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     The transport is XCP on CAN FD unless the plan's ``sim:`` says ``can_fd: false``.
     """
     from sim.bench import SimulatedBench
+    from sim.lockstep import LockstepGate
     from sim.xcp.can_transport import CAN_FD, CLASSIC_CAN
 
     sim_config = sim_config_of(plan)
     frame_format = CAN_FD if sim_config.can_fd else CLASSIC_CAN
-    pace = max_dry_run_speed(plan, sim_config, speed if speed is not None else sim_config.speed)
-    if pace.capped and observer is not None:
-        observer.note(f"simulator speed lowered to {pace.speed:.1f}x: {pace.transport} takes "
-                      f"{pace.frames_per_sample} DAQ frame(s) per sample of this plan's "
-                      f"{len(plan.signals.recorded())} signals (bound: {pace.limit})")
-    speed = pace.speed
+    requested = speed if speed is not None else sim_config.speed
+    gate = LockstepGate() if sim_config.pacing == "lockstep" else None
+    if gate is None:
+        pace = max_dry_run_speed(plan, sim_config, requested)
+        if pace.capped and observer is not None:
+            observer.note(f"simulator speed lowered to {pace.speed:.1f}x: {pace.transport} takes "
+                          f"{pace.frames_per_sample} DAQ frame(s) per sample of this plan's "
+                          f"{len(plan.signals.recorded())} signals (bound: {pace.limit})")
+        speed = pace.speed
+    else:
+        speed = requested  # the lockstep is the flow control: nothing piles up in the stream
     channel = f"benchctl-dry-run-{os.getpid()}-{secrets.token_hex(4)}"
     transport = CanTransport(interface="virtual", channel=channel, fd=sim_config.can_fd,
                              data_bitrate=frame_format.data_bitrate if sim_config.can_fd else None)
@@ -107,8 +123,8 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     sys.setswitchinterval(DRY_RUN_SWITCH_INTERVAL_S)
     try:
         with SimulatedBench(sim_config, channel=channel, speed=speed,
-                            can_id_master=transport.can_id_master,
-                            can_id_slave=transport.can_id_slave, frame_format=frame_format) as bench, \
+                            can_id_master=transport.can_id_master, can_id_slave=transport.can_id_slave,
+                            frame_format=frame_format, lockstep=gate) as bench, \
                 DryRunTruth(plan, sim_config, bench) as truth:
             a2l_path = bench.write_a2l(out_dir / "sim.a2l")
             base = plan.ecu
@@ -124,7 +140,9 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
                 limits=dict(base.limits) if base else {},
             )
             return _run_sweep(plan, ecu_config, out_dir, observer,
-                              truth=truth, resume=resume, symbols=simulator_symbols(bench.ecu))
+                              truth=truth, resume=resume, symbols=simulator_symbols(bench.ecu),
+                              pace=gate.consumed if gate is not None else None,
+                              daq_block_s=LOCKSTEP_DAQ_BLOCK_S if gate is not None else None)
     finally:
         sys.setswitchinterval(previous_interval)
 
