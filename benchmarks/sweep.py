@@ -12,6 +12,13 @@ what a sweep at that amplitude should measure on the nonlinear plant).
     python benchmarks/sweep.py --model linear      # nonlinearities off, noise 5 % of amplitude
     python benchmarks/sweep.py --only adaptive --transport both   # classic CAN vs CAN FD
     python benchmarks/sweep.py --only adaptive --extra-p 2.6      # add a tuning P = 2.6
+    python benchmarks/sweep.py --quick-start --pacing both        # the shipped plan: lockstep vs free-running
+
+``--quick-start`` runs ``configs/static-waves-2.yaml`` exactly as shipped (its own
+``sim:`` section and speed) and prints wall time, this process's CPU time (the truth
+service's process not included), bench time and DAQ samples lost (from the recording's
+timestamps); ``--pacing`` picks the simulator's clock (``sim.pacing``: ``lockstep``, the
+default, or ``free_running``; ``both`` side by side).
 
 Errors are counted where both the estimate and the truth exist. A crossing the plan's
 frequencies do not resolve (a true -180 deg crossing between two measured points that
@@ -24,6 +31,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import resource
 import sys
 import tempfile
 import time
@@ -64,13 +72,32 @@ MODELS = {
 }
 
 
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _samples_lost(recording: Path) -> int:
+    """DAQ samples missing from the recording's Hw channel (10 ms steps expected)."""
+    import numpy as np
+    from asammdf import MDF
+
+    with MDF(recording) as mdf:
+        stamps = mdf.get("sVcAesHw_X_ThrTar").timestamps
+    steps = np.rint(np.diff(stamps) / 0.01).astype(int)
+    return int(np.sum(np.maximum(steps - 1, 0)))
+
+
 def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
-            extra_p: float | None = None) -> dict:
-    plan = load_variant(name)
+            extra_p: float | None = None, pacing: str | None = None, as_shipped: bool = False) -> dict:
+    plan = load_plan(PLANS["refined"]) if as_shipped else load_variant(name)
     sim = dict(plan.sim or {}) if MODELS[model] is None else dict(MODELS[model])
-    sim["can_fd"] = transport == "fd"
-    if speed is None and transport == "fd":
-        sim["speed"] = 1000.0  # as fast as the cap allows
+    if not as_shipped:
+        sim["can_fd"] = transport == "fd"
+        if speed is None and transport == "fd":
+            sim["speed"] = 1000.0  # as fast as the cap allows
+    if pacing is not None:
+        sim["pacing"] = pacing
     plan = dataclasses.replace(plan, sim=sim)
     if extra_p is not None:
         last = plan.tunings[-1]
@@ -79,10 +106,11 @@ def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
         plan = dataclasses.replace(plan, tunings=[*plan.tunings, extra],
                                    stop=dataclasses.replace(plan.stop, min_gain_margin_db=0.0))
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.monotonic()
+        t0, cpu0 = time.monotonic(), _cpu_s()
         outcome = dry_run(plan, Path(tmp) / "out", speed=speed)
-        wall_s = time.monotonic() - t0
+        wall_s, cpu_s = time.monotonic() - t0, _cpu_s() - cpu0
         doc = json.loads(outcome.results_path.read_text())
+        lost = _samples_lost(outcome.recording_path) if outcome.recording_path else None
     rows = []
 
     def err(est: dict, truth: dict, key: str) -> float | None:
@@ -97,8 +125,10 @@ def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
                      df.get("gm_db"), err(est, df, "gm_db"), err(est, df, "pm_deg")))
     points = sum(len(t["points"]) for t in doc["tunings"])
     added = sum(bool(p.get("added")) for t in doc["tunings"] for p in t["points"])
-    return {"name": f"{name}/{transport}", "plan": name, "status": doc["status"], "reason": doc["stop_reason"],
-            "bench_time_s": doc["bench_time_s"], "wall_s": wall_s, "rows": rows, "points": points, "added": added}
+    label = f"{name}/{transport}" + (f"/{pacing}" if pacing else "")
+    return {"name": label, "plan": name, "status": doc["status"], "reason": doc["stop_reason"],
+            "bench_time_s": doc["bench_time_s"], "wall_s": wall_s, "cpu_s": cpu_s, "lost": lost,
+            "rows": rows, "points": points, "added": added, "pacing": pacing or "lockstep"}
 
 
 def fmt(x, digits=2):
@@ -114,14 +144,23 @@ def main() -> int:
     parser.add_argument("--transport", choices=("fd", "classic", "both"), default="fd",
                         help="the dry run's XCP transport (both: classic CAN and CAN FD side by side)")
     parser.add_argument("--extra-p", type=float, default=None, help="append a tuning with this P (GM threshold off)")
+    parser.add_argument("--pacing", choices=("lockstep", "free_running", "both"), default=None,
+                        help="the simulator's clock (sim.pacing; default: the plan's, lockstep)")
+    parser.add_argument("--quick-start", action="store_true",
+                        help="configs/static-waves-2.yaml as shipped (its sim: section, speed and refinement)")
     args = parser.parse_args()
     names = args.only if args.only else ["adaptive", "fixed"]
+    if args.quick_start:
+        names = ["refined"]
     transports = ["classic", "fd"] if args.transport == "both" else [args.transport]
-    results = [run_one(n, args.model, args.speed, t, args.extra_p) for n in names for t in transports]
+    pacings: list[str | None] = ["free_running", "lockstep"] if args.pacing == "both" else [args.pacing]
+    results = [run_one(n, args.model, args.speed, t, args.extra_p, p, as_shipped=args.quick_start)
+               for n in names for t in transports for p in pacings]
     for r in results:
         print(f"\n== {r['name']} ({PLANS[r['plan']].name}, model {args.model}): {r['status']}"
               + (f" ({r['reason']})" if r["reason"] else ""))
         print(f"bench time {r['bench_time_s']:.0f} s simulated, wall time {r['wall_s']:.1f} s, "
+              f"CPU {r['cpu_s']:.1f} s (this process), {r['lost']} DAQ samples lost, "
               f"{r['points']} points ({r['added']} added by the planner)")
         print("tuning     GM est  GM lin  err lin   PM est  PM lin  err lin  unsettled   GM df  err df  PM err df")
         for name, gm, gmt, gme, pm, pmt, pme, uns, gmdf, gmedf, pmedf in r["rows"]:
@@ -137,7 +176,12 @@ def main() -> int:
         r["gm_median"] = sorted(gm_errs)[len(gm_errs) // 2] if gm_errs else None
         print(f"worst |GM err| {fmt(r['gm_max'])} dB (median {fmt(r['gm_median'])}), "
               f"worst |PM err| {fmt(r['pm_max'], 1)} deg")
-    if len(results) == 2 and len(transports) == 2:
+    if len(pacings) == 2:
+        print("\npacing         wall s   CPU s  bench s  lost  status")
+        for r in results:
+            print(f"{r['pacing']:13s} {r['wall_s']:7.1f} {r['cpu_s']:7.1f} {r['bench_time_s']:8.0f} "
+                  f"{r['lost']!s:>5s}  {r['status']}")
+    elif len(results) == 2 and len(transports) == 2:
         c, f = results
         print(f"\nclassic CAN vs CAN FD: wall {c['wall_s']:.1f} s vs {f['wall_s']:.1f} s, "
               f"bench {c['bench_time_s']:.0f} s vs {f['bench_time_s']:.0f} s")

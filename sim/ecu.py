@@ -14,7 +14,8 @@ Time advances in base ticks of 1 ms (``step()``), counted as an integer so
 
 The first loop task runs at ``t = task_period_s``. ``step()`` returns the event
 channels that fired in that tick, ascending; measurements are in memory when it
-returns, stamped ``timestamp_us``.
+returns, stamped ``timestamp_us`` (the 1 ms task's are written lazily, when memory is
+next read: ``EcuMemory.pending_write``; the bytes read are the same).
 
 Calibrations are read by the loop task when it starts, so anything written
 between two ``step()`` calls lands atomically at the next loop task. A
@@ -207,6 +208,7 @@ class SimulatedEcu:
                           mem.raw_setter(COUNTER_LOOP))
         self._set_fast_counter = mem.raw_setter(COUNTER_FAST)
         self._fast_setters = tuple(mem.setter(n) for n in cls.fast_measurements)
+        self._write_fast = self._publish_fast  # bound once: step() leaves it pending every tick
         self._loop_setters = tuple(mem.setter(n) for n in cls.loop_measurements)
         self._publish_loop(0.0)  # memory is consistent from power-on
         for setter, value in zip(self._loop_setters, self.model.loop_outputs()):
@@ -255,15 +257,18 @@ class SimulatedEcu:
             The event channels that fired, ascending: ``(1,)`` or ``(0, 1)``.
         """
         self._tick = tick = self._tick + 1
-        model = self.model
-        model.fast_task(self.hw)
-        self._set_fast_counter(tick & 0xFFFF_FFFF)
-        for setter, value in zip(self._fast_setters, model.fast_outputs()):
-            setter(value)
+        self.model.fast_task(self.hw)
+        self.memory.pending_write = self._write_fast  # written when memory is next read
         if tick % self._ticks_per_task:
             return (FAST_CHANNEL,)
         self._loop_task()
         return (LOOP_CHANNEL, FAST_CHANNEL)
+
+    def _publish_fast(self) -> None:
+        """Write the 1 ms task's measurements of the last tick (what ``step`` leaves pending)."""
+        self._set_fast_counter(self._tick & 0xFFFF_FFFF)
+        for setter, value in zip(self._fast_setters, self.model.fast_outputs()):
+            setter(value)
 
     def run(self, duration_s: float) -> None:
         """Step for ``duration_s`` of simulated time (rounded to whole ticks)."""

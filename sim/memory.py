@@ -20,6 +20,11 @@ Writes are stored as given: the memory never clamps. Sanitising a calibration
 
 Each write into calibration RAM (and each ``set`` of a calibration) bumps
 ``calibration_generation`` so a task can skip re-reading unchanged calibrations.
+
+A task may publish its measurements lazily: it leaves a writer in ``pending_write``
+instead of writing every tick, and the memory calls it (once) before anything reads
+measurement RAM (``read``, ``get``, a measurement's ``getter``) or ``set`` writes a
+symbol, so every read sees what an eager write would have left there.
 """
 
 from __future__ import annotations
@@ -222,6 +227,8 @@ class EcuMemory:
         self.symbols: tuple[Symbol, ...] = tuple(symbols)
         self._slots: dict[str, _Slot] = {}
         self.calibration_generation = 0
+        self.pending_write: Callable[[], None] | None = None
+        """Writes measurements not written yet; called once before the next read (lazy publishing)."""
         taken: list[tuple[int, int, str]] = []
         for sym in self.symbols:
             region = self._cal if sym.kind == "calibration" else self._mea
@@ -272,6 +279,10 @@ class EcuMemory:
         MemoryAccessError
             ``"unmapped"`` unless the whole range lies inside one region.
         """
+        pending = self.pending_write
+        if pending is not None:
+            self.pending_write = None
+            pending()
         for region in (self._cal, self._mea):
             if length >= 0 and region.contains(address, length):
                 start = address - region.start
@@ -300,6 +311,7 @@ class EcuMemory:
     # -- physical access (the ECU's tasks, tests) -----------------------------------
     def get(self, name: str) -> float:
         """Physical value of a symbol (``factor * raw + offset``; NaN stays NaN)."""
+        self.write_pending()
         slot = self._slots[name]
         (raw,) = slot.codec.unpack_from(slot.buffer, slot.offset_bytes)
         return slot.symbol.factor * raw + slot.symbol.offset
@@ -310,15 +322,26 @@ class EcuMemory:
         Integer types round to the nearest raw value (halves away from zero) and
         saturate at the type's range (also for +-inf); NaN becomes raw 0.
         """
+        self.write_pending()
         self.setter(name)(value)
         if self._slots[name].is_calibration:
             self.calibration_generation += 1
+
+    def write_pending(self) -> None:
+        """Write the measurements published lazily (``pending_write``), if any."""
+        pending = self.pending_write
+        if pending is not None:
+            self.pending_write = None
+            pending()
 
     def getter(self, name: str) -> Callable[[], float]:
         """A fast zero-argument reader of the symbol's physical value."""
         slot = self._slots[name]
         unpack_from, buf, off = slot.codec.unpack_from, slot.buffer, slot.offset_bytes
         factor, offset = slot.symbol.factor, slot.symbol.offset
+        if not slot.is_calibration:  # measurements may be published lazily
+            write_pending = self.write_pending
+            return lambda: (write_pending(), factor * unpack_from(buf, off)[0] + offset)[1]
         if factor == 1.0 and offset == 0.0:
             return lambda: unpack_from(buf, off)[0]
         return lambda: factor * unpack_from(buf, off)[0] + offset

@@ -14,6 +14,10 @@ another length is padded to the next one with ``padding_value`` (ASAM XCP on CAN
 phase at the data bit rate) unless ``bitrate_switch`` is off. Received commands may be
 padded the same way; the slave's command processor ignores the bytes past a command.
 
+On python-can's ``virtual`` bus the slave hands each frame to its peers' queues itself:
+what ``VirtualBus.send`` does, with one new message per peer instead of a deep copy of
+one (the copy was most of a DAQ frame's cost in a dry run).
+
 The slave's bus must be drained: python-can's ``virtual`` bus queues every frame a
 peer sends until someone reads it, so :meth:`CanSlaveTransport.receive` is called
 on every ECU tick by the runner.
@@ -22,12 +26,14 @@ on every ECU tick by the runner.
 from __future__ import annotations
 
 import logging
+import queue
 import time
 from bisect import bisect_left
 from collections.abc import Iterable
 from dataclasses import dataclass
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 _LOG = logging.getLogger(__name__)
 
@@ -185,6 +191,7 @@ class CanSlaveTransport:
         self.send_timeout_s = send_timeout_s
         self.frame_format = frame_format
         self.counters = TransportCounters()
+        self._virtual = bus if type(bus) is VirtualBus else None  # a subclass keeps its own send
 
     def _is_command(self, message: can.Message) -> bool:
         return (
@@ -215,21 +222,51 @@ class CanSlaveTransport:
         """Send one XCP packet (up to the frame format's ``max_dlc`` bytes) on the slave identifier."""
         fmt = self.frame_format
         data = fmt.frame_data(payload)
-        message = can.Message(
-            arbitration_id=self.ids.slave,
-            is_extended_id=self.ids.extended,
-            data=data,
-            dlc=len(data),
-            is_fd=fmt.fd,
-            bitrate_switch=fmt.fd and fmt.bitrate_switch,
-        )
         try:
-            self.bus.send(message, timeout=self.send_timeout_s)
+            if self._virtual is not None:
+                self._send_virtual(self._virtual, data)
+            else:
+                message = can.Message(
+                    arbitration_id=self.ids.slave,
+                    is_extended_id=self.ids.extended,
+                    data=data,
+                    dlc=len(data),
+                    is_fd=fmt.fd,
+                    bitrate_switch=fmt.fd and fmt.bitrate_switch,
+                )
+                self.bus.send(message, timeout=self.send_timeout_s)
         except can.CanError as exc:
             self.counters.send_errors += 1
             _LOG.warning("XCP slave could not send %s: %s", payload.hex(" "), exc)
         else:
             self.counters.sent += 1
+
+    def _send_virtual(self, bus: VirtualBus, data: bytes) -> None:
+        """``VirtualBus.send`` of one frame, a new message per peer queue instead of a deep copy."""
+        bus._check_if_open()  # python-can's own check of a closed bus
+        fmt = self.frame_format
+        timestamp = 0.0 if bus.preserve_timestamps else time.time()  # a new message's own timestamp is 0
+        all_sent = True
+        for bus_queue in bus.channel:
+            if bus_queue is bus.queue and not bus.receive_own_messages:
+                continue
+            message = can.Message(
+                timestamp=timestamp,
+                arbitration_id=self.ids.slave,
+                is_extended_id=self.ids.extended,
+                data=data,
+                dlc=len(data),
+                is_fd=fmt.fd,
+                bitrate_switch=fmt.fd and fmt.bitrate_switch,
+                channel=bus.channel_id,
+                is_rx=bus_queue is not bus.queue,
+            )
+            try:
+                bus_queue.put(message, block=True, timeout=self.send_timeout_s)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
 
     def send_all(self, payloads: Iterable[bytes]) -> None:
         """Send packets in order."""

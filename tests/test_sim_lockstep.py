@@ -1,0 +1,140 @@
+"""The lockstep clock (sim.lockstep): within its lead of the consumed DAQ, at real time beyond;
+and the lazily written 1 ms measurements (EcuMemory.pending_write) read as before."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+
+from sim.bench import SimulatedBench
+from sim.config import SimConfig
+from sim.ecu import COUNTER_FAST, SimulatedEcu
+from sim.lockstep import LockstepGate, LockstepPacer
+
+TICK_S = 0.001
+
+
+def run_paced(pacer: LockstepPacer, gate: LockstepGate, *, wall_s: float, step_s: float,
+              consume) -> list[tuple[float, int, float | None]]:
+    """Drive ``pacer`` like the runner on a fake wall clock; ``consume(wall, ticks)`` is the sweep.
+
+    Returns (wall time, ticks run, consumed ECU time) after each step.
+    """
+    ticks, history = 0, []
+    pacer.restart(0.0, 0)
+    for k in range(1, round(wall_s / step_s) + 1):
+        wall = k * step_s
+        consumed = consume(wall, ticks)
+        if consumed is not None:
+            gate.consumed(consumed)
+        ticks += max(0, pacer.due(wall, ticks, ticks * 1000))
+        history.append((wall, ticks, gate.consumed_s))
+    return history
+
+
+def test_a_slow_consumer_holds_the_clock_within_the_lead():
+    gate = LockstepGate(lead_s=0.3)
+    pacer = LockstepPacer(gate, math.inf, TICK_S)
+    # the sweep takes 50 ms of ECU time every 10 ms of wall time (5x), of what exists
+    history = run_paced(pacer, gate, wall_s=2.0, step_s=0.001,
+                        consume=lambda wall, ticks: min(ticks * TICK_S, 5.0 * wall) if wall > 0.1 else None)
+    for _, ticks, consumed in history:
+        if consumed is not None:
+            assert ticks * TICK_S <= consumed + 0.3 + 1e-9 + 0.001  # the lead (+ the tick of this step)
+    wall, ticks, consumed = history[-1]
+    assert ticks * TICK_S == pytest.approx(consumed + 0.3, abs=0.002)  # as far as the lead allows
+    assert ticks * TICK_S > 9.0  # and as fast as the consumer: ~5x, not 1x
+
+
+def test_the_speed_stays_an_upper_bound_within_the_lead():
+    gate = LockstepGate(lead_s=0.3)
+    pacer = LockstepPacer(gate, 3.0, TICK_S)
+    history = run_paced(pacer, gate, wall_s=1.0, step_s=0.001, consume=lambda wall, ticks: ticks * TICK_S)
+    assert history[-1][1] * TICK_S == pytest.approx(3.0, abs=0.002)
+
+
+def test_without_consumption_the_clock_runs_at_real_time():
+    gate = LockstepGate(lead_s=0.3)
+    pacer = LockstepPacer(gate, math.inf, TICK_S)
+    # nothing consumed yet (DAQ not started), then a consumer that stops (DAQ stopped, a stall)
+    history = run_paced(pacer, gate, wall_s=1.0, step_s=0.001,
+                        consume=lambda wall, ticks: ticks * TICK_S if 0.3 <= wall < 0.31 else None)
+    by_wall = {round(w, 3): t for w, t, _ in history}
+    assert by_wall[0.299] == pytest.approx(299, abs=1)  # 1x before anything is consumed
+    assert by_wall[0.31] >= 299 + 300  # the lead, at once
+    assert by_wall[1.0] - by_wall[0.31] == pytest.approx(690, abs=300 + 2)  # then 1x: never stops
+    assert by_wall[1.0] - by_wall[0.7] == pytest.approx(300, abs=2)
+
+
+def test_the_gate_compares_on_the_wrapping_xcp_clock():
+    gate = LockstepGate(lead_s=0.3)
+    gate.consumed((2**32 - 100_000) * 1e-6)  # 0.1 s before the 4-byte timestamp wraps
+    assert gate.headroom_s(daq_clock_us=2**32 + 100_000) == pytest.approx(0.1)
+    assert gate.headroom_s(daq_clock_us=100_000) == pytest.approx(0.1)
+    assert LockstepGate().headroom_s(0) == -math.inf
+    with pytest.raises(ValueError, match="lead_s"):
+        LockstepGate(0.0)
+
+
+def test_a_bench_in_lockstep_follows_a_threaded_consumer(can_channel: str):
+    gate = LockstepGate(lead_s=0.05)
+    with SimulatedBench(channel=can_channel, speed=math.inf, lockstep=gate) as bench:
+        time.sleep(0.1)
+        idle = bench.status().sim_time_s  # nothing consumed: ~1x
+        stop = threading.Event()
+        worst = []
+
+        def consumer() -> None:  # takes whatever exists, 10 ms of wall time apart
+            while not stop.is_set():
+                now = bench.status().sim_time_s
+                gate.consumed(now)
+                time.sleep(0.01)
+                worst.append(bench.status().sim_time_s - now)
+
+        thread = threading.Thread(target=consumer)
+        t0 = bench.status().sim_time_s
+        thread.start()
+        time.sleep(0.3)
+        stop.set()
+        thread.join()
+        ran = bench.status().sim_time_s - t0
+    assert idle < 0.2
+    assert ran > 1.0  # 0.05 s every ~10 ms: ~5x, far above real time
+    # within the lead, plus real time for a consumer that slept (or was descheduled) longer
+    assert sorted(worst)[len(worst) // 2] <= 0.05 + 0.02
+
+
+def test_a_bench_in_lockstep_without_a_consumer_keeps_real_time(can_channel: str):
+    with SimulatedBench(channel=can_channel, speed=math.inf, lockstep=LockstepGate()) as bench:
+        t0, w0 = bench.status().sim_time_s, time.perf_counter()
+        time.sleep(0.3)
+        ran, wall = bench.status().sim_time_s - t0, time.perf_counter() - w0
+    assert 0.6 * wall <= ran <= wall + 0.01
+
+
+# -- lazily written memory --------------------------------------------------------------------
+
+def test_lazily_written_fast_measurements_read_as_eager_ones():
+    config = SimConfig.default()
+    lazy, reference = SimulatedEcu(config), SimulatedEcu(config)
+    memory = lazy.memory
+    every = [memory.symbol(n) for n in memory.names("measurement")]
+    samples_lazy, samples_every_tick = [], []
+    for _ in range(3000):
+        fired = lazy.step()
+        reference.step()
+        # the reference reads its memory every tick: each tick's writes land at once, as before
+        eager = [reference.memory.read(s.address, s.size) for s in every]
+        outputs = reference.model.fast_outputs()  # what an eager write of this tick stored
+        for name, value in zip(reference.model.fast_measurements, outputs):
+            assert reference.memory.get(name) == pytest.approx(value, rel=1e-6, abs=memory.symbol(name).factor)
+        assert reference.memory.get(COUNTER_FAST) == reference.tick
+        if 0 in fired:  # what the 10 ms DAQ list samples: read only then
+            samples_lazy.append([memory.read(s.address, s.size) for s in every])
+            samples_every_tick.append(eager)
+    assert samples_lazy == samples_every_tick
+    assert memory.get(COUNTER_FAST) == 3000
+    assert len(samples_lazy) == 300
