@@ -148,7 +148,21 @@ def main() -> int:
                         help="the simulator's clock (sim.pacing; default: the plan's, lockstep)")
     parser.add_argument("--quick-start", action="store_true",
                         help="configs/static-waves-2.yaml as shipped (its sim: section, speed and refinement)")
+    parser.add_argument("--daq-block-s", type=float, default=None,
+                        help="a lockstep dry run's DAQ block, ECU s (default wiring.LOCKSTEP_DAQ_BLOCK_S, 0.1)")
+    parser.add_argument("--lead-s", type=float, default=None,
+                        help="a lockstep dry run's lead, ECU s (default sim.lockstep.DEFAULT_LEAD_S, 0.3)")
+    parser.add_argument("--switch-interval", type=float, default=None,
+                        help="the dry run's GIL switch interval, s (default wiring.DRY_RUN_SWITCH_INTERVAL_S)")
     args = parser.parse_args()
+    from benchctl.sweep import wiring
+
+    if args.daq_block_s is not None:
+        wiring.LOCKSTEP_DAQ_BLOCK_S = args.daq_block_s
+    if args.lead_s is not None:
+        wiring.LOCKSTEP_LEAD_S = args.lead_s
+    if args.switch_interval is not None:
+        wiring.DRY_RUN_SWITCH_INTERVAL_S = args.switch_interval
     names = args.only if args.only else ["adaptive", "fixed"]
     if args.quick_start:
         names = ["refined"]

@@ -89,8 +89,10 @@ stop:
 output:
   dir: results/static-waves-2
 
-# The simulator (sim/config.py): the throttle model, as fast as the dry run's link
-# sustains (capped: 40x over CAN FD, the default; 12.9x with can_fd: false).
+# The simulator (sim/config.py): the throttle model, in lockstep with the sweep (the
+# default pacing: its clock at most 0.3 s ahead of the DAQ the sweep consumed), as fast
+# as this host runs it up to 1000x. With pacing: free_running the speed is capped to
+# what the link sustains (40x over CAN FD, the default; 12.9x with can_fd: false).
 sim:
   model: throttle
   speed: 1000

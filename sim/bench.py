@@ -400,6 +400,37 @@ class SimulatedBench:
             self._daq_packets_sent += len(frames.send)
         self._send(transport, frames)
 
+    def _burst(self, transport: SlaveTransport, count: int) -> None:
+        """Run up to ``count`` ticks; fewer if stopped or paused meanwhile.
+
+        Without faults and at a speed that serves commands once per loop task, the ticks
+        run inline (what :meth:`_tick` does for that case, without its per-tick checks).
+        """
+        stop, pause = self._stop_event, self._pause_event
+        if self.faults.active or self._serve_every_tick:
+            for _ in range(count):
+                self._tick(transport)
+                if stop.is_set() or pause.is_set():
+                    return
+            return
+        ecu, slave, lock, daq = self.ecu, self.slave, self._lock, self.slave.daq
+        ticks_per_task = self._ticks_per_task
+        for _ in range(count):
+            if (ecu.tick + 1) % ticks_per_task == 0:
+                self._serve(transport)
+            with lock:
+                if pause.is_set():  # checked under the lock: no tick once pause() returned
+                    return
+                fired = ecu.step()
+                self._ticks += 1
+                frames = slave.sample(fired) if daq.running else None
+                if frames:
+                    self._daq_packets_sent += len(frames)
+            if frames:
+                transport.send_all(frames)
+            if stop.is_set() or pause.is_set():
+                return
+
     def _sample_channel(self, channel: int, timestamp_us: int) -> list[bytes]:
         """One event channel's DAQ packets now, stamped ``timestamp_us`` (the fault injector's sampler)."""
         if not self.slave.connected or not self.slave.daq_running:
@@ -445,10 +476,7 @@ class SimulatedBench:
                         wait_s = min(MAX_WAIT_S, max(MIN_WAIT_S, pacer.wait_s(now_s, self._ticks)))
                         self._serve(transport, wait_s)
                         continue
-                for _ in range(min(due, MAX_BURST_TICKS)):
-                    self._tick(transport)
-                    if self._stop_event.is_set() or self._pause_event.is_set():
-                        break
+                self._burst(transport, min(due, MAX_BURST_TICKS))
         except Exception as exc:  # noqa: BLE001 - the thread's edge: record, log, stop serving
             self._error = f"{type(exc).__name__}: {exc}"
             _LOG.exception("simulated bench on %r stopped", self.channel)

@@ -17,7 +17,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """PLAN, --out, --speed."""
     add_common_arguments(parser)
     parser.add_argument("--speed", type=positive_speed, metavar="X",
-                        help="simulated seconds per wall second (default: the plan's sim.speed, 20)")
+                        help="at most this many simulated seconds per wall second (default: the plan's "
+                             "sim.speed, 20); the simulator runs in lockstep with the sweep, "
+                             "as fast as the host allows up to it (sim.pacing)")
 
 
 def run(args: argparse.Namespace) -> int:

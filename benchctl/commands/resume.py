@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the plan to use instead of DIR/plan.yaml (its tunings, frequencies "
                              "and ECU must be unchanged)")
     parser.add_argument("--speed", type=positive_speed, metavar="X",
-                        help="a dry run's simulated seconds per wall second")
+                        help="a dry run's simulated seconds per wall second, at most (sim.pacing)")
     parser.add_argument("--plain", action="store_true", help="log lines instead of the live display")
 
 

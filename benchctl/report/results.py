@@ -192,7 +192,7 @@ class ResultsFile:
         self._path = Path(path)
         self._document: dict[str, Any] = _empty_document(None, None)
         self._started = False
-        self._encoded: dict[int, str] = {}  # tuning index -> its JSON text (see _write)
+        self._encoded: dict[int, dict[str, str]] = {}  # tuning index -> its fields' JSON text (see _write)
 
     @property
     def path(self) -> Path:
@@ -244,7 +244,7 @@ class ResultsFile:
             raise ValueError(f"{key!r} is set by its own method")
         self._check_open()
         index = self._tuning_index(tuning)
-        self._encoded.pop(index, None)
+        self._forget(index, key)
         self._document["tunings"][index][key] = to_json_value(value, f"tunings[{index}].{key}")
         self._write()
 
@@ -313,7 +313,7 @@ class ResultsFile:
         """
         self._check_open()
         index = self._tuning_index(tuning)
-        self._encoded.pop(index, None)
+        self._forget(index, "points")
         points = self._document["tunings"][index]["points"]
         points.append(to_json_value(point, f"tunings[{index}].points[{len(points)}]"))
         self._write()
@@ -331,7 +331,7 @@ class ResultsFile:
         """
         self._check_open()
         index = self._tuning_index(tuning)
-        self._encoded.pop(index, None)
+        self._forget(index, "points")
         self._document["tunings"][index]["points"] = [
             to_json_value(point, f"tunings[{index}].points[{i}]") for i, point in enumerate(points)
         ]
@@ -341,7 +341,7 @@ class ResultsFile:
         """Set (or replace) a tuning's margins (``benchctl analyze`` margin fields, or None)."""
         self._check_open()
         index = self._tuning_index(tuning)
-        self._encoded.pop(index, None)
+        self._forget(index, "margins")
         self._document["tunings"][index]["margins"] = to_json_value(
             margins, f"tunings[{index}].margins"
         )
@@ -413,9 +413,9 @@ class ResultsFile:
         """Write the document; the same bytes as ``dumps_strict(document)``, but faster.
 
         The document holds strict-JSON values already (every setter converts), and each
-        tuning's text is kept until that tuning changes: a sweep rewrites the file after
-        every point, and re-encoding every earlier tuning (with its dry-run truth of
-        hundreds of points) each time cost seconds over a sweep.
+        tuning field's text is kept until that field changes: a sweep rewrites the file
+        after every point (twice: points, margins), and re-encoding every tuning (with
+        its dry-run truths of hundreds of points) each time cost seconds over a sweep.
         """
         parts = []
         for key, value in self._document.items():
@@ -423,16 +423,26 @@ class ResultsFile:
             parts.append(f"  {json.dumps(key, ensure_ascii=False)}: {text}")
         atomic_write_bytes(self._path, ("{\n" + ",\n".join(parts) + "\n}\n").encode("utf-8"))
 
+    def _forget(self, index: int, key: str) -> None:
+        """Tuning ``index``'s field ``key`` changes: encode it again at the next write."""
+        fields = self._encoded.get(index)
+        if fields is not None:
+            fields.pop(key, None)
+
     def _tunings_text(self) -> str:
         tunings = self._document["tunings"]
         if not tunings:
             return "[]"
         items = []
         for index, tuning in enumerate(tunings):
-            text = self._encoded.get(index)
-            if text is None:
-                text = self._encoded[index] = _dumps_nested(tuning, "    ")
-            items.append("    " + text)
+            fields = self._encoded.setdefault(index, {})
+            parts = []
+            for key, value in tuning.items():
+                text = fields.get(key)
+                if text is None:
+                    text = fields[key] = f"      {json.dumps(key, ensure_ascii=False)}: {_dumps_nested(value, '      ')}"
+                parts.append(text)
+            items.append("    {\n" + ",\n".join(parts) + "\n    }" if parts else "    {}")
         return "[\n" + ",\n".join(items) + "\n  ]"
 
 

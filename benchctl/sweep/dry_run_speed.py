@@ -1,13 +1,22 @@
-"""How fast a dry run may run the simulator: DAQ frames per sample of the transport in use.
+"""How fast a free-running dry run may run the simulator: DAQ frames per sample of the transport.
 
-The dry run's master (pyxcp) shares one process, and one GIL, with the simulated ECU
-and the sweep. What it can ingest is bounded by DAQ *frames* per wall second (each
-frame is one python-can message, one listener wake-up, one decoder call) and by DAQ
-*samples* per wall second (one ``on_daq_list`` callback, the consumer thread, the
-estimators and the recorder per sample). The frames a sample takes depend on the
-transport: pyxcp packs the signals into ODTs of at most MAX_DTO - 1 bytes (one PID
-byte), the first ODT also carrying the 4-byte timestamp, and never splits a signal
-across ODTs.
+A dry run's simulator runs in **lockstep** by default (``sim.pacing: lockstep``,
+:mod:`sim.lockstep`): its clock leads the ECU time the sweep has consumed by at most
+:data:`sim.lockstep.DEFAULT_LEAD_S` (0.3 s) and runs at real time beyond it, so nothing
+piles up in the DAQ stream whatever the speed, and a host latency costs at most the lead
+plus itself in ECU time, as on a real bench. The plan's ``sim.speed`` (or ``--speed``) is
+then only an upper bound and this module does not apply: the speed it reaches is what
+the host's CPU allows (one process, one GIL: simulator, pyxcp, sweep).
+
+This module paces the **free-running** clock (``sim.pacing: free_running``): ``speed``
+simulated seconds per wall second, whatever the sweep does. The dry run's master (pyxcp)
+shares one process, and one GIL, with the simulated ECU and the sweep. What it can
+ingest is bounded by DAQ *frames* per wall second (each frame is one python-can message,
+one listener wake-up, one decoder call) and by DAQ *samples* per wall second (one
+``on_daq_list`` callback, the consumer thread, the estimators and the recorder per
+sample). The frames a sample takes depend on the transport: pyxcp packs the signals into
+ODTs of at most MAX_DTO - 1 bytes (one PID byte), the first ODT also carrying the 4-byte
+timestamp, and never splits a signal across ODTs.
 
 * Classic CAN (MAX_DTO 8): the timestamp leaves 3 bytes in the first ODT, so a 4-byte
   signal never fits there: ``1 + n`` frames for n F32 signals (7 for static-waves-2).
@@ -43,12 +52,14 @@ about 20 ms (sweep, estimators, recorder, watchdogs). Faster, the host's latenci
 between two points (file writes and fsyncs, XCP round trips, each waiting for the GIL)
 are multiplied by the speed into bench time: static-waves-2 took 987 s of bench time
 at 40x, 1106 s at 50x and 1167 s at 60x, in about the same wall time (31-32 s, on a
-loaded 2-core machine)."""
+loaded 2-core machine). Free-running only: the lockstep clock waits for the sweep
+instead, and needs no such cap."""
 
 MAX_SPEED = 80.0
-"""Never run the simulator faster: each point's settle decisions and calibration writes
-take host time the ECU's clock must not outrun by much (a write lands ``speed`` times
-later in ECU time than in wall time)."""
+"""Never run a free-running simulator faster: each point's settle decisions and
+calibration writes take host time the ECU's clock must not outrun by much (a write lands
+``speed`` times later in ECU time than in wall time). The lockstep clock bounds that by
+its lead instead."""
 
 
 @dataclass(frozen=True)
@@ -114,7 +125,9 @@ def frames_per_sample(signal_bytes: Sequence[int], max_dto: int, timestamp_bytes
 
 def max_dry_run_speed(signal_bytes: Sequence[int], task_period_s: float, *, fd: bool,
                       requested: float | None = None) -> DryRunSpeed:
-    """The highest simulator speed whose DAQ stream the dry run's pyxcp ingests.
+    """The highest free-running simulator speed whose DAQ stream the dry run's pyxcp ingests.
+
+    Not used in lockstep (the default pacing), where the clock waits for the sweep.
 
     Parameters
     ----------

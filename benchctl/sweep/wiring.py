@@ -30,6 +30,10 @@ LOCKSTEP_DAQ_BLOCK_S = 0.1
 (:data:`sim.lockstep.DEFAULT_LEAD_S`, 0.3 s), so blocks are handed over by count, never
 by the stream's 50 ms wall-clock flush, and the watchdogs see each sample sooner."""
 
+LOCKSTEP_LEAD_S: float | None = None
+"""A lockstep dry run's lead (ECU seconds the clock may run ahead of the consumed DAQ);
+None: :data:`sim.lockstep.DEFAULT_LEAD_S`. Must stay above :data:`LOCKSTEP_DAQ_BLOCK_S`."""
+
 DRY_RUN_SWITCH_INTERVAL_S = 0.0002
 """GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with a short one
 (facts file), and the sweep's thread waits less for the GIL the simulator holds, which
@@ -105,7 +109,8 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     sim_config = sim_config_of(plan)
     frame_format = CAN_FD if sim_config.can_fd else CLASSIC_CAN
     requested = speed if speed is not None else sim_config.speed
-    gate = LockstepGate() if sim_config.pacing == "lockstep" else None
+    lead_s = LOCKSTEP_LEAD_S
+    gate = (LockstepGate() if lead_s is None else LockstepGate(lead_s)) if sim_config.pacing == "lockstep" else None
     if gate is None:
         pace = max_dry_run_speed(plan, sim_config, requested)
         if pace.capped and observer is not None:
