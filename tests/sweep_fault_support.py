@@ -44,8 +44,9 @@ FAULTS: dict[str, dict[str, Any]] = {
     "drop_answer": {"kind": "drop_answer", "nth": 12, "command": "DOWNLOAD"},
     "busy": {"kind": "busy", "nth": 12, "command": "DOWNLOAD"},
     "jitter": {"kind": "jitter", "max_cycles": 5, "rate": 0.05, "seed": 1},
-    # 3 s of wall time (the master's timeouts are wall-clock) at the simulator's speed
-    "silence": {"kind": "silence", "at_s": 20.0, "duration_s": 3.0 * SIM["speed"]},
+    # about 3 s of wall time (the master's timeouts are wall-clock): a lockstep dry run's
+    # clock runs at real time once its lead (0.3 s) is used up, and a silence consumes no DAQ
+    "silence": {"kind": "silence", "at_s": 20.0, "duration_s": 3.0},
     "reset": {"kind": "reset", "at_s": 20.0},
     # seeded: the first packet lost is the 1118th since DAQ started, in the first tuning's points
     "daq_loss": {"kind": "daq_loss", "rate": 0.001, "seed": 21},
