@@ -289,6 +289,22 @@ class EcuMemory:
                 return bytes(region.data[start : start + length])
         raise MemoryAccessError("unmapped", address, length)
 
+    def locate(self, address: int, length: int) -> tuple[bytearray, int]:
+        """The region buffer holding ``length`` bytes at ``address``, and their offset in it.
+
+        Slicing the buffer reads the range as :meth:`read` does, once :meth:`write_pending`
+        has run (the buffers are never replaced).
+
+        Raises
+        ------
+        MemoryAccessError
+            ``"unmapped"`` unless the whole range lies inside one region.
+        """
+        for region in (self._cal, self._mea):
+            if length >= 0 and region.contains(address, length):
+                return region.data, address - region.start
+        raise MemoryAccessError("unmapped", address, length)
+
     def write(self, address: int, data: bytes) -> None:
         """Write ``data`` at ``address``; only calibration RAM is writable.
 

@@ -111,6 +111,8 @@ class _CompiledList:
     event_channel: int
     prescaler: int
     frames: tuple[tuple[bytes, bool, tuple[tuple[int, int], ...]], ...]  # (pid byte, timestamp?, entries)
+    slices: tuple[tuple[tuple[bytearray, int, int], ...] | None, ...] = ()
+    """Per frame, its entries as (memory buffer, start, end), or None to ``read`` them."""
 
 
 @dataclass
@@ -133,6 +135,12 @@ class DaqEngine:
         Whether a memory range may be measured (checked at WRITE_DAQ).
     read : callable (address, length) -> bytes
         Memory read used when sampling.
+    locate : callable (address, length) -> (bytearray, int), optional
+        Where a range lives in memory (buffer, offset): sampling then slices the
+        buffers directly instead of calling ``read`` per entry.
+    prepare : callable, optional
+        Called before each sample that slices the buffers (what ``read`` would do
+        first: write the measurements published lazily).
     limits : DaqLimits
         DAQ memory capacity.
     max_dto : int
@@ -147,12 +155,16 @@ class DaqEngine:
         read: Callable[[int, int], bytes],
         limits: DaqLimits | None = None,
         max_dto: int = MAX_DTO,
+        locate: Callable[[int, int], tuple[bytearray, int]] | None = None,
+        prepare: Callable[[], None] | None = None,
     ) -> None:
         self.max_dto = max_dto
         self.max_odt_entry_bytes = min(max_dto - 1, 0xFF)  # MAX_ODT_ENTRY_SIZE_DAQ
         self._event_channels = frozenset(event_channels)
         self._is_readable = is_readable
         self._read = read
+        self._locate = locate
+        self._prepare = prepare
         self.limits = limits or DaqLimits()
         self.lists: list[DaqList] = []
         self.step = AllocationStep.FREED
@@ -345,10 +357,23 @@ class DaqEngine:
                 for odt_number, odt in enumerate(daq_list.odts)
             )
             compiled.setdefault(daq_list.event_channel, []).append(
-                _CompiledList(number, daq_list.event_channel, daq_list.prescaler, frames)
+                _CompiledList(number, daq_list.event_channel, daq_list.prescaler, frames,
+                              tuple(self._slices(entries) for _, _, entries in frames))
             )
         self._compiled = compiled
         self._prescale_counters = {c.list_number: 0 for lists in compiled.values() for c in lists}
+
+    def _slices(self, entries: tuple[tuple[int, int], ...]) -> tuple[tuple[bytearray, int, int], ...] | None:
+        if self._locate is None:
+            return None
+        slices = []
+        for address, size in entries:
+            try:
+                buffer, start = self._locate(address, size)
+            except Exception:  # noqa: BLE001 - not one buffer: sampled through read, which reports it
+                return None
+            slices.append((buffer, start, start + size))
+        return tuple(slices)
 
     def sample(self, event_channel: int, timestamp_us: int) -> list[bytes]:
         """Sample every running list bound to ``event_channel``.
@@ -371,14 +396,20 @@ class DaqEngine:
         read = self._read
         stamp = _TIMESTAMP.pack(timestamp_us % TIMESTAMP_MODULUS)
         out: list[bytes] = []
+        if self._prepare is not None:
+            self._prepare()
         for compiled in lists:
             if compiled.prescaler > 1:
                 count = self._prescale_counters[compiled.list_number]
                 self._prescale_counters[compiled.list_number] = (count + 1) % compiled.prescaler
                 if count:
                     continue
-            for pid, with_timestamp, entries in compiled.frames:
-                parts = [pid, stamp] if with_timestamp else [pid]
-                parts.extend(read(address, size) for address, size in entries)
+            for (pid, with_timestamp, entries), slices in zip(compiled.frames, compiled.slices or
+                                                              (None,) * len(compiled.frames)):
+                parts: list[bytes | bytearray] = [pid, stamp] if with_timestamp else [pid]
+                if slices is not None:
+                    parts.extend(buffer[start:end] for buffer, start, end in slices)
+                else:
+                    parts.extend(read(address, size) for address, size in entries)
                 out.append(b"".join(parts))
         return out

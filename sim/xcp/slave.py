@@ -136,6 +136,8 @@ class XcpSlave:
             read=ecu.memory.read,
             limits=self.options.daq_limits,
             max_dto=max_dto,
+            locate=getattr(ecu.memory, "locate", None),
+            prepare=getattr(ecu.memory, "write_pending", None),
         )
         self._handlers: dict[Command, Callable[[bytes], list[bytes]]] = {
             Command.CONNECT: self._connect,
