@@ -138,3 +138,20 @@ def test_lazily_written_fast_measurements_read_as_eager_ones():
     assert samples_lazy == samples_every_tick
     assert memory.get(COUNTER_FAST) == 3000
     assert len(samples_lazy) == 300
+
+
+def test_daq_samples_of_lazily_written_measurements_are_the_eager_bytes():
+    from test_sim_xcp import configure_daq, make_slave
+
+    config = SimConfig.default()
+    lazy, reference = SimulatedEcu(config), SimulatedEcu(config)
+    names = (*lazy.model.fast_measurements, COUNTER_FAST)
+    symbols = [lazy.memory.symbol(n) for n in names]
+    slave = make_slave(lazy)
+    configure_daq(slave, [(s.address, s.size) for s in symbols], event=1)  # the 1 ms task's event
+    for _ in range(500):
+        fired = lazy.step()
+        reference.step()
+        frames = slave.sample(fired)
+        expected = [reference.memory.read(s.address, s.size) for s in symbols]  # written every tick
+        assert [f[1:] for f in frames[1:]] == expected
