@@ -16,6 +16,8 @@ sim:
   seed: 20240601             # measurement noise seed: same seed, same run
   seed_key: false            # true: CAL/PAG and DAQ locked until seed & key unlock
   can_fd: true               # dry run over XCP on CAN FD (64-byte frames); false: classic CAN
+  pacing: lockstep           # dry run: clock at most 0.3 s ahead of the DAQ the sweep consumed,
+                             # speed an upper bound; free_running: speed against the wall clock
 
   noise:                     # std of white measurement noise, times `scale`
     hw: 0.02                 # on the reported Hw, %

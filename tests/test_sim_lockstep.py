@@ -10,7 +10,7 @@ import time
 import pytest
 
 from sim.bench import SimulatedBench
-from sim.config import SimConfig
+from sim.config import SimConfig, SimConfigError
 from sim.ecu import COUNTER_FAST, SimulatedEcu
 from sim.lockstep import LockstepGate, LockstepPacer
 
@@ -155,3 +155,26 @@ def test_daq_samples_of_lazily_written_measurements_are_the_eager_bytes():
         frames = slave.sample(fired)
         expected = [reference.memory.read(s.address, s.size) for s in symbols]  # written every tick
         assert [f[1:] for f in frames[1:]] == expected
+
+
+def test_pacing_is_a_checked_sim_key():
+    assert SimConfig.default().pacing == "lockstep"
+    assert SimConfig.from_mapping({"pacing": "free_running"}).pacing == "free_running"
+    with pytest.raises(SimConfigError, match="must be one of lockstep, free_running"):
+        SimConfig.from_mapping({"pacing": "fast"})
+
+
+def test_a_free_running_dry_run_still_runs_and_loses_nothing(tmp_path):
+    import numpy as np
+    from asammdf import MDF
+    from test_sweep_dry_run import write_plan
+
+    from benchctl.plan import load_plan
+    from benchctl.sweep.wiring import dry_run
+
+    plan_path = write_plan(tmp_path, sim={"pacing": "free_running", "speed": 1000},
+                           tunings=[{"name": "K=2", "calibration": {"loop_gain": 2.0}}])
+    outcome = dry_run(load_plan(plan_path), tmp_path / "out")
+    assert outcome.status == "completed"
+    stamps = MDF(tmp_path / "out" / "recording.mf4").get("sVcAesHw_X_ThrTar").timestamps
+    assert np.allclose(np.diff(stamps), 0.01, atol=1e-6)  # nothing lost
