@@ -10,7 +10,8 @@ Keys (see ``configs/sim-throttle.yaml`` for a commented example):
 
 ``model``            ``"throttle"`` (default) or ``"loop"``
 ``task_period_s``    period of the loop task, a multiple of the 1 ms base tick (0.01)
-``speed``            simulated seconds per wall second for the threaded runner (20)
+``speed``            simulated seconds per wall second for the threaded runner (20); in a
+                     lockstep dry run (``pacing``) an upper bound
 ``seed``             seed of the measurement noise (fixed default: runs reproduce)
 ``noise``            measurement noise std: ``hw``, ``ch`` (signal units), ``air_charge``
                      (mg/stk, seen by the throttle model's controller), ``scale``
