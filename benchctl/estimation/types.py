@@ -86,6 +86,9 @@ class PointEstimate:
         Degrees of freedom of the intervals' noise estimate (the smaller of gain's and
         phase's): ``K - 1`` or, pooled, ``2 (K - 1)`` for the per-period scatter of
         ``K`` periods, ``n - p`` for the white-noise interval; ``None`` if unknown.
+    ci_selection_factor : float
+        Factor by which an adaptive point's intervals were widened for the stop rule's
+        selection (:mod:`benchctl.estimation.sequential`); 1 if not.
     """
 
     period_s: float
@@ -108,6 +111,7 @@ class PointEstimate:
     ci_method: str = ""
     first_period: int = 0
     ci_dof: float | None = None
+    ci_selection_factor: float = 1.0
 
     @property
     def response(self) -> complex:
