@@ -134,7 +134,8 @@ def _factor(nu: int, first: int, last: int, confidence: float | None, level: flo
 def _stopped_mass(nu: int, first: int, last: int, confidence: float | None, p: float,
                   r2: float) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
     """Per look from ``first`` to ``last``: (dof, t quantile, W grid, probability mass
-    of stopping there at each W) for the target ``d^2 / sigma^2 = r2``."""
+    of stopping there at each W) for the target ``d^2 / sigma^2 = r2``; the grid is cut
+    where the stop region ends."""
     dof_max = nu * (last - 1)
     w_max = dof_max + _TAIL_SIGMAS * math.sqrt(2.0 * dof_max) + 10.0
     size = int(math.ceil(w_max / _GRID_STEP)) + 1
@@ -156,6 +157,7 @@ def _stopped_mass(nu: int, first: int, last: int, confidence: float | None, p: f
             stop = w <= bound
         else:
             stop = np.ones(size, dtype=bool)
-        out.append((dof, t, w, np.where(stop, mass, 0.0)))
-        mass = np.where(stop, 0.0, mass)
+        end = int(np.count_nonzero(stop))        # the stop region is a prefix of the grid
+        out.append((dof, t, w[:end], mass[:end].copy()))
+        mass[:end] = 0.0
     return out
