@@ -12,7 +12,10 @@ share of points accepted (settled), bias. Then the efficiency: std / Cramer-Rao 
 the default estimator on stationary sines in white noise, without and with the
 transient regressors (what modelling costs when there is no transient).
 
-Run: ``python benchmarks/settling.py [--trials 300]`` (about 2 minutes on 2 cores).
+Run: ``python benchmarks/settling.py [--trials 300] [--cases-only]`` (about 3 minutes on 2
+cores at 300 trials). The coverage's Monte Carlo standard error is 1.3 % at 300 trials, so
+the 93-97 % band is +/-1.6 standard errors there: judge coverage at ``--trials 1000`` or
+more (0.7 %).
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ def run_case(period_s: float, noise: dict, criteria: SettleCriteria, trials: int
     true_db, true_deg = 20 * math.log10(abs(truth)), math.degrees(np.angle(truth))
     block = max(int(round(period_s / TS_S)) // 2, 1)
     cover_g = cover_p = settled = 0
-    periods, err_g, err_p = [], [], []
+    periods, err_g, err_p, half_g, half_p = [], [], [], [], []
     for hw, ch in zip(data.hw, data.ch):
         tracker = PointTracker(criteria)
         for i in range(0, n, block):
@@ -75,9 +78,12 @@ def run_case(period_s: float, noise: dict, criteria: SettleCriteria, trials: int
         periods.append(point.first_period + point.periods_used)
         err_g.append(point.gain_db - true_db)
         err_p.append(d_deg)
+        half_g.append(point.gain_ci_half_width_db)
+        half_p.append(point.phase_ci_half_width_deg)
     return {"cov_g": cover_g / trials, "cov_p": cover_p / trials, "settled": settled / trials,
             "periods": float(np.mean(periods)), "bias_g": float(np.mean(err_g)),
-            "bias_p": float(np.mean(err_p))}
+            "bias_p": float(np.mean(err_p)), "half_g": float(np.median(half_g)),
+            "half_p": float(np.median(half_p))}
 
 
 def efficiency(snr_db: float, periods: int, taus: tuple[float, ...], trials: int) -> tuple:
@@ -100,6 +106,8 @@ def efficiency(snr_db: float, periods: int, taus: tuple[float, ...], trials: int
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=300, help="segments per case")
+    parser.add_argument("--cases-only", action="store_true",
+                        help="only the coverage table (no efficiency, no throttle bias)")
     args = parser.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"Python {platform.python_version()}, numpy {np.__version__}")
@@ -107,7 +115,10 @@ def main() -> None:
           f"+/-0.5 dB, +/-3 deg, max 60; old = transient_taus_s=(), ci_method='auto', "
           f"stop_confidence=None "
           f"(whole periods discarded), new = transient_taus_s={CRITERIA.transient_taus_s}")
+    print(f"coverage's Monte Carlo standard error at 95 %: "
+          f"{math.sqrt(0.95 * 0.05 / args.trials):.4f}; hw = median CI half-width")
     header = (f"{'T s':>5} {'noise':<44} | {'':<3} {'cover g':>7} {'cover p':>7} "
+              f"{'hw dB':>6} {'hw deg':>6} "
               f"{'periods':>7} {'settled':>7} {'bias dB':>8} {'bias deg':>8}")
     print(header)
     print("-" * len(header))
@@ -118,8 +129,10 @@ def main() -> None:
         for name, criteria in (("old", old_crit), ("new", CRITERIA)):
             r = run_case(period_s, noise, criteria, args.trials, seed=100 + k)
             print(f"{period_s:5g} {text:<44} | {name:<3} {r['cov_g']:7.3f} {r['cov_p']:7.3f} "
-                  f"{r['periods']:7.1f} {r['settled']:7.2f} {r['bias_g']:+8.3f} "
+                  f"{r['half_g']:6.3f} {r['half_p']:6.2f} {r['periods']:7.1f} {r['settled']:7.2f} {r['bias_g']:+8.3f} "
                   f"{r['bias_p']:+8.2f}")
+    if args.cases_only:
+        return
     print()
     print("efficiency on stationary sines in white noise (no transient), std / CRB gain, phase")
     for snr_db, periods in ((0.0, 2), (0.0, 5), (10.0, 5), (10.0, 20)):
