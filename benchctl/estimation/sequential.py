@@ -31,11 +31,13 @@ stopping points from 3 to 100 periods this plug-in gives 94.5-95.3 % (``nu = 2``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
 from scipy import optimize, signal, special
+
+from benchctl.estimation.types import Interval, PointEstimate
 
 _GRID_STEP = 0.05
 """Grid step of ``W`` in units of ``sigma^2`` (a chi2 of 6 dof spans about 0-20)."""
@@ -106,6 +108,49 @@ def selection_factor(rule: StopRule, periods: int) -> float:
         return 1.0
     return _factor(int(rule.dof_per_period), first, int(last), rule.confidence,
                    float(rule.level), periods)
+
+
+def widen_for_selection(est: PointEstimate, *, first_look: int, last_look: int | None,
+                        confidence: float | None) -> PointEstimate:
+    """``est``, stopped by the adaptive rule, with its intervals widened for the selection.
+
+    Parameters
+    ----------
+    est : PointEstimate
+        The point when the rule fired (its CI half-widths met the targets).
+    first_look : int
+        Fewest periods at which the rule may stop.
+    last_look : int or None
+        ``max_periods``.
+    confidence : float or None
+        ``stop_confidence``.
+
+    Returns
+    -------
+    PointEstimate
+        Intervals times :func:`selection_factor` (``ci_dof / (periods - 1)`` dof per
+        period: 2 pooled, 1 not), ``ci_selection_factor`` set and a note in ``reason``.
+        Unchanged for the white-noise interval (many dof per period: next to no
+        selection) and where the factor is 1.
+    """
+    used = est.periods_used
+    if used < 2 or est.gain_db_ci is None or est.phase_deg_ci is None:
+        return est
+    per_period = 1.0 if est.ci_dof is None else est.ci_dof / (used - 1)
+    if per_period > 2.0 + 1e-9:
+        return est
+    rule = StopRule(dof_per_period=2 if per_period > 1.5 else 1, first_look=first_look,
+                    last_look=last_look, confidence=confidence)
+    factor = selection_factor(rule, used)
+    if factor <= 1.0:
+        return est
+    half_g = factor * est.gain_ci_half_width_db
+    half_p = factor * est.phase_ci_half_width_deg
+    note = f"CI x{factor:.3f} for the stop rule's selection"
+    return replace(est, gain_db_ci=Interval(est.gain_db - half_g, est.gain_db + half_g),
+                   phase_deg_ci=Interval(est.phase_deg - half_p, est.phase_deg + half_p),
+                   ci_selection_factor=factor,
+                   reason=note if not est.reason else f"{est.reason}; {note}")
 
 
 @lru_cache(maxsize=1024)

@@ -25,7 +25,10 @@ Adaptive mode
     of freedom; see ``_width_bound_factor``), are below ``ci_gain_db`` AND
     ``ci_phase_deg`` with at least ``min_periods`` periods (``settled=True``), or
     ``max_periods`` measured periods or ``max_time_s`` at this frequency are reached
-    (``settled=False``, ``reason`` names the limit).
+    (``settled=False``, ``reason`` names the limit). A point stopped on its targets
+    reports intervals widened for the rule's selection of a low scatter
+    (:mod:`benchctl.estimation.sequential`; ``PointEstimate.ci_selection_factor``,
+    1.02-1.10 pooled), so that they cover 95 %; the stop decision is unchanged.
 Fixed mode (the thesis protocol)
     Discard ``settle_periods``, measure ``measure_periods`` (``settled=True``), unless
     ``max_time_s`` comes first.
@@ -42,8 +45,8 @@ from scipy import special
 
 from benchctl.errors import EstimationError
 from benchctl.estimation.base import SineEstimator, make_estimator
-from benchctl.estimation.sequential import StopRule, bound_factor, selection_factor
-from benchctl.estimation.types import Interval, PointEstimate
+from benchctl.estimation.sequential import bound_factor, widen_for_selection
+from benchctl.estimation.types import PointEstimate
 
 MODES = ("adaptive", "fixed")
 MIN_HALF_PERIODS = 2
@@ -210,41 +213,12 @@ def _width_bound_factor(est: PointEstimate, confidence: float | None) -> float:
     ``sqrt(dof / chi2_dof(1 - STOP_CONFIDENCE))`` (``PointEstimate.ci_dof``: 1.4 at 4
     periods pooled, 1.1 at 20) leaves
     the selection to points whose width is below the target anyway; what selection is
-    left is corrected in the reported interval (:func:`_selection_corrected`). About 1
+    left is corrected in the reported interval
+    (:func:`~benchctl.estimation.sequential.widen_for_selection`). About 1
     for the white-noise interval (many dof).
     """
     dof = est.ci_dof if est.ci_dof is not None else est.periods_used - 1
     return bound_factor(dof, confidence)
-
-
-def _selection_corrected(est: PointEstimate, c: SettleCriteria, first_look: int) -> PointEstimate:
-    """``est`` with its intervals widened for the stop rule's selection.
-
-    The rule stopped ``est`` at the first period count whose half-widths met the
-    targets, which selects a low per-period scatter: the intervals would cover less
-    than 95 % (0.89-0.92 at the 0.25 and 0.5 s periods of ``benchmarks/settling.py``).
-    The factor is :func:`~benchctl.estimation.sequential.selection_factor` for this
-    rule, with ``ci_dof / (periods - 1)`` dof per period (2 pooled, 1 not); intervals
-    from the white-noise fit (many dof per period) select next to nothing and are kept.
-    """
-    used = est.periods_used
-    if used < 2 or est.gain_db_ci is None or est.phase_deg_ci is None:
-        return est
-    per_period = 1.0 if est.ci_dof is None else est.ci_dof / (used - 1)
-    if per_period > 2.0 + 1e-9:
-        return est
-    rule = StopRule(dof_per_period=2 if per_period > 1.5 else 1, first_look=first_look,
-                    last_look=c.max_periods, confidence=c.stop_confidence)
-    factor = selection_factor(rule, used)
-    if factor <= 1.0:
-        return est
-    half_g = factor * est.gain_ci_half_width_db
-    half_p = factor * est.phase_ci_half_width_deg
-    note = f"CI x{factor:.3f} for the stop rule's selection"
-    return replace(est, gain_db_ci=Interval(est.gain_db - half_g, est.gain_db + half_g),
-                   phase_deg_ci=Interval(est.phase_deg - half_p, est.phase_deg + half_p),
-                   ci_selection_factor=factor,
-                   reason=note if not est.reason else f"{est.reason}; {note}")
 
 
 def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
@@ -451,7 +425,9 @@ class PointTracker:
             if self._transient_left(est):
                 return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
-            self._current = _selection_corrected(est, c, enough)
+            self._current = widen_for_selection(est, first_look=enough,
+                                                last_look=c.max_periods,
+                                                confidence=c.stop_confidence)
             self._finish(True, f"{what} met after {used} periods ({_ci_text(self._current)})")
             return
         if (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
