@@ -22,10 +22,16 @@ increments, and the stop rule depends on the path of ``W`` only. So, with
 computed exactly (up to a grid) by propagating the density of ``W`` over the looks and
 removing what stops at each. :func:`selection_factor` returns the ``c`` for which it
 equals the level. The target over ``sigma`` is unknown; it is plugged in as the one for
-which the rule, at the mean scatter, stops after the ``N`` periods observed. Over true
-stopping points from 3 to 100 periods this plug-in gives 94.5-95.3 % (``nu = 2``) and
-94.0-95.6 % (``nu = 1``), against 92.6-94.5 % uncorrected
-(``tests/test_estimation_sequential.py``).
+which the rule, at the mean scatter, stops after the ``N`` periods observed. With 4-60
+periods and ``stop_confidence`` 0.8, over true stopping points from 3 to 100 periods,
+this plug-in gives 94.6-95.3 % (``nu = 2``) and 94.0-95.2 % (``nu = 1``), against
+93.3-95.0 % and 91.9-94.9 % uncorrected; the shortfall left is largest for points
+that stop after 8-14 periods (``tests/test_estimation_sequential.py`` checks 16 and 20).
+
+Not corrected here: the per-period scatter's own bias under noise coloured within the
+band 0-2w that one period's window spans (closed-loop noise peaking near the
+oscillator frequency): at fixed period counts the intervals cover 93.5-94.5 % there
+(0.25 s and 1.5 s cases of ``benchmarks/settling.py``, 1000-2000 segments).
 """
 
 from __future__ import annotations
