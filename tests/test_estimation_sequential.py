@@ -91,3 +91,14 @@ def test_tracker_widens_a_stopped_point_by_the_factor():
     assert point.phase_ci_half_width_deg == pytest.approx(factor * raw.phase_ci_half_width_deg)
     assert point.gain_db == raw.gain_db and point.gain_db_ci.contains(point.gain_db)
     assert "selection" in point.reason
+
+
+def test_a_whole_segment_at_once_is_not_widened():
+    """Offline (one block, one look) nothing is selected: the interval is the estimate's."""
+    data = sine_pair(0.5 * np.exp(-2.0j), 0.25, 30 * 25, 0.01, snr_db=10.0,
+                     rng=np.random.default_rng(5))
+    tracker = PointTracker(SettleCriteria(min_periods=4, max_periods=60))
+    tracker.feed(data.t_s, data.hw, data.ch, 0.25)
+    point = tracker.point()
+    assert point.settled and point.ci_selection_factor == 1.0
+    assert "selection" not in point.reason

@@ -48,8 +48,10 @@ from benchctl.estimation.types import Interval, PointEstimate
 _GRID_STEP = 0.05
 """Grid step of ``W`` in units of ``sigma^2`` (a chi2 of 6 dof spans about 0-20)."""
 _TAIL_SIGMAS = 10.0
-_OPEN_LAST_FACTOR = 8
-"""Without a period limit, the looks are followed to this many times the stop."""
+_OPEN_LAST_FACTOR = 3
+"""Without a period limit, the looks are followed to this many times the stop (plus
+``_OPEN_LAST_EXTRA``): the rule stops later than that with negligible probability."""
+_OPEN_LAST_EXTRA = 10
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,8 @@ def selection_factor(rule: StopRule, periods: int) -> float:
     periods = int(periods)
     if periods < 2 or rule.dof_per_period < 1:
         return 1.0
-    last = rule.last_look if rule.last_look is not None else _OPEN_LAST_FACTOR * periods
+    last = (rule.last_look if rule.last_look is not None
+            else _OPEN_LAST_FACTOR * periods + _OPEN_LAST_EXTRA)
     last = max(last, periods)
     first = max(rule.first_look, 2)
     if last <= first:
@@ -205,10 +208,13 @@ def _stopped_mass(nu: int, first: int, last: int, confidence: float | None, p: f
         t = float(special.stdtrit(dof, p))
         if n < last:
             bound = dof * n * r2 / (bound_factor(dof, confidence) * t) ** 2
-            stop = w <= bound
+            # share of each point's +/- half step below the bound (the region's edge
+            # to second order)
+            share = np.clip((bound - w) / _GRID_STEP + 0.5, 0.0, 1.0)
         else:
-            stop = np.ones(size, dtype=bool)
-        end = int(np.count_nonzero(stop))        # the stop region is a prefix of the grid
-        out.append((dof, t, w[:end], mass[:end].copy()))
-        mass[:end] = 0.0
+            share = np.ones(size)
+        end = int(np.count_nonzero(share))       # the stop region is a prefix of the grid
+        stopped = mass[:end] * share[:end]
+        out.append((dof, t, w[:end], stopped))
+        mass[:end] -= stopped
     return out

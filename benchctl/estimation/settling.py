@@ -264,6 +264,8 @@ class PointTracker:
         self._final: PointEstimate | None = None
         self._current: PointEstimate | None = None
         self.transient_drops = 0
+        self._looks = 0                  # judgements with enough periods to stop
+        self._first_look_periods = 0
         self._live: PointEstimate | None = None
         self._live_key = -1
 
@@ -420,15 +422,22 @@ class PointTracker:
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
         enough = max(c.min_periods, 2 * self._min_half_periods)  # the split-half check
         sure = _width_bound_factor(est, c.stop_confidence)
+        if used >= enough:
+            self._looks += 1
+            if self._looks == 1:
+                self._first_look_periods = used
         if (used >= enough and sure * est.gain_ci_half_width_db <= scale * c.ci_gain_db
                 and sure * est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
             if self._transient_left(est):
                 return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
-            self._current = widen_for_selection(est, first_look=enough,
-                                                last_look=c.max_periods,
-                                                confidence=c.stop_confidence)
-            self._finish(True, f"{what} met after {used} periods ({_ci_text(self._current)})")
+            final = est
+            if self._looks > 1:  # a single look (a whole segment at once) selects nothing
+                final = widen_for_selection(est, first_look=self._first_look_periods,
+                                            last_look=c.max_periods,
+                                            confidence=c.stop_confidence)
+            self._current = final
+            self._finish(True, f"{what} met after {used} periods ({_ci_text(final)})")
             return
         if (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
               and _projected_periods(est, c) > FUTILITY_FACTOR * c.max_periods):
