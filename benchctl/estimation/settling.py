@@ -25,7 +25,10 @@ Adaptive mode
     of freedom; see ``_width_bound_factor``), are below ``ci_gain_db`` AND
     ``ci_phase_deg`` with at least ``min_periods`` periods (``settled=True``), or
     ``max_periods`` measured periods or ``max_time_s`` at this frequency are reached
-    (``settled=False``, ``reason`` names the limit).
+    (``settled=False``, ``reason`` names the limit). A point stopped on its targets
+    reports intervals widened for the rule's selection of a low scatter
+    (:mod:`benchctl.estimation.sequential`; ``PointEstimate.ci_selection_factor``,
+    1.02-1.10 pooled), so that they cover 95 %; the stop decision is unchanged.
 Fixed mode (the thesis protocol)
     Discard ``settle_periods``, measure ``measure_periods`` (``settled=True``), unless
     ``max_time_s`` comes first.
@@ -42,6 +45,7 @@ from scipy import special
 
 from benchctl.errors import EstimationError
 from benchctl.estimation.base import SineEstimator, make_estimator
+from benchctl.estimation.sequential import bound_factor, widen_for_selection
 from benchctl.estimation.types import PointEstimate
 
 MODES = ("adaptive", "fixed")
@@ -208,14 +212,13 @@ def _width_bound_factor(est: PointEstimate, confidence: float | None) -> float:
     benchmarks/settling.py. Asking the targets of the width's upper bound
     ``sqrt(dof / chi2_dof(1 - STOP_CONFIDENCE))`` (``PointEstimate.ci_dof``: 1.4 at 4
     periods pooled, 1.1 at 20) leaves
-    the selection to points whose width is below the target anyway. The interval
-    reported is the estimate's own. About 1 for the white-noise interval (many dof).
+    the selection to points whose width is below the target anyway; what selection is
+    left is corrected in the reported interval
+    (:func:`~benchctl.estimation.sequential.widen_for_selection`). About 1
+    for the white-noise interval (many dof).
     """
-    if confidence is None:
-        return 1.0
     dof = est.ci_dof if est.ci_dof is not None else est.periods_used - 1
-    dof = max(float(dof), 1.0)
-    return math.sqrt(dof / float(special.chdtri(dof, confidence)))
+    return bound_factor(dof, confidence)
 
 
 def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
@@ -261,6 +264,8 @@ class PointTracker:
         self._final: PointEstimate | None = None
         self._current: PointEstimate | None = None
         self.transient_drops = 0
+        self._looks = 0                  # judgements with enough periods to stop
+        self._first_look_periods = 0
         self._live: PointEstimate | None = None
         self._live_key = -1
 
@@ -417,12 +422,22 @@ class PointTracker:
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
         enough = max(c.min_periods, 2 * self._min_half_periods)  # the split-half check
         sure = _width_bound_factor(est, c.stop_confidence)
+        if used >= enough:
+            self._looks += 1
+            if self._looks == 1:
+                self._first_look_periods = used
         if (used >= enough and sure * est.gain_ci_half_width_db <= scale * c.ci_gain_db
                 and sure * est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
             if self._transient_left(est):
                 return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
-            self._finish(True, f"{what} met after {used} periods ({_ci_text(est)})")
+            final = est
+            if self._looks > 1:  # a single look (a whole segment at once) selects nothing
+                final = widen_for_selection(est, first_look=self._first_look_periods,
+                                            last_look=c.max_periods,
+                                            confidence=c.stop_confidence)
+            self._current = final
+            self._finish(True, f"{what} met after {used} periods ({_ci_text(final)})")
             return
         if (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
               and _projected_periods(est, c) > FUTILITY_FACTOR * c.max_periods):
