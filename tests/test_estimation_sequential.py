@@ -102,3 +102,13 @@ def test_a_whole_segment_at_once_is_not_widened():
     point = tracker.point()
     assert point.settled and point.ci_selection_factor == 1.0
     assert "selection" not in point.reason
+
+
+@pytest.mark.parametrize("periods", [2, 3, 6, 30])
+def test_a_rule_whose_selection_no_factor_corrects_widens_as_far_as_it_helps(periods):
+    # 1 dof per period from a first look at 2 periods (an auto plan's loose points): the
+    # coverage levels off below 95 % (a scatter near 0 is selected); this used to raise
+    # from brentq and stop a dry run with an internal error (1 in 7 quick-start runs)
+    rule = StopRule(dof_per_period=1, first_look=2, last_look=60, confidence=0.8)
+    factor = selection_factor(rule, periods)
+    assert 1.0 <= factor <= 4.0 and math.isfinite(factor)

@@ -52,6 +52,10 @@ _OPEN_LAST_FACTOR = 3
 """Without a period limit, the looks are followed to this many times the stop (plus
 ``_OPEN_LAST_EXTRA``): the rule stops later than that with negligible probability."""
 _OPEN_LAST_EXTRA = 10
+_MAX_FACTOR = 4.0
+"""The widest a selection correction goes."""
+_SUPREMUM_SLACK = 0.002
+"""Where the coverage levels off below the level: the factor that comes this close to it."""
 
 
 @dataclass(frozen=True)
@@ -182,7 +186,14 @@ def _factor(nu: int, first: int, last: int, confidence: float | None, level: flo
 
     if coverage(1.0) >= level:
         return 1.0
-    return float(optimize.brentq(lambda c: coverage(c) - level, 1.0, 4.0, xtol=1e-4))
+    # A stop at a look with very few dof (1 dof per period, first look at 2 periods: the
+    # loose points of an auto plan) can select a scatter near 0, which no factor widens:
+    # the coverage then levels off below ``level``. Widen as far as it helps (to within
+    # _SUPREMUM_SLACK of what any factor reaches), never past _MAX_FACTOR.
+    target = min(level, coverage(_MAX_FACTOR) - _SUPREMUM_SLACK)
+    if coverage(1.0) >= target:
+        return 1.0
+    return float(optimize.brentq(lambda c: coverage(c) - target, 1.0, _MAX_FACTOR, xtol=1e-4))
 
 
 def _stopped_mass(nu: int, first: int, last: int, confidence: float | None, p: float,

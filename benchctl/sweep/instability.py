@@ -122,6 +122,7 @@ class InstabilityDetector:
         self._quiet: deque[_QuietWindow] = deque()  # oscillator off, since the last write
         self._baseline: dict[tuple[float, float] | None, float] = {}
         self._quiet_baseline = math.nan
+        self._floor_cache: tuple[int, object, float] = (-1, None, 0.0)
         self._tuning_levels: dict[tuple[float, float] | None, list[tuple[float, float]]] = {}
         self._tuning_t_s: float | None = None
         self._last: WindowAnalysis | None = None
@@ -300,7 +301,7 @@ class InstabilityDetector:
             # a more aggressive stable tuning amplifies the noise more than the last one did:
             # its own quiet check (passed) sets a floor, the median of its quiet windows
             own = self._tuning_levels.get(None) if key is not None else None
-            floor = float(np.median([u for _, u in own])) if own else 0.0
+            floor = self._quiet_floor(own) if own else 0.0
             return max(learned, floor, cfg.min_amplitude), "tuning"
         if math.isfinite(self._quiet_baseline):
             level = self._quiet_baseline + cfg.distortion_fraction * a.explained_amplitude
@@ -308,6 +309,12 @@ class InstabilityDetector:
         if not math.isfinite(self._self_reference):
             self._self_reference = a.unexplained_amplitude
         return max(self._self_reference, cfg.min_amplitude), "self"
+
+    def _quiet_floor(self, own: list[tuple[float, float]]) -> float:
+        """The median of this tuning's quiet windows (recomputed only when one was added)."""
+        if self._floor_cache[0] != len(own) or self._floor_cache[1] is not own:
+            self._floor_cache = (len(own), own, float(np.median([u for _, u in own])))
+        return self._floor_cache[2]
 
     def _evaluate(self, t_end: float) -> InstabilityTrip | None:
         cfg = self.config
