@@ -35,8 +35,10 @@ def test_the_estimate_bounds_a_short_dry_runs_bench_time_and_counts_what_happene
     actual_s = document["bench_time_s"]
     assert summary.total.min_s <= actual_s <= summary.total.max_s
     overhead = summary.overhead
-    quiet = [document["quiet_check_initial"]] + [t["quiet_check"] for t in document["tunings"]]
-    assert len(quiet) == overhead.quiet_checks == 3
+    # no setup: the check before the first tuning comes before the first write, outside the bench time
+    assert "quiet_check_initial" in document
+    quiet = [t["quiet_check"] for t in document["tunings"]]
+    assert len(quiet) == overhead.quiet_checks == 2
     assert sum(q["duration_s"] for q in quiet) >= overhead.quiet_checks * overhead.quiet_s
     # outside the points' settling and measuring (fixed: 6 periods each) lies at least the overhead counted
     points_s = sum((2 + 4) * p["period_s"] for t in document["tunings"] for p in t["points"])

@@ -125,8 +125,8 @@ def _counted_lines(summary: PlanSummary) -> list[str]:
         lines.append("the points the sweep may add or choose (above)")
     o = summary.overhead
     if o.quiet_checks:
-        lines.append(f"{o.quiet_checks} quiet checks of {o.quiet_s:g} s (before the first tuning and "
-                     "after each tuning's write)")
+        lines.append(f"{o.quiet_checks} quiet checks of {o.quiet_s:g} s (after the setup's write, if any, "
+                     "and after each tuning's write)")
     if o.rests:
         lines.append(f"{o.rests} rests of {o.rest_s:g} s between tunings (oscillator off before the write)")
     if o.kicks:

@@ -14,8 +14,8 @@ A plan's total is that sum over the frequencies, times the number of tunings, pl
 what the sweep does around the points (:class:`OverheadSummary`):
 
 - the quiet checks, ``stop.quiet_s`` of oscillator at 0: once after the setup is
-  written (the bench time starts at that first write) and once after each tuning's
-  write;
+  written (the bench time starts at that first write: without a setup the first check
+  comes before it and is not counted) and once after each tuning's write;
 - the kick before every tuning's write but the first (``stop.kick_periods`` periods of
   the oscillator at one of the last tuning's points, the one closest to -1: at least at
   the plan's shortest period, typically its median one, at most its longest); with the
@@ -377,7 +377,8 @@ def _excitation(plan: Plan) -> ExcitationSummary:
 def _overhead(plan: Plan, excitation: ExcitationSummary) -> OverheadSummary:
     quiet_s = plan.stop.quiet_s
     tunings = len(plan.tunings)
-    checks = (tunings + 1) if quiet_s > 0 else 0
+    # the check before the first tuning is bench time (from the first write on) only after a setup write
+    checks = (tunings + (1 if plan.setup else 0)) if quiet_s > 0 else 0
     rest_s = min(quiet_s, REST_BETWEEN_TUNINGS_S)
     kick_periods = plan.stop.kick_periods if quiet_s > 0 else 0.0
     kicks = max(tunings - 1, 0) if kick_periods > 0 else 0
