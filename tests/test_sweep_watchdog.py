@@ -29,6 +29,10 @@ def sine_block(amplitudes_per_period, period_s=0.5, dt_s=0.01):
     ([2.0 * (1 - 0.5 ** (k + 1)) for k in range(10)], False),  # resonant transient converging
     ([1.0, 1.1, 1.2, 1.3, 1.4, 1.5, 1.6], False),           # linear, only 1.6x
     ([1.0, 1.5, 1.4, 2.0, 2.6, 3.3, 4.0], False),           # not monotonic over the window
+    # a lightly damped loop near the edge building up from rest: almost equal steps, falling
+    # ratios (the throttle at P = 2.6 tripped the step rule: "grew 2.08x over 5 periods")
+    ([0.2 + 0.2 * k for k in range(10)], False),
+    ([0.3 * 1.18 ** k for k in range(12)], True),           # slower exponential growth: caught later
 ])
 def test_growth_detector(amps, trips):
     t, ch, period = sine_block(amps)

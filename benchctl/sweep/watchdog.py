@@ -92,8 +92,8 @@ class GrowthDetector:
     Per whole oscillator period the standard deviation of Ch is computed; the detector
     trips when the last ``periods + 1`` per-period amplitudes rise monotonically, the
     last is at least ``factor`` times the first, and the rise is not slowing down (the
-    last step is at least the first: a lightly damped loop's transient after a period
-    switch rises too, but converges). A change of period (or amplitude)
+    last period's ratio is at least the first's: a lightly damped loop's transient after
+    a period switch or a start from rest rises too, but converges). A change of period (or amplitude)
     restarts it, since the loop's answer legitimately changes then.
 
     Parameters
@@ -154,9 +154,13 @@ class GrowthDetector:
             return None
         steps = [b - a for a, b in zip(amps, amps[1:])]
         rising = all(d > 0.0 for d in steps)
-        # A resonant transient after a period switch also rises, but decelerates
-        # towards its steady state; an unstable loop's rise does not slow down.
-        accelerating = steps[-1] >= steps[0]
+        # A resonant transient after a period switch (or the oscillator's start from rest)
+        # also rises, but decelerates towards its steady state: its relative growth per
+        # period falls; an unstable loop's grows at a constant rate or faster. Compared in
+        # ratios, not in steps: near the edge a lightly damped loop builds up almost
+        # linearly from rest (equal steps, falling ratios), and equal steps tripped it
+        # (the throttle at P = 2.6, GM 0.58 dB: "grew 2.08x over 5 periods of 0.288 s").
+        accelerating = amps[-1] / amps[-2] >= amps[1] / amps[0]
         if rising and accelerating and amps[-1] >= self.factor * amps[0]:
             return Trip(
                 "growth",
