@@ -167,7 +167,7 @@ def test_fields_other_issues_add_are_shown_when_present(short_sweep_dir, tmp_pat
         "gain_margin_db": {"value": 2.0, "margin": 4.2, "lo": 3.1, "hi": 5.3, "tunings_used": 1},
         "phase_margin_deg": {"value": 2.0, "margin": 47.0, "lo": 40.0, "hi": 54.0,
                              "tunings_used": 1}, "stop_reason": None}
-    first["truth_df"] = first["truth"]
+    first["truth"]["describing_function"] = {k: v for k, v in first["truth"].items() if k != "describing_function"}
     first["points"][0].update(role="coarse", added=False, amplitude=1.0)
     first["margins"]["gm_db_interpolated"] = first["margins"]["gm_db"]
     first["margins"]["gm_db"] = None
@@ -177,7 +177,7 @@ def test_fields_other_issues_add_are_shown_when_present(short_sweep_dir, tmp_pat
     keys = {n.get("data-key") for n in check_every_number(page, [doc])}
     assert {"0:link.timeouts", "0:link.repeats", "0:critical.value", "0:critical.lo",
             "0:tunings[0].prediction.gain_margin_db", "0:tunings[0].quiet_check.ch_pp",
-            "0:tunings[0].truth_df.margins.gm_db", "0:tunings[0].margins.gm_db_interpolated",
+            "0:tunings[0].truth.describing_function.margins.gm_db", "0:tunings[0].margins.gm_db_interpolated",
             "0:tunings[0].points[0].amplitude", "0:tunings[1].prediction.gain_margin_db.margin",
             "0:tunings[1].prediction.phase_margin_deg.hi", "0:quiet_check_initial.ch_pp",
             "0:forecast_next.gain_margin_db.margin", "0:forecast_next.gain_margin_db.lo"} <= keys

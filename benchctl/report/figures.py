@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from benchctl.report.cells import is_number
+from benchctl.report.tables import describing_function_of
 from benchctl.report.traces import PointTrace
 
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
@@ -143,8 +144,8 @@ def measured_range(sweeps: Sequence[SweepSeries]) -> tuple[float, float]:
 def _truth_traces(tuning: Mapping[str, Any], name: str, colour: str, group: str,
                   omega_range: tuple[float, float]) -> list[dict[str, Any]]:
     traces = []
-    for key, dash, what in (("truth", "dash", "truth"), ("truth_df", "dot", "truth (DF)")):
-        truth = tuning.get(key)
+    for truth, dash, what in ((tuning.get("truth"), "dash", "truth"),
+                              (describing_function_of(tuning), "dot", "truth (DF)")):
         if not isinstance(truth, Mapping):
             continue
         points = [p for p in finite_points(truth.get("points") or [])

@@ -9,7 +9,7 @@
 Fields other parts of benchctl add to ``results.json`` are shown when present and as
 ``n/a`` (or not at all) when absent: ``link``, ``ecu_identity``, ``critical``,
 ``resumed``, ``restored``, ``thresholds``; per tuning ``quiet_check``, ``prediction``,
-``truth_df``; per point ``role``, ``added``, ``amplitude``; margins with
+``truth.describing_function``; per point ``role``, ``added``, ``amplitude``; margins with
 ``gm_db: null`` and an interpolated value beside it (not measured).
 """
 
@@ -156,7 +156,7 @@ def margins_table(source: Source, label: str = "") -> Table:
     varied = varied_calibration(results)
     has_truth = any(isinstance(t.get("truth"), Mapping) and t["truth"].get("margins")
                     for t in tunings)
-    has_df = any(isinstance(t.get("truth_df"), Mapping) and t["truth_df"].get("margins")
+    has_df = any(isinstance(describing_function_of(t), Mapping) and describing_function_of(t).get("margins")
                  for t in tunings)
     has_prediction = any(isinstance(t.get("prediction"), Mapping) for t in tunings)
     header = list(MARGIN_HEADER)
@@ -176,7 +176,7 @@ def margins_table(source: Source, label: str = "") -> Table:
         if varied:
             row.append(source.cell(f"{base}.calibration.{varied}", "g"))
         row += margin_cells(source, f"{base}.margins")
-        for present, name in ((has_truth, "truth"), (has_df, "truth_df")):
+        for present, name in ((has_truth, "truth"), (has_df, DF_PATH)):
             if present:
                 row += _truth_cells(source, base, name)
         if has_prediction:
@@ -213,6 +213,16 @@ def _gm_db_cell(source: Source, path: str) -> Cell:
                         title="the phase crossing lies between measured points "
                               "that do not bracket it well enough to count as measured")
     return Cell((NA,), css="num na")
+
+
+DF_PATH = "truth.describing_function"
+"""Where a dry run keeps a tuning's describing-function truth (the nonlinear plant)."""
+
+
+def describing_function_of(tuning: Mapping[str, Any]) -> Any:
+    """A tuning's describing-function truth (``truth.describing_function``), or None."""
+    truth = tuning.get("truth")
+    return truth.get("describing_function") if isinstance(truth, Mapping) else None
 
 
 def _truth_cells(source: Source, base: str, name: str) -> list[Cell]:

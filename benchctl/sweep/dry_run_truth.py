@@ -172,8 +172,8 @@ class DryRunTruth:
 def _redraw(document: dict[str, Any], out_dir: Path) -> None:
     """``bode.png`` again, from the updated document (it draws the describing function dotted).
 
-    ``report.html`` is not redrawn: its tables and figures read a tuning's ``truth_df``,
-    not ``truth.describing_function`` (0.4 s for the plot, 2.4 s more for the report).
+    ``report.html`` is not redrawn here (2.4 s): a page with the describing function at the
+    measured points is ``benchctl report`` of the directory.
     """
     try:
         from benchctl.report.bode_plot import plot_bode
