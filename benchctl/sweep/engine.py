@@ -36,6 +36,7 @@ from benchctl.plan.model import Plan
 from benchctl.recording.readers import POINT_EVENT_PREFIX, TUNING_EVENT_PREFIX
 from benchctl.report.results import ResultsFile
 from benchctl.report.serialize import margins_to_dict, point_to_dict
+from benchctl.sweep.excitation import OscillatorState
 from benchctl.sweep.forecast import TuningForecaster
 from benchctl.sweep.instability import InstabilityDetector
 from benchctl.sweep.instability_results import quiet_verdict
@@ -43,7 +44,7 @@ from benchctl.sweep.kick import Kick, choose_kick
 from benchctl.sweep.observer import NullObserver, PointStatus, SweepObserver
 from benchctl.sweep.outcome import OutputFailed, SweepOutcome
 from benchctl.sweep.planner import PlannedPoint, make_planner
-from benchctl.sweep.point import PERIOD_MATCH_REL, PendingExcitation, PointWindow
+from benchctl.sweep.point import PointWindow
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
 from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
@@ -155,11 +156,8 @@ class Sweep:
         self._watchers = [*block_watchers(plan), self._operating_point]
         self._forecast = TuningForecaster(plan)
         self._planner = make_planner(plan)
-        self._amplitude_now = 0.0
-        self._period_now_s = 1.0
-        self._pending_excitation: PendingExcitation | None = None
-        self._period_signal_now = math.nan  # the ECU's period signal in the last block
         self._instability = InstabilityDetector()
+        self._osc = OscillatorState(self._instability)
         self._growth = GrowthDetector(plan.stop.growth_factor, plan.stop.growth_periods)
         ecu.on_write = self.log_write
         ecu.on_link_event = self._event
@@ -306,11 +304,10 @@ class Sweep:
         ringing is still there when the next tuning lands, so an unstable mode starts from
         it, well above the noise, and the quiet check catches it in about a second.
         """
-        if self._amplitude_now <= 0.0:
+        if not self._osc.running:
             return
         t_off = self._write(self.plan.oscillator.amplitude, 0.0)
-        self._amplitude_now = 0.0
-        self._quiet_excitation(t_off)
+        self._osc.stopped(t_off)
         if rest_s > 0:
             self._rest(rest_s, t_off)
 
@@ -323,7 +320,7 @@ class Sweep:
         t_sent = self._clock.now_s
         self._write(osc.period, kick.period_s)
         t_amplitude = self._write(osc.amplitude, kick.amplitude)
-        self._excitation_written(kick.period_s, kick.amplitude, t_sent, t_amplitude)
+        self._osc.written(kick.period_s, kick.amplitude, t_sent, t_amplitude)
         self._rest(kick.duration_s, t_amplitude)
 
     def _measure_on_operating_point(self, ti: int, pi: int, fp: PlannedPoint, *, first: bool) -> PointEstimate:
@@ -358,7 +355,7 @@ class Sweep:
         """Oscillator at 0 for ``stop.quiet_s`` of ECU time (from ``since_s``) while the detector watches."""
         required_s = self.plan.stop.quiet_s
         t0 = max(self._clock.now_s or 0.0, since_s if since_s is not None else -math.inf)
-        self._quiet_excitation(t0)
+        self._osc.stopped(t0)
         self._event(f"quiet check: {required_s:g} s, oscillator at 0")
         try:
             self._rest(required_s, t0)
@@ -416,7 +413,7 @@ class Sweep:
         t_amplitude = self._write(osc.amplitude, fp.amplitude)
         if first and osc.enable:
             t_amplitude = self._write(osc.enable, 1)
-        self._excitation_written(fp.period_s, fp.amplitude, t_sent, t_amplitude)
+        self._osc.written(fp.period_s, fp.amplitude, t_sent, t_amplitude)
         self.observer.point_update(PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written))
         # the window (and its period timeout) from the last write: the first point of a
         # tuning starts the oscillator with the amplitude (or enable) write, after the period's
@@ -438,41 +435,12 @@ class Sweep:
                     self._planner.observe(observation)
                 return tracker.point()
 
-    def _excitation_written(self, period_s: float, amplitude: float, t_sent_s: float | None,
-                            t_amplitude_s: float | None) -> None:
-        """A period and an amplitude written: the detector learns them as the ECU runs them.
-
-        A new period (or the oscillator started) counts from the first sample whose period
-        signal shows it (:class:`PendingExcitation`, resolved in :meth:`_next_block` before
-        the detector sees that block), however late the write's stamp (taken after its
-        read-back: in a dry run at 40x on a loaded host the period was in effect 0.6 s of
-        ECU time before it); any sample after ``t_sent_s``, the last sample seen before the
-        writes, counts: the period signal showed another period (or 0) until then. An
-        amplitude change alone counts from its write.
-        """
-        omega = 2.0 * math.pi / period_s
-        running_same = self._amplitude_now > 0.0 and abs(self._period_now_s - period_s) <= PERIOD_MATCH_REL * period_s
-        self._period_now_s, self._amplitude_now = period_s, amplitude
-        if running_same:
-            self._pending_excitation = None
-            self._instability.set_excitation(omega, amplitude, t_amplitude_s)
-            return
-        # the period signal already showed this period (an ECU that reports the calibrated
-        # period with the oscillator off): the amplitude write starts it, from its stamp
-        shown = abs(self._period_signal_now - period_s) <= PERIOD_MATCH_REL * period_s
-        self._pending_excitation = PendingExcitation(omega, amplitude, period_s, t_amplitude_s if shown else t_sent_s)
-
-    def _quiet_excitation(self, t_s: float | None) -> None:
-        """The oscillator stopped (written at ``t_s``): the detector's quiet rules from there."""
-        self._pending_excitation = None
-        self._instability.set_excitation(None, 0.0, t_s)
-
     def _ramp_amplitude(self, target: float) -> None:
         """Change a running oscillator's amplitude in steps over one period, never as a step."""
-        start = self._amplitude_now
+        start = self._osc.amplitude
         if start <= 0.0 or abs(target - start) <= AMPLITUDE_STEP_REL * max(start, target):
             return
-        period_s = self._period_now_s
+        period_s = self._osc.period_s
         for k in range(1, AMPLITUDE_RAMP_STEPS):
             t_w = self._write(self.plan.oscillator.amplitude, start + (target - start) * k / AMPLITUDE_RAMP_STEPS)
             self._rest(period_s / AMPLITUDE_RAMP_STEPS, t_w)
@@ -507,15 +475,8 @@ class Sweep:
             if trip is not None:
                 raise StopSweep(str(trip))
         sig = self.plan.signals
-        pending = self._pending_excitation
         if sig.period in block.values:
-            period_signal = block.values[sig.period]
-            if pending is not None:
-                t_effect = pending.in_effect(block.ecu_time_s, period_signal)
-                if t_effect is not None:
-                    self._pending_excitation = None
-                    self._instability.set_excitation(pending.omega_rad_s, pending.amplitude, t_effect)
-            self._period_signal_now = float(period_signal[-1])
+            self._osc.block(block.ecu_time_s, block.values[sig.period])
         unstable = self._instability.feed(block.ecu_time_s, block.values[sig.hw], block.values[sig.ch])
         if unstable is not None:
             self.sinks.field("instability_trip", unstable.to_dict())

@@ -145,41 +145,4 @@ class PointWindow:
         return began
 
 
-@dataclasses.dataclass(frozen=True)
-class PendingExcitation:
-    """An oscillator period written, not yet seen in effect.
-
-    The instability detector must model the excitation the ECU runs, not the one written:
-    a write lands some time after it was sent (a dry run's host latency is multiplied by
-    the simulator's speed; an ECU may finish its current period first), and the first
-    point of a tuning starts the oscillator with the amplitude write after the period's.
-    Told too early, the detector sees the start-up transient of a sine it believes has
-    run for a while (the report fixture's loop tripped at 4.4x its baseline at 40x under
-    load) or the old sine still running.
-
-    Attributes
-    ----------
-    omega_rad_s, amplitude : float
-        The excitation to tell the detector.
-    period_s : float
-        The period written.
-    t_written_s : float or None
-        ECU time before the write was sent; samples before it do not count.
-    """
-
-    omega_rad_s: float
-    amplitude: float
-    period_s: float
-    t_written_s: float | None
-
-    def in_effect(self, t_s: np.ndarray, period_signal: np.ndarray) -> float | None:
-        """ECU time of the first sample of a block showing the period in effect, else None."""
-        match = np.abs(np.asarray(period_signal, dtype=float) - self.period_s) <= PERIOD_MATCH_REL * self.period_s
-        if self.t_written_s is not None:
-            match &= np.asarray(t_s) >= self.t_written_s
-        if not match.any():
-            return None
-        return float(t_s[int(np.argmax(match))])
-
-
-__all__ = ["PERIOD_MATCH_REL", "PendingExcitation", "PointWindow", "ResponseFit", "point_criteria"]
+__all__ = ["PERIOD_MATCH_REL", "PointWindow", "ResponseFit", "point_criteria"]
