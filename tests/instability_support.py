@@ -265,7 +265,7 @@ def sweep_sequence(
     seed: int = 0,
     last_s: float | None = None,
     probe_s: float = 0.0,
-    kick_periods_s: Sequence[tuple[float, float] | None] = (),
+    kicks: Sequence[tuple[float, float] | None] = (),
 ) -> list[Stage]:
     """The sweep's own sequence (``Sweep._run_sweep``), stage by stage.
 
@@ -279,7 +279,7 @@ def sweep_sequence(
     tuning runs for ``last_s`` from its write, if given (the time the detector is
     given), else through its points. ``probe_s`` > 0: the quiet check starts with the
     oscillator on at the last period for that long (not what the engine does).
-    ``kick_periods_s[ti]``: the engine's kick (:mod:`benchctl.sweep.kick`) before tuning
+    ``kicks[ti]``: the engine's kick (:mod:`benchctl.sweep.kick`) before tuning
     ``ti``'s write, ``(period_s, |L / (1 + L)| there)``: one period at that period, its
     amplitude as the engine sets it (None or missing: the rest as before).
     """
@@ -294,7 +294,7 @@ def sweep_sequence(
             dwell = max(min_dwell_s, dwell_periods * period) + float(rng.uniform(0.0, period))
             dwell = round(dwell / (BLOCK_TASKS * 0.01)) * BLOCK_TASKS * 0.01  # whole DAQ blocks
             points.append(Stage(dwell, period_s=period, amplitude=float(amp)))
-        kick = kick_periods_s[ti] if ti < len(kick_periods_s) else None
+        kick = kicks[ti] if ti < len(kicks) else None
         if kick is not None and ti > 0:  # the engine's kick replaced the rest before this write
             stages.append(Stage(0.01, period_s=None))  # from rest: the oscillator off for a task first
             stages.append(Stage(kick[0], period_s=kick[0], amplitude=_amplitude_at(periods_s, amplitude, kick[0]),
@@ -314,7 +314,7 @@ def sweep_sequence(
                 left -= point.duration_s
             break
         stages.extend(points)
-        kick_next = kick_periods_s[ti + 1] if ti + 1 < len(kick_periods_s) else None
+        kick_next = kicks[ti + 1] if ti + 1 < len(kicks) else None
         if kick_next is not None and not final:
             stages.append(Stage(0.0, period_s=KEEP, commit_after=True))  # the kick follows
         elif rest > 0.0 and not final:
@@ -408,5 +408,5 @@ def run_sequence_case(
     amplitude = case.amplitude if isinstance(case.amplitude, float | int) else list(case.amplitude)
     stages = sweep_sequence(list(case.tunings), case.periods_s, amplitude=amplitude, rest_s=rest_s,
                             dwell_periods=case.dwell_periods, seed=seed, last_s=last_s,
-                            kick_periods_s=kick_periods(case) if kick else ())
+                            kicks=kick_periods(case) if kick else ())
     return run_scenario(config, stages, detector_config, block_tasks=block_tasks)

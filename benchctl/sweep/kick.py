@@ -100,19 +100,15 @@ def choose_kick(points: Sequence[PointEstimate], amplitudes: Sequence[float | No
     """
     if periods <= 0.0:
         return None
-    best: Kick | None = None
-    for point, amplitude in zip(points, amplitudes, strict=False):
-        if amplitude is None or not amplitude > 0.0:
-            continue
-        if not (math.isfinite(point.gain_db) and math.isfinite(point.phase_deg) and point.period_s > 0.0):
-            continue
-        distance = distance_to_critical(point.gain_db, point.phase_deg)
-        if best is None or distance < best.distance:
-            best = Kick(period_s=float(point.period_s), amplitude=float(amplitude),
-                        duration_s=periods * float(point.period_s), distance=distance)
-    if best is None or noise_amplitude is None or not (math.isfinite(noise_amplitude) and noise_amplitude > 0.0):
-        return best
-    point = next(p for p in points if float(p.period_s) == best.period_s)
-    closed_loop = 10.0 ** (point.gain_db / 20.0) / max(best.distance, 1e-9)  # |L / (1 + L)|: Ch per oscillator unit
-    amplitude = min(best.amplitude, snr * noise_amplitude / closed_loop)
-    return Kick(period_s=best.period_s, amplitude=amplitude, duration_s=best.duration_s, distance=best.distance)
+    candidates = [(distance_to_critical(p.gain_db, p.phase_deg), p, float(a))
+                  for p, a in zip(points, amplitudes, strict=False)
+                  if a is not None and a > 0.0 and math.isfinite(p.gain_db) and math.isfinite(p.phase_deg)
+                  and p.period_s > 0.0]
+    if not candidates:
+        return None
+    distance, point, amplitude = min(candidates, key=lambda c: c[0])
+    if noise_amplitude is not None and math.isfinite(noise_amplitude) and noise_amplitude > 0.0:
+        closed_loop = 10.0 ** (point.gain_db / 20.0) / max(distance, 1e-9)  # |L / (1 + L)|: Ch per oscillator unit
+        amplitude = min(amplitude, snr * noise_amplitude / closed_loop)
+    period_s = float(point.period_s)
+    return Kick(period_s=period_s, amplitude=amplitude, duration_s=periods * period_s, distance=distance)
