@@ -113,6 +113,14 @@ class SettleCriteria:
         time constant (``sinefit.TRANSIENT_MIN_PERIOD_FACTOR``; 2 s by default);
         shorter periods, and ``()``, use the per-period detection. The split-half check
         drops what the terms do not capture.
+    min_settle_periods : int
+        Adaptive: the fewest periods discarded as transient after the switch, whatever
+        the stationarity test says (0: none). A lightly damped loop's mode rings for
+        several of its time constants after a switch near its frequency, as a slow beat
+        the per-period test and the split-half check barely see (throttle P = 2.6 at
+        20 rad/s: 0.45 dB low after 4 periods, 10 s to settle); the sweep's planner sets
+        this from the mode's time constant (:mod:`benchctl.sweep.ringing`). Raises the
+        most discarded (``settle_periods``) where it is higher.
     stop_confidence : float or None
         Adaptive: a point stops when the CI targets hold for the half-widths' upper
         bound at this confidence (default ``STOP_CONFIDENCE``, 0.8; see
@@ -140,16 +148,17 @@ class SettleCriteria:
     transient_taus_s: tuple[float, ...] = DEFAULT_TRANSIENT_TAUS_S
     ci_method: str = "periods"
     stop_confidence: float | None = STOP_CONFIDENCE
+    min_settle_periods: int = 0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise CriteriaError(f"mode must be one of {MODES}, not {self.mode!r}")
         for name in ("min_periods", "settle_periods", "measure_periods",
-                     "stationarity_periods", "max_periods"):
+                     "stationarity_periods", "max_periods", "min_settle_periods"):
             value = getattr(self, name)
             if value is None and name == "max_periods":
                 continue
-            low = 0 if name == "settle_periods" else 1
+            low = 0 if name in ("settle_periods", "min_settle_periods") else 1
             if (not isinstance(value, (int, np.integer)) or isinstance(value, bool)
                     or int(value) < low):
                 raise CriteriaError(f"{name} must be an integer >= {low}, not {value!r}")
@@ -468,9 +477,10 @@ class PointTracker:
 
     def _fallback_first_period(self, complete: int) -> int:
         """First period to use when the transient was not decided: skip what we can."""
+        floor = self.criteria.min_settle_periods
         if self._models_transient:
-            return 0
-        cap = self.criteria.settle_periods
+            return max(min(floor, complete - 1), 0)
+        cap = max(self.criteria.settle_periods, floor)
         return max(min(cap, complete - 1), 0)
 
     def _find_first_period(self, complete: int) -> int | None:
@@ -478,12 +488,14 @@ class PointTracker:
         cap = c.settle_periods
         if c.mode == "fixed":
             return cap if complete >= cap else None
+        floor = c.min_settle_periods
         if self._models_transient:
             # measured from the switch: the exponentials carry the transient and the
             # split-half check drops what they miss (the per-period test below rejected
             # period 0 too often: its transient-corrected response is noisier)
-            return 0
-        low = min(1, cap)
+            return floor if complete > floor or floor == 0 else None
+        cap = max(cap, floor)
+        low = max(min(1, cap), floor)
         w = c.stationarity_periods
         if complete < low + 1 + w and complete < cap:
             return None

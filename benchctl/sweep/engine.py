@@ -413,7 +413,7 @@ class Sweep:
         t_amplitude = self._write(osc.amplitude, fp.amplitude)
         if first and osc.enable:
             t_amplitude = self._write(osc.enable, 1)
-        self._osc.written(fp.period_s, fp.amplitude, t_sent, t_amplitude)
+        self._osc.written(fp.period_s, fp.amplitude, t_sent, t_amplitude, ring_tau_s=fp.ring_tau_s)
         self.observer.point_update(PointStatus(ti, pi, fp, "waiting for period", 0, None, t_written))
         # the window (and its period timeout) from the last write: the first point of a
         # tuning starts the oscillator with the amplitude (or enable) write, after the period's

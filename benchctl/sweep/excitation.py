@@ -37,12 +37,15 @@ class PendingExcitation:
         The period written.
     t_written_s : float or None
         ECU time before the write was sent; samples before it do not count.
+    ring_tau_s : float or None
+        The loop's ring-down time constant there (the planner's estimate), for the detector.
     """
 
     omega_rad_s: float
     amplitude: float
     period_s: float
     t_written_s: float | None
+    ring_tau_s: float | None = None
 
     def in_effect(self, t_s: np.ndarray, period_signal: np.ndarray) -> float | None:
         """ECU time of the first sample of a block showing the period in effect, else None."""
@@ -82,7 +85,7 @@ class OscillatorState:
         return self.amplitude > 0.0
 
     def written(self, period_s: float, amplitude: float, t_sent_s: float | None,
-                t_amplitude_s: float | None) -> None:
+                t_amplitude_s: float | None, *, ring_tau_s: float | None = None) -> None:
         """A period and an amplitude written: the detector learns them as the ECU runs them.
 
         A new period (or the oscillator started) counts from the first sample whose period
@@ -91,18 +94,21 @@ class OscillatorState:
         0.6 s of ECU time before it); any sample after ``t_sent_s``, the last sample seen
         before the writes, counts: the period signal showed another period (or 0) until
         then. An amplitude change alone counts from its write (``t_amplitude_s``).
+        ``ring_tau_s``: the loop's ring-down time constant at the point (passed on to
+        :meth:`InstabilityDetector.set_excitation`).
         """
         omega = 2.0 * math.pi / period_s
         running_same = self.running and abs(self.period_s - period_s) <= PERIOD_MATCH_REL * period_s
         self.period_s, self.amplitude = period_s, amplitude
         if running_same:
             self._pending = None
-            self._detector.set_excitation(omega, amplitude, t_amplitude_s)
+            self._detector.set_excitation(omega, amplitude, t_amplitude_s, ring_tau_s=ring_tau_s)
             return
         # the period signal already showed this period (an ECU that reports the calibrated
         # period with the oscillator off): the amplitude write starts it, from its stamp
         shown = abs(self._period_signal - period_s) <= PERIOD_MATCH_REL * period_s
-        self._pending = PendingExcitation(omega, amplitude, period_s, t_amplitude_s if shown else t_sent_s)
+        self._pending = PendingExcitation(omega, amplitude, period_s, t_amplitude_s if shown else t_sent_s,
+                                          ring_tau_s)
 
     def stopped(self, t_s: float | None) -> None:
         """The oscillator written to 0 at ``t_s``: the detector's quiet rules from there."""
@@ -117,7 +123,8 @@ class OscillatorState:
             t_effect = pending.in_effect(t_s, period_signal)
             if t_effect is not None:
                 self._pending = None
-                self._detector.set_excitation(pending.omega_rad_s, pending.amplitude, t_effect)
+                self._detector.set_excitation(pending.omega_rad_s, pending.amplitude, t_effect,
+                                              ring_tau_s=pending.ring_tau_s)
         self._period_signal = float(period_signal[-1])
 
 

@@ -117,6 +117,8 @@ class InstabilityDetector:
         self._carry_amplitude = 0.0
         self._carry_new = False
         self._carry_start_s = -math.inf
+        self._carry_tau_s = self.config.carry_tau_s  # the carry's decay: at least the loop's ring-down
+        self._ring_tau_s = 0.0  # the ring-down time constant the sweep gave for the running excitation
         self._inherited = 0.0  # the ringing a quiet check's tuning inherited at its write
         self._ringing = (0.0, 0.0)  # (amplitude, rate 1/s) of the line the quiet stretch ended with
         self._quiet: deque[_QuietWindow] = deque()  # oscillator off, since the last write
@@ -135,7 +137,8 @@ class InstabilityDetector:
         self.tripped: InstabilityTrip | None = None
 
     # -- what the sweep tells it ----------------------------------------------------
-    def set_excitation(self, omega_rad_s: float | None, amplitude: float, t_s: float | None = None) -> None:
+    def set_excitation(self, omega_rad_s: float | None, amplitude: float, t_s: float | None = None, *,
+                       ring_tau_s: float | None = None) -> None:
         """The oscillator's new frequency (None or amplitude 0: off) and amplitude.
 
         Parameters
@@ -144,12 +147,22 @@ class InstabilityDetector:
         amplitude : float
         t_s : float, optional
             ECU time of the write; default the last sample fed.
+        ring_tau_s : float, optional
+            The loop's ring-down time constant at the new excitation, as the sweep
+            estimated it (:mod:`benchctl.sweep.ringing`): near a lightly damped mode
+            the forced response rings on for longer than ``carry_tau_s`` after the
+            next change (throttle P = 2.6 at 20 rad/s: 3 s), and the new one starts
+            with a transient that long. The carry decays with the longest of the
+            two and ``carry_tau_s``.
         """
         new: _Excitation = None
         if omega_rad_s is not None and omega_rad_s > 0.0 and amplitude > 0.0:
             new = (float(omega_rad_s), float(amplitude))
         if _key(new) == _key(self._excitation):
             return
+        ring_new = float(ring_tau_s) if ring_tau_s is not None and math.isfinite(ring_tau_s) else 0.0
+        self._carry_tau_s = max(self.config.carry_tau_s, self._ring_tau_s, ring_new) if self.config.carry_tau_s > 0.0 else 0.0
+        self._ring_tau_s = ring_new
         was_quiet = self._excitation is None
         self._excitation = new
         start = (t_s if t_s is not None else self._last_t()) + self.config.switch_latency_s
@@ -186,9 +199,9 @@ class InstabilityDetector:
             # oscillator just left) is the old tuning's: a stable new one does not grow it
             cfg = self.config
             ringing = self._last.unexplained_amplitude if self._last is not None else 0.0
-            if cfg.carry_tau_s > 0.0 and self._carry_amplitude > 0.0:
+            if self._carry_tau_s > 0.0 and self._carry_amplitude > 0.0:
                 age = max(float(t_s) - self._carry_start_s, 0.0)
-                ringing = max(ringing, self._carry_amplitude * math.exp(-age / cfg.carry_tau_s))
+                ringing = max(ringing, self._carry_amplitude * math.exp(-age / self._carry_tau_s))
             self._inherited = ringing
             self._restart_segment(float(t_s) + cfg.switch_latency_s)
         self._tuning_levels = {}
@@ -278,13 +291,12 @@ class InstabilityDetector:
 
     def _reference(self, a: WindowAnalysis) -> tuple[float, str]:
         level, source = self._baseline_level(a)
-        cfg = self.config
         if self._carry_new:  # the new forced response's start-up transient, once
             self._carry_amplitude += a.explained_amplitude
             self._carry_new = False
-        if self._carry_amplitude > 0.0 and cfg.carry_tau_s > 0.0:
+        if self._carry_amplitude > 0.0 and self._carry_tau_s > 0.0:
             age = a.t_end_s - 0.5 * a.duration_s - self._carry_start_s
-            level += self._carry_amplitude * math.exp(-max(age, 0.0) / cfg.carry_tau_s)
+            level += self._carry_amplitude * math.exp(-max(age, 0.0) / self._carry_tau_s)
         if self._excitation is None:
             level = max(level, self._inherited)
         ringing, rate = self._ringing

@@ -66,6 +66,14 @@ class PlannedPoint:
     min_periods : int or None
         This point's fewest measured periods, replacing the plan's (``None``: the
         plan's); the settle rule's own floor (the split-half check) still applies.
+    ring_tau_s : float or None
+        The closed loop's ring-down time constant at this point as the planner estimated
+        it (:func:`benchctl.sweep.ringing.ring_time_constant_s`), for the instability
+        detector's allowance after the next switch; ``None``: unknown.
+    settle_s : float or None
+        ECU seconds to discard as transient after the switch at least (the closed
+        loop's ringing near a lightly damped mode, :mod:`benchctl.sweep.ringing`);
+        ``None``: the settle rule's own.
     reason : str
         Why the point is measured (for ``results.json`` and the display), e.g.
         ``"bracket the -180 deg crossing near 5.52 rad/s (0.74 octave wide)"``.
@@ -80,6 +88,8 @@ class PlannedPoint:
     max_periods: int | None = None
     reason: str = ""
     min_periods: int | None = None
+    settle_s: float | None = None
+    ring_tau_s: float | None = None
 
     @property
     def omega_rad_s(self) -> float:

@@ -73,6 +73,7 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
+from benchctl.sweep.ringing import SETTLE_TIME_CONSTANTS, ring_time_constant_s
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -496,7 +497,14 @@ class AdaptivePlanner:
         # else (bracket, refine, plan): the plan's targets, tightened by critical_ci_factor
         # only if the point's own estimate lies near a crossing (the settle rule): a point
         # placed to bracket a crossing that has moved away is not measured as a bracket end
-        return PlannedPoint(period_s=_TWO_PI / omega, amplitude=amplitude, role=proposal.role,
+        period_s = _TWO_PI / omega
+        tau_s = ring_time_constant_s(omega, measured, self._previous)
+        settle_s = None if tau_s is None else min(SETTLE_TIME_CONSTANTS * tau_s, s.max_settle_s)
+        if settle_s is not None and settle_s > s.settle_periods * period_s:
+            reason += f"; {settle_s:.3g} s discarded first (the loop rings with a {tau_s:.3g} s time constant here)"
+        else:
+            settle_s = None
+        return PlannedPoint(period_s=period_s, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
-                            min_periods=min_periods)
+                            min_periods=min_periods, settle_s=settle_s, ring_tau_s=tau_s)

@@ -77,6 +77,12 @@ class PlacementSettings:
         After a point at least this long in period, the next point keeps its amplitude
         rather than raise it: the engine ramps a change over the old period (and a lower
         amplitude keeps the response inside its limit; only the SNR drops).
+    settle_periods : int
+        The plan's ``settle.settle_periods``: a point whose ring-down
+        (:mod:`benchctl.sweep.ringing`) is longer than this many of its periods gets
+        ``settle_s``.
+    max_settle_s : float
+        Longest ring-down discarded at one point (half the plan's ``settle.max_time_s``).
     read_offset_octaves : float
         Auto, later tunings: the pair around a previous 0 dB crossing is placed with one
         point this far below the predicted crossing (where the phase margin is read,
@@ -118,6 +124,8 @@ class PlacementSettings:
     max_phase_step_deg: float = 90.0
     hold_ramp_period_s: float = 1.5
     read_offset_octaves: float = 0.05
+    settle_periods: int = 3
+    max_settle_s: float = 60.0
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PlacementSettings:
@@ -133,7 +141,8 @@ class PlacementSettings:
             coarse_octaves=freq.auto.coarse_octaves if freq.auto else 1.0,
             max_points=freq.auto.max_points if freq.auto else len(freq.periods_s) + freq.refine.max_added,
             ci_gain_db=settle.ci_gain_db, ci_phase_deg=settle.ci_phase_deg,
-            critical_ci_factor=settle.critical_ci_factor,
+            critical_ci_factor=settle.critical_ci_factor, settle_periods=settle.settle_periods,
+            max_settle_s=0.5 * settle.max_time_s if settle.max_time_s else 60.0,
         )
 
     @property

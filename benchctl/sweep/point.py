@@ -32,7 +32,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
 
     A planner's CI targets replace the plan's, and ``critical_ci_factor`` is not applied
     on top of them (the planner already chose them for the point's role); its
-    ``max_periods`` and ``min_periods`` replace the plan's.
+    ``max_periods`` and ``min_periods`` replace the plan's; its ``settle_s`` becomes the
+    fewest periods discarded (``min_settle_periods``).
     """
     criteria = settle_criteria(plan.settle)
     changes: dict[str, object] = {}
@@ -46,6 +47,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
         changes["max_periods"] = planned.max_periods
     if planned.min_periods is not None:
         changes["min_periods"] = planned.min_periods
+    if planned.settle_s is not None and planned.settle_s > 0:
+        changes["min_settle_periods"] = math.ceil(planned.settle_s / planned.period_s - 1e-9)
     return dataclasses.replace(criteria, **changes) if changes else criteria  # type: ignore[arg-type]
 
 
@@ -113,7 +116,7 @@ class PointWindow:
         self.tracker = PointTracker(point_criteria(plan, planned), estimator=plan.frequencies.estimator)
         self.response = ResponseFit(plan, planned)
         self.growth = growth
-        growth.reset()
+        growth.reset(hold_s=planned.settle_s or 0.0)  # the ring-down near a lightly damped mode
         self.started = False
 
     def feed(self, block: DaqBlockLike) -> bool:

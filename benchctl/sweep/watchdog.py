@@ -111,8 +111,23 @@ class GrowthDetector:
         self.periods = int(periods)
         self.reset()
 
-    def reset(self) -> None:
-        """Forget everything (call on a new frequency point)."""
+    def reset(self, hold_s: float = 0.0) -> None:
+        """Forget everything (call on a new frequency point).
+
+        Parameters
+        ----------
+        hold_s : float
+            Judge only periods that end this long after the period took effect: near a
+            lightly damped mode the loop builds up from a switch (or from rest) for
+            several of its ring-down time constants (:mod:`benchctl.sweep.ringing`), and
+            that build-up, from a small start, may rise 2-4x over 5 periods (throttle
+            P = 2.6 at 19 rad/s: 3.8x) before it settles.
+        """
+        self._hold_s = max(float(hold_s), 0.0)
+        self._hold_until_s = -math.inf
+        self._restart()
+
+    def _restart(self) -> None:
         self._period_s = math.nan
         self._t0 = math.nan
         self._n = 0
@@ -127,14 +142,15 @@ class GrowthDetector:
             p = float(period_s[i])
             if not (p > 0.0):
                 if self._n:
-                    self.reset()
+                    self._restart()
                 continue
             if p != self._period_s:
-                self.reset()
+                self._restart()
                 self._period_s = p
                 self._t0 = t
+                self._hold_until_s = t + self._hold_s
             if t - self._t0 >= self._period_s:
-                if self._n > 1:
+                if self._n > 1 and t >= self._hold_until_s:
                     var = max(self._s2 / self._n - (self._s1 / self._n) ** 2, 0.0)
                     self._amps.append(math.sqrt(var))
                 self._t0 += self._period_s * math.floor((t - self._t0) / self._period_s)

@@ -1,0 +1,145 @@
+"""How long the closed loop rings after a period switch near its least damped mode.
+
+Near the -180 deg crossing of a loop with a small gain margin, the closed loop has a
+lightly damped pole ``p = -sigma + j omega_p`` close to the excitation's frequency. A
+switch of the oscillator (period or amplitude) starts that mode, and it decays with
+``exp(-sigma t)``: as a slow beat against the excitation, which the per-period
+stationarity test and the split-half check barely see. Measured on the throttle model
+at P = 2.6 (gain margin 0.58 dB), noise off: after a switch from 18.8 to 20.2 rad/s the
+per-period gain went from -0.46 dB to -0.92 dB at periods 3-5 and back to -0.46 dB only
+after about 40 periods (12 s); the sweep, which read the point after 4 periods, reported
+the gain margin 0.44 dB above its describing-function truth.
+
+Around the pole ``1 + L(s) ~ L'(p) (s - p)``, so on the frequency axis
+``|1 + L(j omega)| >= |L'| sigma``: the loop's own response bounds the decay rate,
+``sigma <= |1 + L(j omega)| / |dL/d omega|``, with equality at the frequency nearest the
+pole. :func:`ring_time_constant_s` evaluates that bound at a point's frequency from the
+response measured so far (this tuning's points within :data:`NEAR_OCTAVES`, else the
+previous tuning's, with a margin), and :func:`settle_time_s` asks for
+:data:`SETTLE_TIME_CONSTANTS` of it before the point's estimate starts (the mode down to
+5 %); the growth watchdog waits as long before it judges (a build-up from rest near the
+mode rises for that long), and the instability detector lets the forced response it
+leaves at the next switch ring on as long. Far from the pole ``|1 + L|`` is large and
+the time is shorter than the settle rule's own discard.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from benchctl.estimation.margins import frequency_response
+from benchctl.estimation.types import PointEstimate
+from benchctl.sweep.amplitude import PRIOR_FACTOR
+
+SETTLE_TIME_CONSTANTS = 3.0
+"""Time constants of the ringing discarded before a point's estimate starts: the mode's
+start-up amplitude down to exp(-3) = 5 %."""
+
+NEAR_OCTAVES = 0.5
+"""This tuning's points must lie within this distance (octaves) of the point, on both
+sides or two on one side, to estimate ``L`` and ``dL/d omega`` there; else the previous
+tuning's points are used."""
+
+MIN_ONE_PLUS_L = 1e-3
+"""``|1 + L|`` floor: a loop predicted at -1 itself has no finite ring-down."""
+
+
+def _responses(points: Sequence[PointEstimate], minimum: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
+    """Measured ``L`` by ascending frequency (points at one frequency merged); None with
+    fewer than ``minimum`` frequencies."""
+    usable = [p for p in points if math.isfinite(p.gain_db) and math.isfinite(p.phase_deg)
+              and math.isfinite(p.omega_rad_s) and p.omega_rad_s > 0]
+    if len(usable) < minimum:
+        return None
+    fr = frequency_response(usable)
+    if fr.omega_rad_s.size < minimum:
+        return None
+    loop = 10.0 ** (fr.gain_db / 20.0) * np.exp(1j * np.radians(fr.phase_deg))
+    return fr.omega_rad_s, loop
+
+
+def _local(omega_rad_s: float, omegas: np.ndarray, loop: np.ndarray) -> tuple[complex, complex, float]:
+    """``L``, ``dL/d omega`` at ``omega`` from the two measured points around it (or the
+    two nearest on one side), and the farther one's distance in octaves."""
+    i = int(np.searchsorted(omegas, omega_rad_s))
+    i = min(max(i, 1), omegas.size - 1)
+    w0, w1 = float(omegas[i - 1]), float(omegas[i])
+    l0, l1 = complex(loop[i - 1]), complex(loop[i])
+    slope = (l1 - l0) / (w1 - w0)
+    # L interpolated in log frequency, as the margins are (gain in dB, phase in deg)
+    x = (math.log(omega_rad_s) - math.log(w0)) / (math.log(w1) - math.log(w0))
+    gain = (1 - x) * math.log(abs(l0)) + x * math.log(abs(l1))
+    phase0 = cmath.phase(l0)
+    phase1 = phase0 + math.remainder(cmath.phase(l1) - phase0, 2 * math.pi)
+    value = cmath.rect(math.exp(gain), (1 - x) * phase0 + x * phase1)
+    distance = max(abs(math.log2(omega_rad_s / w0)), abs(math.log2(omega_rad_s / w1)))
+    return value, slope, distance
+
+
+def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
+                         previous: Sequence[PointEstimate] | None = None) -> float | None:
+    """Upper bound on the decay rate's inverse, ``|dL/d omega| / |1 + L|``, at ``omega``.
+
+    ``L`` is this tuning's where it measured within :data:`NEAR_OCTAVES` (interpolated
+    between the two points around ``omega``, else the nearest point's), and
+    ``dL/d omega`` too where two of its points lie there; what this tuning lacks comes
+    from the previous tuning's points, whose estimate is multiplied by
+    :data:`~benchctl.sweep.amplitude.PRIOR_FACTOR` (a new tuning is often the more
+    aggressive one: P = 2.0 -> 2.6 on the throttle took it from 0.6 s to 3 s).
+
+    Parameters
+    ----------
+    omega_rad_s : float
+        The point's frequency, rad/s.
+    measured : sequence of PointEstimate
+        This tuning's points so far.
+    previous : sequence of PointEstimate, optional
+        The previous tuning's points.
+
+    Returns
+    -------
+    float or None
+        Seconds; None when neither set gives ``L`` and its slope there.
+    """
+    own = _responses(measured, minimum=1)
+    prior = _responses(previous or ())
+    value: complex | None = None
+    slope: complex | None = None
+    factor = 1.0
+    if own is not None:
+        omegas, loop = own
+        nearest = int(np.argmin(np.abs(np.log2(omegas / omega_rad_s))))
+        if abs(math.log2(omegas[nearest] / omega_rad_s)) <= NEAR_OCTAVES:
+            value = complex(loop[nearest])
+            if omegas.size >= 2:
+                local, local_slope, distance = _local(omega_rad_s, omegas, loop)
+                if distance <= NEAR_OCTAVES:
+                    value, slope = local, local_slope
+    if prior is not None and (value is None or slope is None):
+        p_value, p_slope, _ = _local(omega_rad_s, *prior)
+        if value is None:
+            value, factor = p_value, PRIOR_FACTOR
+        slope = p_slope
+    if value is None or slope is None:
+        return None
+    return factor * abs(slope) / max(abs(1.0 + value), MIN_ONE_PLUS_L)
+
+
+def settle_time_s(omega_rad_s: float, measured: Sequence[PointEstimate],
+                  previous: Sequence[PointEstimate] | None = None, *,
+                  max_s: float | None = None) -> float | None:
+    """ECU seconds to discard after switching to ``omega``: :data:`SETTLE_TIME_CONSTANTS`
+    ring time constants (:func:`ring_time_constant_s`), at most ``max_s``; None without
+    a response to estimate it from."""
+    tau = ring_time_constant_s(omega_rad_s, measured, previous)
+    if tau is None:
+        return None
+    settle = SETTLE_TIME_CONSTANTS * tau
+    return settle if max_s is None else min(settle, max_s)
+
+
+__all__ = ["NEAR_OCTAVES", "SETTLE_TIME_CONSTANTS", "ring_time_constant_s", "settle_time_s"]
