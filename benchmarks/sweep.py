@@ -14,6 +14,7 @@ what a sweep at that amplitude should measure on the nonlinear plant).
     python benchmarks/sweep.py --only adaptive --extra-p 2.6      # add a tuning P = 2.6
     python benchmarks/sweep.py --only fixed auto --times          # where the bench time goes
     python benchmarks/sweep.py --quick-start --pacing both        # the shipped plan: lockstep vs free-running
+    python benchmarks/sweep.py --only auto --min-periods 4 2      # settle.min_periods side by side
 
 ``--quick-start`` runs ``configs/static-waves-2.yaml`` exactly as shipped (its own
 ``sim:`` section and speed) and prints wall time, this process's CPU time (the truth
@@ -93,8 +94,11 @@ def _samples_lost(recording: Path) -> int:
 
 
 def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
-            extra_p: float | None = None, pacing: str | None = None, as_shipped: bool = False) -> dict:
+            extra_p: float | None = None, pacing: str | None = None, as_shipped: bool = False,
+            min_periods: int | None = None) -> dict:
     plan = load_plan(PLANS["refined"]) if as_shipped else load_variant(name)
+    if min_periods is not None:
+        plan = dataclasses.replace(plan, settle=dataclasses.replace(plan.settle, min_periods=min_periods))
     sim = dict(plan.sim or {}) if MODELS[model] is None else dict(MODELS[model])
     if not as_shipped:
         sim["can_fd"] = transport == "fd"
@@ -133,7 +137,8 @@ def run_one(name: str, model: str, speed: float | None, transport: str = "fd",
                      df.get("gm_db"), err(est, df, "gm_db"), err(est, df, "pm_deg")))
     points = sum(len(t["points"]) for t in doc["tunings"])
     added = sum(bool(p.get("added")) for t in doc["tunings"] for p in t["points"])
-    label = f"{name}/{transport}" + (f"/{pacing}" if pacing else "")
+    label = (f"{name}/{transport}" + (f"/{pacing}" if pacing else "")
+             + (f"/min_periods={min_periods}" if min_periods is not None else ""))
     return {"name": label, "plan": name, "status": doc["status"], "reason": doc["stop_reason"],
             "bench_time_s": doc["bench_time_s"], "wall_s": wall_s, "cpu_s": cpu_s, "lost": lost,
             "rows": rows, "points": points, "added": added, "pacing": pacing or "lockstep",
@@ -153,6 +158,8 @@ def main() -> int:
     parser.add_argument("--transport", choices=("fd", "classic", "both"), default="fd",
                         help="the dry run's XCP transport (both: classic CAN and CAN FD side by side)")
     parser.add_argument("--extra-p", type=float, default=None, help="append a tuning with this P (GM threshold off)")
+    parser.add_argument("--min-periods", type=int, nargs="+", default=None,
+                        help="run each plan with these settle.min_periods (side by side)")
     parser.add_argument("--times", action="store_true",
                         help="print where the bench time went for every plan (always for auto)")
     parser.add_argument("--pacing", choices=("lockstep", "free_running", "both"), default=None,
@@ -179,8 +186,8 @@ def main() -> int:
         names = ["refined"]
     transports = ["classic", "fd"] if args.transport == "both" else [args.transport]
     pacings: list[str | None] = ["free_running", "lockstep"] if args.pacing == "both" else [args.pacing]
-    results = [run_one(n, args.model, args.speed, t, args.extra_p, p, as_shipped=args.quick_start)
-               for n in names for t in transports for p in pacings]
+    results = [run_one(n, args.model, args.speed, t, args.extra_p, p, as_shipped=args.quick_start, min_periods=m)
+               for n in names for t in transports for p in pacings for m in args.min_periods or [None]]
     for r in results:
         print(f"\n== {r['name']} ({PLANS[r['plan']].name}, model {args.model}): {r['status']}"
               + (f" ({r['reason']})" if r["reason"] else ""))
