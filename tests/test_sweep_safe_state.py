@@ -234,10 +234,10 @@ def test_detector_learns_each_excitation_when_the_period_is_in_effect(plan, tmp_
     starts: list[tuple[float, float]] = []
     original = sweep._instability.set_excitation
 
-    def spy(omega, amplitude, t_s=None):
+    def spy(omega, amplitude, t_s=None, **options):
         if omega is not None:
             starts.append((omega, t_s))
-        original(omega, amplitude, t_s)
+        original(omega, amplitude, t_s, **options)
 
     sweep._instability.set_excitation = spy
     outcome = sweep.run()
