@@ -318,8 +318,7 @@ def main() -> int:
         for p in args.gains:
             rec, ecu = run_ramp(p, 0, ramp, linear=True)
             true = ecu.truth().at(grid)
-            for name, est in (("local", local_estimate(rec, args.window, grid)),
-                              ("spectral", spectral_estimate(rec, args.smooth, grid))):
+            for est in (local_estimate(rec, args.window, grid), spectral_estimate(rec, args.smooth, grid)):
                 err = est / true
                 for part in (grid < SPLIT_RAD_S, grid >= SPLIT_RAD_S):
                     ok = part & np.isfinite(err)
