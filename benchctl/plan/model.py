@@ -120,31 +120,6 @@ class FrequencyPoint:
 
 
 @dataclass(frozen=True)
-class PresweepConfig:
-    """``frequencies.auto.presweep:``: a ramp of the oscillator period before the first tuning's points.
-
-    Replaces the coarse pass: the period is written every ``step_s`` from the band's
-    longest to its shortest along a schedule of ``cycles_per_octave`` (the period then
-    falls linearly in time), the oscillator is switched off and ``tail_s`` recorded; a
-    rough response read from it seeds the bracket points (:mod:`benchctl.sweep.presweep`).
-
-    Attributes
-    ----------
-    cycles_per_octave : float
-        Oscillator cycles per octave of the ramp (3: 26 s over 1-35 rad/s).
-    step_s : float
-        ECU time between period writes (0.6 s: the instability detector analyses every
-        hold; it needs 0.55 s after a change).
-    tail_s : float
-        Recorded with the oscillator off after the ramp (the loop's response decays).
-    """
-
-    cycles_per_octave: float = 3.0
-    step_s: float = 0.6
-    tail_s: float = 2.0
-
-
-@dataclass(frozen=True)
 class AutoBand:
     """``frequencies.auto:``: the sweep chooses the frequencies inside a band.
 
@@ -159,8 +134,6 @@ class AutoBand:
         Most points measured per tuning (``max_points:``), coarse pass included.
     given_as : {"band_rad_s", "band_periods_s"}
         Which key the plan used.
-    presweep : PresweepConfig or None
-        ``presweep:``: a ramp instead of the first tuning's coarse pass (None: the coarse pass).
     """
 
     lo_rad_s: float
@@ -168,7 +141,6 @@ class AutoBand:
     coarse_octaves: float = 1.0
     max_points: int = 20
     given_as: Literal["band_rad_s", "band_periods_s"] = "band_rad_s"
-    presweep: PresweepConfig | None = None
 
     @property
     def periods_s(self) -> tuple[float, float]:

@@ -21,7 +21,6 @@ from benchctl.plan.model import (
     OperatingPointRule,
     OscillatorConfig,
     OutputConfig,
-    PresweepConfig,
     RefineConfig,
     ResponseLimit,
     SettleConfig,
@@ -215,7 +214,6 @@ def _auto_band(section: Section) -> AutoBand | None:
     d = AutoBand(1.0, 2.0)
     coarse = section.number("coarse_octaves", default=d.coarse_octaves, gt=0, le=3)
     max_points = section.integer("max_points", default=d.max_points, ge=2, le=200)
-    presweep = _presweep(section)
     section.finish()
     if len(given) != 1:
         message = ("give band_rad_s or band_periods_s, not both" if given else
@@ -238,30 +236,7 @@ def _auto_band(section: Section) -> AutoBand | None:
                         "octave: give a wider band, or the periods themselves (periods_s)")
         return None
     return AutoBand(lo_rad_s=lo, hi_rad_s=hi, coarse_octaves=coarse, max_points=max_points,
-                    given_as=key, presweep=presweep)  # type: ignore[arg-type]
-
-
-def _presweep(section: Section) -> PresweepConfig | None:
-    """``frequencies.auto.presweep:``: ``ramp`` (the defaults) or a mapping of settings."""
-    if not section.has("presweep"):
-        return None
-    raw = section.mapping["presweep"]
-    d = PresweepConfig()
-    if raw == "ramp" or raw is None:
-        return d
-    if not isinstance(raw, dict):
-        section.log.add(section.where("presweep"), f"expected 'ramp' or a mapping (cycles_per_octave, step_s, "
-                        f"tail_s), got {raw!r}")
-        return None
-    sub = section.section("presweep")
-    assert sub is not None
-    cycles = sub.number("cycles_per_octave", default=d.cycles_per_octave, ge=0.5, le=20)
-    step = sub.number("step_s", default=d.step_s, ge=0.6, le=5)
-    tail = sub.number("tail_s", default=d.tail_s, ge=0, le=30)
-    sub.finish()
-    if cycles is None or step is None or tail is None:
-        return None
-    return PresweepConfig(cycles_per_octave=cycles, step_s=step, tail_s=tail)
+                    given_as=key)  # type: ignore[arg-type]
 
 
 def _refine(section: Section, settle_mode: str, *, auto: bool) -> RefineConfig | None:

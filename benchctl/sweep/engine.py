@@ -46,7 +46,6 @@ from benchctl.sweep.outcome import OutputFailed, SweepOutcome
 from benchctl.sweep.planner import PlannedPoint, make_planner
 from benchctl.sweep.point import PointWindow
 from benchctl.sweep.ports import DaqBlockLike, DaqStreamPort, EcuPort, WriteRecordLike
-from benchctl.sweep.presweep_run import RampRun
 from benchctl.sweep.resume import ResumeState
 from benchctl.sweep.safe_state import OscillatorNames, SafeState, SafeStateReport
 from benchctl.sweep.signals import Interrupted, interrupts_deferred, interrupts_raise
@@ -288,13 +287,6 @@ class Sweep:
             if plan.stop.quiet_s > 0:
                 self._quiet_check(ti, t_tuning)
             self._planner.start_tuning(ti, previous)
-            ramp = getattr(self._planner, "presweep_schedule", lambda: None)()
-            if ramp is not None:  # auto.presweep: a ramp instead of the coarse pass (sweep/presweep_run.py)
-                self._checkpoint("next: presweep ramp")
-                reading = RampRun(plan, ramp, write=self._write, next_block=self._next_block, oscillator=self._osc,
-                                  event=self._event, now_s=lambda: self._clock.now_s).run(start_oscillator=True)
-                self.sinks.tuning_field(ti, "presweep", reading.to_dict())
-                self._planner.presweep_measured(reading)  # type: ignore[attr-defined]
             while (fp := self._planner.next_point(state.measured)) is not None:
                 pi = len(state.measured)
                 point = self._measure_on_operating_point(ti, pi, fp, first=(pi == first_new))

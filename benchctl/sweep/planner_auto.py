@@ -73,7 +73,6 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
-from benchctl.sweep.presweep import RampReading, RampSchedule
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -113,8 +112,6 @@ class AdaptivePlanner:
         self._measured_phase_ci: list[tuple[float, float]] = []
         self._planned_log: dict[int, PlannedPoint] = {}
         self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
-        self._ramp_pending = False  # auto.presweep: the first tuning waits for its ramp
-        self._ramp_ran = False
 
     @classmethod
     def from_plan(cls, plan: Plan) -> AdaptivePlanner:
@@ -149,32 +146,10 @@ class AdaptivePlanner:
                                              s.carry_window_db, s.carry_window_deg)
                         if self._in_band(b.predicted_omega_rad_s))
         self._carried = carried
-        self._ramp_pending = False
-        if not carried and not self._previous and s.presweep is not None and not self._ramp_ran:
-            self._seeds = ()
-            self._ramp_pending = True  # presweep_schedule, then presweep_measured
-            return
         if not carried:
             self._seeds = self._coarse_seeds()
             return
         self._seeds = tuple(self._carried_seeds(carried, reading))
-
-    def presweep_schedule(self) -> RampSchedule | None:
-        """The ramp to run before this tuning's points (``auto.presweep``, nothing carried), else None."""
-        s = self.settings
-        if not self._ramp_pending or s.presweep is None or s.band_rad_s is None:
-            return None
-        amplitude = self.amplitude.range.start if self.amplitude is not None else s.added_amplitude
-        return RampSchedule(s.band_rad_s[0], s.band_rad_s[1], s.presweep, amplitude)
-
-    def presweep_measured(self, reading: RampReading) -> None:
-        """The ramp's rough response seeds the tuning as a previous tuning's would: points
-        around its crossings (the coarse pass if it found none)."""
-        self._ramp_pending = False
-        self._ramp_ran = True
-        self.start_tuning(0, reading.points)
-        self._ramp_ran = False
-        self._history = []  # the ramp is no tuning: later tunings' gap rules do not read it
 
     def _carried_seeds(self, carried: Sequence[Bracket], reading: ResponseReading | None) -> list[_Proposal]:
         """Points around the previous tuning's crossings, -180 deg crossings first (the

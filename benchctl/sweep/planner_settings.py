@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from benchctl.plan.model import Plan, PresweepConfig
+from benchctl.plan.model import Plan
 
 
 @dataclass(frozen=True)
@@ -84,8 +84,6 @@ class PlacementSettings:
         above it, at the plan's CI targets without the critical tightening (its weight
         in the margin is small; the margin's own CI is still checked). 0: a symmetric
         pair, both at the critical targets.
-    presweep : PresweepConfig or None
-        ``auto.presweep``: a ramp instead of the first tuning's coarse pass.
     """
 
     band_rad_s: tuple[float, float] | None = None
@@ -120,7 +118,6 @@ class PlacementSettings:
     max_phase_step_deg: float = 90.0
     hold_ramp_period_s: float = 1.5
     read_offset_octaves: float = 0.05
-    presweep: PresweepConfig | None = None
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PlacementSettings:
@@ -137,7 +134,6 @@ class PlacementSettings:
             max_points=freq.auto.max_points if freq.auto else len(freq.periods_s) + freq.refine.max_added,
             ci_gain_db=settle.ci_gain_db, ci_phase_deg=settle.ci_phase_deg,
             critical_ci_factor=settle.critical_ci_factor,
-            presweep=freq.auto.presweep if freq.auto else None,
         )
 
     @property
