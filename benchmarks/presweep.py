@@ -39,8 +39,34 @@ seeds, the worst crossing error of each estimate and the misses/spurious; then t
 transient bias (noise-free, linear plant) of both estimates' gain and phase over the band
 against the truth, by ramp rate.
 
-    python benchmarks/presweep.py                       # 5 seeds, about a minute
-    python benchmarks/presweep.py --seeds 10 --cycles 2 3 4
+    python benchmarks/presweep.py                       # 5 seeds, about 2 minutes here
+    python benchmarks/presweep.py --seeds 8 --step 1.0 --cycles 2 3 4
+
+Measured here (2 cpus, 8 seeds, writes every 0.6 s): the spectral reading locates every
+crossing of P = 0.2, 1.0, 2.1 within 0.21 octave (worst) at 2 cycles/octave (19.6 s of
+bench time), 0.17 at 3 (28.4 s), 0.12 at 4 (37.2 s), against the coarse pass's 72 s and
+1 octave; the hard ones are P = 0.2's 5.5 and 9.1 rad/s, the two ends of a phase dip only
+11 deg below -180 deg, 19-30 dB down. With writes every 1.0 s (the dry run's DAQ block, the
+fastest a host writing on block arrival manages there) 0.24-0.26 octave at 2-3 cycles. The
+sliding fit misses crossings (1-3 cycles/octave) or is 0.2-0.5 octave off, and its bias
+without noise is 6-9 deg at 1-3 rad/s at 2-3 cycles/octave (2 deg at the thesis's 120 s
+ramp, 8.3) and up to 90 deg near the lightly damped servo resonance at 15-30 rad/s: the
+thesis's finding that the single ramp was too fast at the low frequencies belongs to a
+reading at the instantaneous frequency; the spectral ratio has no such bias (0.3 deg
+below 3 rad/s; 2-5 deg above, 5-9 deg with 1 s writes: the stepped period leaves the top
+octaves thinly excited, and leakage takes over).
+
+End to end it did not buy bench time. Built as ``frequencies.auto.presweep`` (the ramp run
+by the engine with the watchers on, its rough response seeding the first tuning's bracket
+points as a previous tuning's crossings would) and dry-run on
+``configs/static-waves-2-auto.yaml``: the first tuning P = 0.2 cost 151/157/176/211 s with
+the coarse pass, 224/212/206/221 s with a 3 cycles/octave ramp (29 s) and 152/267/176/197 s
+with 2 cycles/octave (20 s), over sim seeds 1-4; the whole sweep 712 s (coarse) vs 784 s
+(ramp, 3 cycles/octave), margin errors alike. The coarse pass's points are measured to
+loose targets and serve again as bracket ends and as the 1.5-octave gap cover; after a
+ramp the brackets are measured to the plan's targets and the gaps must be filled anyway,
+so at most about 20-30 s (3-4 % of the sweep) is there to gain, and only with a planner
+made for it. The option was therefore not kept.
 """
 
 from __future__ import annotations
@@ -258,10 +284,10 @@ def in_band(values: tuple[float, ...], lo: float, hi: float) -> tuple[float, ...
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--cycles", type=float, nargs="+", default=[1.0, 2.0, 3.0, 4.0, 6.0],
+    parser.add_argument("--cycles", type=float, nargs="+", default=[1.0, 2.0, 3.0, 4.0, 8.3],
                         help="cycles per octave of the ramps compared")
     parser.add_argument("--gains", type=float, nargs="+", default=[0.2, 1.0, 2.1], help="P-tunings")
-    parser.add_argument("--step", type=float, default=0.2, help="s between period writes")
+    parser.add_argument("--step", type=float, default=0.6, help="s between period writes (0.6: the detector analyses every hold)")
     parser.add_argument("--amplitude", type=float, default=1.0, help="oscillator amplitude, %%")
     parser.add_argument("--window", type=float, default=2.0, help="local fit window, cycles")
     parser.add_argument("--smooth", type=float, default=8.0, help="spectral smoothing, 1/octaves")
@@ -298,14 +324,16 @@ def main() -> int:
                 local_s.append(score(crossings(grid, local_estimate(rec, args.window, grid)), *truths[p]))
                 spec_s.append(score(crossings(grid, spectral_estimate(rec, args.smooth, grid)), *truths[p]))
             cells = []
+            n_true = len(truths[p][0]) + len(truths[p][1])
             for scores in (local_s, spec_s):
-                worst = [s.worst_octaves for s in scores]
-                cells.append(f"{np.median(worst):.3f}/{max(worst):.3f} "
+                worst = [s.worst_octaves for s in scores if s.misses < n_true]  # something located
+                text = f"{np.median(worst):.3f}/{max(worst):.3f}" if worst else "-"
+                cells.append(f"{text} "
                              f"{sum(s.misses for s in scores):>4d} {sum(s.spurious for s in scores):>4d}")
             print(f"{c:5g} {ramp.bench_s:7.1f} {p:4g} | {cells[0]:>25s} | {cells[1]:>28s} | "
                   f"{max(peaks):9.2f}", flush=True)
-    print("worst oct: median/worst over the seeds of the largest crossing error (octaves); "
-          "miss/spur: summed over the seeds")
+    print("worst oct: median/worst over the seeds of the largest error of a located crossing (octaves; "
+          "'-': none located); miss/spur: summed over the seeds")
     print()
     print(f"transient bias (linear plant, no noise): largest |error| against the truth, gain dB/phase deg, "
           f"below and above {SPLIT_RAD_S:g} rad/s, local then spectral, per P")
