@@ -152,3 +152,19 @@ def test_the_detector_lets_the_forced_response_ring_on_for_the_loops_ring_down()
     assert ringing > 4.0 * default
     # a ring-down shorter than the detector's own carry changes nothing
     assert baseline_after_switch(0.2, 3.0) == pytest.approx(default)
+
+
+def test_a_switch_from_a_long_period_waits_for_the_old_response_to_ring_down():
+    """After 4.7 s at throttle P = 2.0 the slow mode (0.7 s) drifts on: a short point next
+    waits three of its time constants, more than its own 20 rad/s ring-down needs."""
+    from benchctl.sweep.ringing import ring_down
+
+    measured = points_around(2.0, 1.35) + points_around(2.0, 20.5)
+    ring = ring_down(20.5, 1.35, measured)
+    assert ring.old_tau_s is not None and ring.new_tau_s is not None
+    assert ring.old_tau_s > ring.new_tau_s
+    assert ring.tau_s == ring.old_tau_s
+    assert 0.4 < ring.old_tau_s < 1.0  # the loop's slowest mode: 0.68 s (spectral radius)
+    assert ring.settle_s() == pytest.approx(SETTLE_TIME_CONSTANTS * ring.old_tau_s)
+    # from rest (the first point of a tuning) only the new point counts
+    assert ring_down(20.5, None, measured).tau_s == ring.new_tau_s

@@ -73,7 +73,7 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
-from benchctl.sweep.ringing import SETTLE_TIME_CONSTANTS, ring_time_constant_s
+from benchctl.sweep.ringing import ring_down
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -498,13 +498,17 @@ class AdaptivePlanner:
         # only if the point's own estimate lies near a crossing (the settle rule): a point
         # placed to bracket a crossing that has moved away is not measured as a bracket end
         period_s = _TWO_PI / omega
-        tau_s = ring_time_constant_s(omega, measured, self._previous)
-        settle_s = None if tau_s is None else min(SETTLE_TIME_CONSTANTS * tau_s, s.max_settle_s)
+        # the ring-down: the new forced response builds up with the modes near omega, and
+        # the old one rings on with the modes near the last point's frequency (after a long
+        # period a slow mode's drift biased the next short point 0.2 dB for 3 s)
+        ring = ring_down(omega, measured[-1].omega_rad_s if measured else None, measured, self._previous)
+        settle_s = ring.settle_s(s.max_settle_s)
         if settle_s is not None and settle_s > s.settle_periods * period_s:
-            reason += f"; {settle_s:.3g} s discarded first (the loop rings with a {tau_s:.3g} s time constant here)"
+            where = "here" if ring.tau_s == ring.new_tau_s else "at the last point"
+            reason += f"; {settle_s:.3g} s discarded first (the loop rings with a {ring.tau_s:.3g} s time constant {where})"
         else:
             settle_s = None
         return PlannedPoint(period_s=period_s, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
-                            min_periods=min_periods, settle_s=settle_s, ring_tau_s=tau_s)
+                            min_periods=min_periods, settle_s=settle_s, ring_tau_s=ring.new_tau_s)

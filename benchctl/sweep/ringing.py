@@ -17,7 +17,10 @@ pole. :func:`ring_time_constant_s` evaluates that bound at a point's frequency f
 response measured so far (this tuning's points within :data:`NEAR_OCTAVES`, else the
 previous tuning's, with a margin), and :func:`settle_time_s` asks for
 :data:`SETTLE_TIME_CONSTANTS` of it before the point's estimate starts (the mode down to
-5 %); the growth watchdog waits as long before it judges (a build-up from rest near the
+5 %), taking the longer of the new point's and the last point's (the old forced
+response rings on as a free transient with the modes near the old frequency: after a
+4.7 s period at throttle P = 2.0 the next point at 20.5 rad/s read 0.24 dB low for 3 s,
+the slow mode's drift); the growth watchdog waits as long before it judges (a build-up from rest near the
 mode rises for that long), and the instability detector lets the forced response it
 leaves at the next switch ring on as long. Far from the pole ``|1 + L|`` is large and
 the time is shorter than the settle rule's own discard.
@@ -28,6 +31,7 @@ from __future__ import annotations
 import cmath
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -129,6 +133,45 @@ def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
     return factor * abs(slope) / max(abs(1.0 + value), MIN_ONE_PLUS_L)
 
 
+@dataclass(frozen=True)
+class RingDown:
+    """The ring-down at a switch from the last point to the next.
+
+    Attributes
+    ----------
+    new_tau_s, old_tau_s : float or None
+        :func:`ring_time_constant_s` at the next point's frequency (its forced response
+        builds up with it) and at the last point's (the old forced response rings on with
+        it as a free transient); None where it cannot be estimated.
+    """
+
+    new_tau_s: float | None
+    old_tau_s: float | None
+
+    @property
+    def tau_s(self) -> float | None:
+        """The longer of the two (None when neither is known)."""
+        return max((t for t in (self.new_tau_s, self.old_tau_s) if t is not None), default=None)
+
+    def settle_s(self, max_s: float | None = None) -> float | None:
+        """:data:`SETTLE_TIME_CONSTANTS` times :attr:`tau_s`, at most ``max_s``."""
+        tau = self.tau_s
+        if tau is None:
+            return None
+        settle = SETTLE_TIME_CONSTANTS * tau
+        return settle if max_s is None else min(settle, max_s)
+
+
+def ring_down(omega_rad_s: float, last_omega_rad_s: float | None, measured: Sequence[PointEstimate],
+              previous: Sequence[PointEstimate] | None = None) -> RingDown:
+    """The ring-down of a switch to ``omega`` from ``last_omega`` (None: from rest)."""
+    new = ring_time_constant_s(omega_rad_s, measured, previous)
+    old = None
+    if last_omega_rad_s is not None and math.isfinite(last_omega_rad_s) and last_omega_rad_s > 0:
+        old = ring_time_constant_s(last_omega_rad_s, measured, previous)
+    return RingDown(new, old)
+
+
 def settle_time_s(omega_rad_s: float, measured: Sequence[PointEstimate],
                   previous: Sequence[PointEstimate] | None = None, *,
                   max_s: float | None = None) -> float | None:
@@ -142,4 +185,4 @@ def settle_time_s(omega_rad_s: float, measured: Sequence[PointEstimate],
     return settle if max_s is None else min(settle, max_s)
 
 
-__all__ = ["NEAR_OCTAVES", "SETTLE_TIME_CONSTANTS", "ring_time_constant_s", "settle_time_s"]
+__all__ = ["NEAR_OCTAVES", "SETTLE_TIME_CONSTANTS", "RingDown", "ring_down", "ring_time_constant_s", "settle_time_s"]
