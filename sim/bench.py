@@ -45,7 +45,7 @@ import can
 
 from sim.a2l import write_a2l
 from sim.config import SimConfig
-from sim.ecu import SimulatedEcu
+from sim.ecu import FAST_CHANNEL, SimulatedEcu
 from sim.fault_injector import FaultInjector, FaultRecord, Outgoing
 from sim.faults import Reset
 from sim.lockstep import FreeRunningPacer, LockstepGate, LockstepPacer, Pacer
@@ -404,7 +404,10 @@ class SimulatedBench:
         """Run up to ``count`` ticks; fewer if stopped or paused meanwhile.
 
         Without faults and at a speed that serves commands once per loop task, the ticks
-        run inline (what :meth:`_tick` does for that case, without its per-tick checks).
+        run inline (what :meth:`_tick` does for that case, without its per-tick checks),
+        and the 1 ms ticks up to the next loop task run in one call
+        (:meth:`SimulatedEcu.step_fast`) while no DAQ list runs on the 1 ms event:
+        nothing is sampled or served between them, so nothing observable changes.
         """
         stop, pause = self._stop_event, self._pause_event
         if self.faults.active or self._serve_every_tick:
@@ -415,7 +418,20 @@ class SimulatedBench:
             return
         ecu, slave, lock, daq = self.ecu, self.slave, self._lock, self.slave.daq
         ticks_per_task = self._ticks_per_task
-        for _ in range(count):
+        left = count
+        while left > 0:
+            batch = min(ecu.fast_ticks_to_loop(), left)
+            if batch > 1 and not daq.samples_channel(FAST_CHANNEL):
+                with lock:
+                    if pause.is_set():  # checked under the lock: no tick once pause() returned
+                        return
+                    ecu.step_fast(batch)
+                    self._ticks += batch
+                left -= batch
+                if stop.is_set() or pause.is_set():
+                    return
+                continue
+            left -= 1
             if (ecu.tick + 1) % ticks_per_task == 0:
                 self._serve(transport)
             with lock:

@@ -264,6 +264,32 @@ class SimulatedEcu:
         self._loop_task()
         return (LOOP_CHANNEL, FAST_CHANNEL)
 
+    def fast_ticks_to_loop(self) -> int:
+        """Base ticks that would run the 1 ms task only before the next loop task (0 to ``ticks_per_task - 1``)."""
+        return self._ticks_per_task - 1 - self._tick % self._ticks_per_task
+
+    def step_fast(self, count: int) -> None:
+        """``count`` calls of :meth:`step` that run the 1 ms task only, as one call.
+
+        Memory afterwards holds what it would after the last of them (the 1 ms task's
+        measurements are published lazily either way); nothing is observable between
+        them, so use it only where nothing needs to be (no DAQ list on the 1 ms event,
+        no command in between). The model runs them in one loop
+        (:meth:`~sim.models.base.PlantModel.fast_ticks`).
+
+        Raises
+        ------
+        ValueError
+            If one of the ticks would run the loop task (``count`` >
+            :meth:`fast_ticks_to_loop`) or ``count`` is negative.
+        """
+        if not 0 <= count <= self.fast_ticks_to_loop():
+            raise ValueError(f"{count} ticks would reach the loop task ({self.fast_ticks_to_loop()} before it)")
+        if count:
+            self._tick += count
+            self.model.fast_ticks(self.hw, count)
+            self.memory.pending_write = self._write_fast
+
     def _publish_fast(self) -> None:
         """Write the 1 ms task's measurements of the last tick (what ``step`` leaves pending)."""
         self._set_fast_counter(self._tick & 0xFFFF_FFFF)

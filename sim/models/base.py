@@ -73,6 +73,17 @@ class PlantModel(ABC):
     def fast_task(self, hw: float) -> None:
         """Advance the plant one base tick with ``hw`` held, then run the 1 ms task."""
 
+    def fast_ticks(self, hw: float, count: int) -> None:
+        """``count`` calls of :meth:`fast_task` with ``hw`` held, as one call.
+
+        The ECU runs the 1 ms ticks between two loop tasks through it when nothing
+        needs service between them. A model may override it with a tighter loop; the
+        state afterwards must be exactly (bit for bit) that of ``count`` calls.
+        """
+        fast_task = self.fast_task
+        for _ in range(count):
+            fast_task(hw)
+
     @abstractmethod
     def loop_task(self) -> float:
         """Run the loop task and return Ch."""

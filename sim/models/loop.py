@@ -149,6 +149,10 @@ class LoopModel(PlantModel):
     def fast_task(self, hw: float) -> None:
         self._pending_hw = hw
 
+    def fast_ticks(self, hw: float, count: int) -> None:
+        if count > 0:
+            self._pending_hw = hw
+
     def loop_task(self) -> float:
         # advance the state over the period that just ended, with Hw held over it
         u = self._delay.push(self._pending_hw)

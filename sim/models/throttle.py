@@ -279,6 +279,87 @@ class ThrottleModel(PlantModel):
         self._v = v
         self._theta_prev = theta
 
+    def fast_ticks(self, hw: float, count: int) -> None:
+        """``count`` ticks of :meth:`fast_task` with ``hw`` held, in one loop over local variables.
+
+        The same arithmetic in the same order as ``fast_task`` (and its
+        ``_integrate_nonlinear``), so the state afterwards is bit-identical to
+        ``count`` calls (tests/test_sim_fast_ticks.py); only the attribute look-ups
+        and calls per tick are gone.
+        """
+        q, w, v = self._q, self._w, self._v
+        i_servo, d_filt, theta_old = self._i_servo, self._d_filt, self._theta_prev
+        m = self._m_manifold
+        b, a0, theta0 = self._b, self._a0, self._theta0
+        nonlinear, substeps = self._nonlinear, self._substeps
+        zoh_open, zoh_close = self._zoh_open, self._zoh_close
+        lp00, lp01, lp10, lp11, lg0, lg1 = self._zoh_linear
+        preload, friction = self._preload, self._friction
+        k_air, leak, beta_up, beta_down = self._k_air, self._leak, self._beta_up, self._beta_down
+        d_alpha, kp, kd, ki_t, limit = self._d_alpha, self._kp, self._kd, self._ki_t, self._v_limit
+        induction = self._induction
+        buf, index, delay = induction._buffer, induction._index, induction.delay
+        size = len(buf)
+        m_delayed = self._m_delayed
+        ff = a0 * (hw - theta0)
+        if self._preload_model:
+            ff += self._preload_model if hw >= theta0 else -self._preload_model
+        ff_v = ff * self._inv_b
+        copysign = math.copysign
+        for _ in range(count):
+            bv = b * v
+            if nonlinear:
+                for _ in range(substeps):
+                    p00, p01, p10, p11, g0, g1 = zoh_close if w < 0.0 else zoh_open
+                    u = bv
+                    if preload:
+                        if q > _EPS_Q:
+                            u -= preload
+                        elif q < -_EPS_Q:
+                            u += preload
+                        elif abs(bv - a0 * q) <= preload and abs(w) < _EPS_W:
+                            w = 0.0
+                            continue
+                        else:
+                            u -= copysign(preload, bv - a0 * q)
+                    if friction:
+                        if w > _EPS_W:
+                            u -= friction
+                        elif w < -_EPS_W:
+                            u += friction
+                        else:
+                            net = u - a0 * q
+                            if abs(net) <= friction:
+                                w = 0.0
+                                continue
+                            u -= copysign(friction, net)
+                    q, w = p00 * q + p01 * w + g0 * u, p10 * q + p11 * w + g1 * u
+            else:
+                q, w = lp00 * q + lp01 * w + lg0 * bv, lp10 * q + lp11 * w + lg1 * bv
+            m_ss = k_air * (theta_old - leak)
+            m += (m_ss - m) * (beta_up if m_ss >= m else beta_down)
+            index += 1
+            if index == size:
+                index = 0
+            buf[index] = m
+            out = index - delay
+            m_delayed = buf[out if out >= 0 else out + size]
+            theta = theta0 + q
+            error = hw - theta
+            d_filt += ((theta - theta_old) * _TICKS_PER_S - d_filt) * d_alpha
+            v = ff_v + kp * error + i_servo - kd * d_filt
+            if -limit <= v <= limit:
+                i_servo += ki_t * error
+            else:
+                v = limit if v > 0.0 else -limit
+                if (v > 0.0) != (error > 0.0):
+                    i_servo += ki_t * error
+            theta_old = theta
+        self._q, self._w, self._v = q, w, v
+        self._i_servo, self._d_filt, self._theta_prev = i_servo, d_filt, theta_old
+        self._m_manifold, self._m_delayed = m, m_delayed
+        induction._index = index
+
     def _integrate_nonlinear(self, q: float, w: float, bv: float) -> tuple[float, float]:
         """Sub-steps of the servo plant with preload, friction and asymmetric damping."""
         preload, friction, a0 = self._preload, self._friction, self._a0

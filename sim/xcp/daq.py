@@ -178,6 +178,10 @@ class DaqEngine:
         """True while at least one DAQ list runs (kept by ``_recompile``: asked every tick)."""
         return bool(self._compiled)
 
+    def samples_channel(self, event_channel: int) -> bool:
+        """True while a running list is bound to ``event_channel`` (its event must be sampled)."""
+        return event_channel in self._compiled
+
     def _list(self, number: int) -> DaqList:
         if not 0 <= number < len(self.lists):
             raise XcpCommandError(ErrorCode.ERR_OUT_OF_RANGE, f"no DAQ list {number}")
