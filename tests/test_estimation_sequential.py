@@ -9,7 +9,7 @@ import pytest
 from scipy import special
 
 from benchctl.estimation import PointTracker, SettleCriteria
-from benchctl.estimation.sequential import StopRule, bound_factor, selection_factor
+from benchctl.estimation.sequential import StopRule, bound_factor, convolve_full, selection_factor
 from benchctl.estimation.synthetic import sine_pair
 
 TRIALS = 20000
@@ -112,3 +112,15 @@ def test_a_rule_whose_selection_no_factor_corrects_widens_as_far_as_it_helps(per
     rule = StopRule(dof_per_period=1, first_look=2, last_look=60, confidence=0.8)
     factor = selection_factor(rule, periods)
     assert 1.0 <= factor <= 4.0 and math.isfinite(factor)
+
+
+@pytest.mark.parametrize(("size", "nu"), [(3, 2), (400, 2), (2001, 4), (6000, 8)])
+def test_convolve_full_is_scipy_fftconvolve(size: int, nu: int) -> None:
+    """The start-up saving (no scipy.signal import) changes no bit of the stopping masses."""
+    from scipy import signal
+
+    edges = np.concatenate(([0.0], (np.arange(size) + 0.5) * 0.05))
+    kernel = np.diff(special.chdtr(nu, edges))
+    mass = np.random.default_rng(size).random(size)
+    assert np.array_equal(convolve_full(mass, kernel), signal.fftconvolve(mass, kernel))
+    assert np.array_equal(convolve_full(kernel[:7], mass), signal.fftconvolve(kernel[:7], mass))

@@ -41,7 +41,7 @@ from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
-from scipy import optimize, signal, special
+from scipy import fft, optimize, special
 
 from benchctl.estimation.types import Interval, PointEstimate
 
@@ -196,6 +196,20 @@ def _factor(nu: int, first: int, last: int, confidence: float | None, level: flo
     return float(optimize.brentq(lambda c: coverage(c) - target, 1.0, _MAX_FACTOR, xtol=1e-4))
 
 
+def convolve_full(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The full linear convolution of two real 1-D arrays through the FFT.
+
+    The computation of ``scipy.signal.fftconvolve(a, b)`` (real FFTs of the next fast
+    length, then cut), result for result (tests/test_estimation_sequential.py), without
+    importing :mod:`scipy.signal`: that import (it pulls in :mod:`scipy.stats`) was a
+    second of a dry run's start-up.
+    """
+    shape = a.size + b.size - 1
+    n = fft.next_fast_len(shape, True)
+    spectrum = fft.rfftn(a, (n,), axes=(0,)) * fft.rfftn(b, (n,), axes=(0,))
+    return fft.irfftn(spectrum, (n,), axes=(0,))[:shape]
+
+
 def _stopped_mass(nu: int, first: int, last: int, confidence: float | None, p: float,
                   r2: float) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
     """Per look from ``first`` to ``last``: (dof, t quantile, W grid, probability mass
@@ -212,7 +226,7 @@ def _stopped_mass(nu: int, first: int, last: int, confidence: float | None, p: f
     mass[0] = 1.0                      # one period: no scatter yet
     out = []
     for n in range(2, last + 1):
-        mass = np.maximum(signal.fftconvolve(mass, kernel)[:size], 0.0)
+        mass = np.maximum(convolve_full(mass, kernel)[:size], 0.0)
         if n < first:
             continue
         dof = nu * (n - 1)
