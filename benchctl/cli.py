@@ -2,7 +2,11 @@
 
 Each sub-command is a module in :mod:`benchctl.commands` exposing ``NAME``, ``HELP``,
 ``add_arguments(parser)`` and ``run(args) -> int``. Modules listed in
-``COMMAND_MODULES`` that do not exist yet are simply not offered.
+``COMMAND_MODULES`` that do not exist yet are simply not offered. When the command
+line names a command first (``benchctl dry-run PLAN``), only that command's module is
+imported (the module of ``x-y`` is ``x_y``): the others' imports (the report's
+matplotlib, the recording readers) are a part of a second of start-up. Anything
+else (``--help``, ``--version``, no or an unknown command) gets the full parser.
 """
 
 from __future__ import annotations
@@ -18,9 +22,9 @@ from benchctl.errors import EXIT_BAD_INPUT, EXIT_FAILURE, BenchError
 COMMAND_MODULES = ("analyze", "validate", "dry_run", "run", "resume", "restore", "report")
 
 
-def _load_commands() -> list:
+def _load_commands(names: Sequence[str] = COMMAND_MODULES) -> list:
     modules = []
-    for name in COMMAND_MODULES:
+    for name in names:
         try:
             modules.append(importlib.import_module(f"benchctl.commands.{name}"))
         except ModuleNotFoundError as exc:
@@ -29,8 +33,25 @@ def _load_commands() -> list:
     return modules
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Build the ``benchctl`` argument parser with every available sub-command."""
+def _named_command(argv: Sequence[str]) -> str | None:
+    """The module of the command ``argv`` starts with, if it is one (else None)."""
+    if not argv:
+        return None
+    module = argv[0].replace("-", "_")
+    if argv[0].startswith("-") or module not in COMMAND_MODULES:
+        return None
+    loaded = _load_commands((module,))
+    return module if loaded and loaded[0].NAME == argv[0] else None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Build the ``benchctl`` argument parser with every available sub-command.
+
+    Parameters
+    ----------
+    only : str, optional
+        Offer this command module (an entry of ``COMMAND_MODULES``) alone.
+    """
     parser = argparse.ArgumentParser(
         prog="benchctl",
         description="Live stability-margin sweeps on an engine test bench over XCP.",
@@ -38,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"benchctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for module in _load_commands():
+    for module in _load_commands(COMMAND_MODULES if only is None else (only,)):
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
@@ -51,8 +72,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     Exit status: 0 success, 1 failure, 2 bad input, 3 sweep stopped early.
     """
     hook = sys.excepthook
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    arguments = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_named_command(arguments))
+    args = parser.parse_args(arguments)
     try:
         return int(args._run(args))
     except BenchError as exc:
