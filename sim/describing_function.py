@@ -185,7 +185,7 @@ class DescribingFunction:
         window = max(3, round(periods * samples_per_period))
         warmup = math.ceil(MIN_WARMUP_S / task_s)
         limit = math.ceil(self.max_time_s / task_s)
-        fast_task, loop_task = model.fast_task, model.loop_task
+        fast_ticks, loop_task = model.fast_ticks, model.loop_task  # fast_ticks: bit for bit ticks x fast_task
         sin = math.sin
         hws = np.empty(window)
         chs = np.empty(window)
@@ -197,8 +197,7 @@ class DescribingFunction:
         estimate = complex(math.nan, math.nan)
         while done < limit:
             for k in range(window):
-                for _ in range(ticks):
-                    fast_task(hw)
+                fast_ticks(hw, ticks)
                 ch = loop_task()
                 phases[k] = phase
                 hw = ch + amplitude * sin(phase)

@@ -343,8 +343,7 @@ class SimulatedEcu:
         n_fast = self._ticks_per_task
 
         def step_period(hw: float) -> float:
-            for _ in range(n_fast):
-                model.fast_task(hw)
+            model.fast_ticks(hw, n_fast)
             return model.loop_task()
 
         return linearise(

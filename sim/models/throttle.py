@@ -58,6 +58,7 @@ from __future__ import annotations
 import math
 import random
 from collections.abc import Mapping, Sequence
+from functools import lru_cache
 
 import numpy as np
 from scipy import linalg
@@ -91,8 +92,13 @@ RAW_FACTOR = 0.025  # % per count of the throttle sensor
 RAW_OFFSET = -5.0  # %
 
 
+@lru_cache(maxsize=256)
 def _zoh_2nd_order(a0: float, a1: float, h: float) -> tuple[float, ...]:
-    """Exact ZOH of ``q' = w, w' = -a0 q - a1 w + u`` over ``h``: Phi (row-major), then Gamma."""
+    """Exact ZOH of ``q' = w, w' = -a0 q - a1 w + u`` over ``h``: Phi (row-major), then Gamma.
+
+    Cached: a pure function of its floats, and the describing-function truth builds a
+    fresh model (three of these) per frequency it simulates.
+    """
     a = np.array([[0.0, 1.0], [-a0, -a1]])
     block = np.zeros((3, 3))
     block[:2, :2] = a * h
