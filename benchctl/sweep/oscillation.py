@@ -124,12 +124,14 @@ def analyse_window(
                 continue
             phase = w * t_s
             columns += [np.sin(phase), np.cos(phase)]
-    design = np.column_stack(columns)
+    design = np.empty((n, len(columns)))
+    for j, column in enumerate(columns):
+        design[:, j] = column
     coef, *_ = np.linalg.lstsq(design, ch, rcond=None)
     fitted = design @ coef
     residual = ch - fitted
     # half the swing of the fit: bounded by the data, whatever the oscillator's period
-    explained = 0.5 * float(np.ptp(fitted)) if omega_rad_s is not None and omega_rad_s > 0.0 else 0.0
+    explained = 0.5 * float(fitted.max() - fitted.min()) if omega_rad_s is not None and omega_rad_s > 0.0 else 0.0
     amplitude, omega, noise = _strongest_line(residual, dt, duration, min_cycles, pad_factor)
     return WindowAnalysis(
         t_end_s=float(t_s[-1]),
@@ -138,7 +140,7 @@ def analyse_window(
         unexplained_omega_rad_s=omega,
         explained_amplitude=float(explained),
         residual_rms=float(np.sqrt(np.mean(residual * residual))),
-        pp=float(np.ptp(ch)),
+        pp=float(ch.max() - ch.min()),
         noise_amplitude=noise,
     )
 
@@ -165,12 +167,14 @@ def _strongest_line(
     window, gain = _hann(n)
     nfft = 1 << max(int(math.ceil(math.log2(n * pad_factor))), 4)
     spectrum = np.abs(np.fft.rfft(residual * window, nfft))
-    omega = 2.0 * math.pi * np.arange(len(spectrum)) / (nfft * dt)
-    lo = int(np.searchsorted(omega, 2.0 * math.pi * min_cycles / max(duration, 1e-12)))
-    if lo >= len(spectrum):
+    size = len(spectrum)
+    span = nfft * dt
+    lo = _first_line_at(2.0 * math.pi * min_cycles / max(duration, 1e-12), span, size)
+    if lo >= size:
         return 0.0, math.nan, math.nan
-    noise = 2.0 * float(np.median(spectrum[lo:])) / gain
-    k = lo + int(np.argmax(spectrum[lo:]))
+    band = spectrum[lo:]
+    noise = 2.0 * _median(band) / gain
+    k = lo + int(band.argmax())
     peak, step = float(spectrum[k]), 0.0
     if lo < k < len(spectrum) - 1 and peak > 0.0:  # parabola through the log-magnitudes
         left, right = math.log(max(spectrum[k - 1], 1e-300)), math.log(max(spectrum[k + 1], 1e-300))
@@ -179,5 +183,31 @@ def _strongest_line(
         if curvature < 0.0:
             step = 0.5 * (left - right) / curvature
             peak = math.exp(mid - 0.25 * (left - right) * step)
-    d_omega = float(omega[1] - omega[0])
-    return 2.0 * peak / gain, float(omega[k]) + step * d_omega, noise
+    d_omega = 2.0 * math.pi / span  # omega[1] - omega[0] of the line frequencies, bit for bit
+    return 2.0 * peak / gain, 2.0 * math.pi * k / span + step * d_omega, noise
+
+
+def _first_line_at(omega_rad_s: float, span_s: float, size: int) -> int:
+    """The first of the ``size`` lines ``2 pi i / span_s`` at or above ``omega_rad_s``.
+
+    What ``np.searchsorted(2 pi arange(size) / span_s, omega_rad_s)`` returns (the same
+    floating-point line frequencies), without building the array.
+    """
+    i = min(max(int(math.ceil(omega_rad_s * span_s / (2.0 * math.pi))), 0), size)
+    while i > 0 and 2.0 * math.pi * (i - 1) / span_s >= omega_rad_s:
+        i -= 1
+    while i < size and 2.0 * math.pi * i / span_s < omega_rad_s:
+        i += 1
+    return i
+
+
+def _median(values: np.ndarray) -> float:
+    """``np.median(values)`` (NaN if one is NaN) by one partition, without its overhead."""
+    n = values.size
+    half = n // 2
+    part = np.partition(values, [half - 1, half, n - 1] if n % 2 == 0 else [half, n - 1])
+    if math.isnan(part[-1]):
+        return math.nan
+    if n % 2:
+        return float(part[half])
+    return (float(part[half - 1]) + float(part[half])) / 2.0
