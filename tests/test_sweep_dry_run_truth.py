@@ -55,6 +55,10 @@ def test_an_amplitude_controlled_dry_run_reports_the_truth_at_each_points_amplit
         assert df["margins"]["gm_db"] == pytest.approx(truth["margins"]["gm_db"], abs=0.05)
         assert df["margins"]["gm_amplitude"] is not None
     assert len(used) > 1  # the amplitudes did differ: the truth followed them
+    # the plot and the report are drawn once, after the truth is in results.json: both show it
+    report = (tmp_path / "run" / "report.html").read_text()
+    assert "truth (DF)" in report
+    assert (tmp_path / "run" / "bode.png").stat().st_mtime_ns >= (tmp_path / "run" / "results.json").stat().st_mtime_ns
 
 
 def test_the_mode_is_the_simulators_amplitude_source() -> None:

@@ -96,8 +96,9 @@ class DryRunTruth:
         """After the sweep: the describing functions at the measured points into ``results.json``.
 
         Waits for the worker (the last tuning's is computed now), adds each tuning's
-        as its ``truth.describing_function``, rewrites ``results.json`` atomically and
-        redraws ``bode.png`` beside it. Nothing in mode ``"plan"``.
+        as its ``truth.describing_function`` and rewrites ``results.json`` atomically;
+        the sweep draws ``bode.png`` and ``report.html`` after it (``Sweep(before_outputs=...)``).
+        Nothing in mode ``"plan"``.
 
         Returns
         -------
@@ -124,7 +125,6 @@ class DryRunTruth:
         if not changed:
             return False
         atomic_write_bytes(self._results_path, dumps_strict(document).encode("utf-8"))
-        _redraw(document, self._results_path.parent)
         return True
 
     def _read_tunings(self) -> list[dict[str, Any]]:
@@ -167,20 +167,6 @@ class DryRunTruth:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
-
-
-def _redraw(document: dict[str, Any], out_dir: Path) -> None:
-    """``bode.png`` again, from the updated document (it draws the describing function dotted).
-
-    ``report.html`` is not redrawn here (2.4 s): a page with the describing function at the
-    measured points is ``benchctl report`` of the directory.
-    """
-    try:
-        from benchctl.report.bode_plot import plot_bode
-
-        plot_bode(document, out_dir / "bode.png")
-    except Exception as exc:  # noqa: BLE001 - the plot is a convenience; results.json is the record
-        log.error("Bode plot failed: %s", exc)
 
 
 __all__ = ["MODE_MEASURED", "MODE_PLAN", "DryRunTruth", "describing_function_mode"]

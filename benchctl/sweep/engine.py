@@ -121,6 +121,10 @@ class Sweep:
     pace : callable, optional
         Dry run only: called with the last ECU time of each DAQ block the sweep takes
         (the simulator's clock runs in lockstep with it: :mod:`sim.lockstep`).
+    before_outputs : callable, optional
+        Dry run only: called once the safe state is reached and ``results.json`` closed,
+        before ``bode.png`` and ``report.html`` are drawn from it (the describing-function
+        truth at the measured points goes in there: both show it, drawn once).
     """
 
     def __init__(
@@ -135,8 +139,10 @@ class Sweep:
         safe_state_timeout_s: float | None = None,
         resume: ResumeState | None = None,
         pace: Callable[[float], None] | None = None,
+        before_outputs: Callable[[], object] | None = None,
     ) -> None:
         self.plan = plan
+        self._before_outputs = before_outputs
         self.ecu = ecu
         self.out_dir = Path(out_dir)
         self.observer = observer or NullObserver()
@@ -550,6 +556,11 @@ class Sweep:
         self.sinks.close()
         if not self.results.started:
             return None
+        if self._before_outputs is not None:
+            try:  # a dry run completes its describing-function truth in results.json here
+                self._before_outputs()
+            except Exception as exc:  # noqa: BLE001 - the truth is an oracle: never the reason outputs fail
+                log.error("before the outputs: %s", exc)
         bode_path = None
         try:
             from benchctl.report.bode_plot import plot_bode

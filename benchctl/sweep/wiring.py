@@ -43,7 +43,8 @@ at 40x is bench time (static-waves-2: 987 s at 0.2 ms, 1038 s at 1 ms)."""
 def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
                observer: SweepObserver | None, truth: Callable[[], Any] | None = None,
                resume: ResumeRequest | None = None, symbols: Any = None,
-               pace: Callable[[float], None] | None = None, daq_block_s: float | None = None) -> SweepOutcome:
+               pace: Callable[[float], None] | None = None, daq_block_s: float | None = None,
+               before_outputs: Callable[[], object] | None = None) -> SweepOutcome:
     from benchctl.ecu.session import EcuSession
 
     session = EcuSession(ecu_config, symbols=symbols, daq_block_s=daq_block_s)
@@ -51,7 +52,8 @@ def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
     try:
         start = resume.verify(session) if resume is not None else None  # refused: nothing written
         return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth, resume=start,
-                     safe_state_timeout_s=ecu_config.safe_state_timeout_s, pace=pace).run()
+                     safe_state_timeout_s=ecu_config.safe_state_timeout_s, pace=pace,
+                     before_outputs=before_outputs).run()
     finally:
         session.close()
 
@@ -147,8 +149,10 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
             outcome = _run_sweep(plan, ecu_config, out_dir, observer,
                                  truth=truth, resume=resume, symbols=simulator_symbols(bench.ecu),
                                  pace=gate.consumed if gate is not None else None,
-                                 daq_block_s=LOCKSTEP_DAQ_BLOCK_S if gate is not None else None)
-            truth.finish()  # auto / amplitude control: the describing function at the measured points
+                                 daq_block_s=LOCKSTEP_DAQ_BLOCK_S if gate is not None else None,
+                                 # auto / refine / amplitude control: the describing function at the
+                                 # measured points, in results.json before the plot and the report
+                                 before_outputs=truth.finish)
             return outcome
     finally:
         sys.setswitchinterval(previous_interval)
