@@ -122,7 +122,8 @@ def main() -> None:
               f"{'periods':>7} {'settled':>7} {'bias dB':>8} {'bias deg':>8}")
     print(header)
     print("-" * len(header))
-    old_crit = replace(CRITERIA, transient_taus_s=(), ci_method="auto", stop_confidence=None)
+    old_crit = replace(CRITERIA, transient_taus_s=(), ci_method="auto", stop_confidence=None,
+                       serial_correction=False)
     for k, (period_s, noise) in enumerate(CASES):
         text = ", ".join(f"{key.replace('_noise', '').replace('_std', '')}={value:g}"
                          for key, value in noise.items())

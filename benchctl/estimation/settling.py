@@ -28,7 +28,11 @@ Adaptive mode
     (``settled=False``, ``reason`` names the limit). A point stopped on its targets
     reports intervals widened for the rule's selection of a low scatter
     (:mod:`benchctl.estimation.sequential`; ``PointEstimate.ci_selection_factor``,
-    1.02-1.10 pooled), so that they cover 95 %; the stop decision is unchanged.
+    1.02-1.10 pooled), so that they cover 95 %; the stop decision is unchanged. Every
+    final adaptive point (stopped, limited or cut) of 8 periods or more also reports
+    its intervals widened for the serial correlation of its periods' contributions
+    (:mod:`benchctl.estimation.serialcorr`, ``serial_correction``), again without
+    changing when it stops.
 Fixed mode (the thesis protocol)
     Discard ``settle_periods``, measure ``measure_periods`` (``settled=True``), unless
     ``max_time_s`` comes first.
@@ -46,6 +50,7 @@ from scipy import special
 from benchctl.errors import EstimationError
 from benchctl.estimation.base import SineEstimator, make_estimator
 from benchctl.estimation.sequential import bound_factor, widen_for_selection
+from benchctl.estimation.serialcorr import widen_for_serial_correlation
 from benchctl.estimation.types import PointEstimate
 
 MODES = ("adaptive", "fixed")
@@ -122,6 +127,11 @@ class SettleCriteria:
         :mod:`benchctl.estimation.sinefit`). ``"periods"`` (per-period scatter) by
         default: the closed loop colours the noise, and the white-noise interval that
         ``"auto"`` picks below 10 periods covered 34-43 % in ``benchmarks/settling.py``.
+    serial_correction : bool
+        Adaptive: widen the final point's reported intervals for the lag-1
+        autocorrelation of its periods' contributions
+        (:func:`~benchctl.estimation.serialcorr.widen_for_serial_correlation`; from
+        ``serialcorr.MIN_PERIODS_SERIAL`` periods on). The stop decision never uses it.
     """
 
     mode: str = "adaptive"
@@ -140,6 +150,7 @@ class SettleCriteria:
     transient_taus_s: tuple[float, ...] = DEFAULT_TRANSIENT_TAUS_S
     ci_method: str = "periods"
     stop_confidence: float | None = STOP_CONFIDENCE
+    serial_correction: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -168,6 +179,9 @@ class SettleCriteria:
             value = getattr(self, name)
             if not isinstance(value, numbers.Real) or not value >= 0:
                 raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")
+        if not isinstance(self.serial_correction, bool):
+            raise CriteriaError(f"serial_correction must be true or false, "
+                                f"not {self.serial_correction!r}")
         if self.ci_method not in ("auto", "white", "periods"):
             raise CriteriaError(f"ci_method must be 'auto', 'white' or 'periods', "
                                 f"not {self.ci_method!r}")
@@ -368,7 +382,7 @@ class PointTracker:
                    "measured periods")
         else:
             why = f"data ended before the CI targets were met ({_ci_text(est)})"
-        return _with_outcome(est, False, why)
+        return _with_outcome(self._reported(est), False, why)
 
     # ------------------------------------------------------------------ decisions
 
@@ -456,8 +470,15 @@ class PointTracker:
 
     def _finish(self, settled: bool, why: str) -> None:
         assert self._current is not None  # only called with an estimate in hand
-        self._final = _with_outcome(self._current, settled, why)
+        self._final = _with_outcome(self._reported(self._current), settled, why)
         self._state = "done"
+
+    def _reported(self, est: PointEstimate) -> PointEstimate:
+        """``est`` as reported: widened for serial correlation in adaptive mode."""
+        c = self.criteria
+        if c.mode != "adaptive" or not c.serial_correction:
+            return est
+        return widen_for_serial_correlation(est)
 
     def _time_up(self) -> bool:
         limit = self.criteria.max_time_s

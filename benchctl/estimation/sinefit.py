@@ -54,6 +54,7 @@ import numpy as np
 from scipy import special
 
 from benchctl.estimation.base import Block, SineEstimator
+from benchctl.estimation.serialcorr import lag1_autocorr
 from benchctl.estimation.types import Interval, PointEstimate
 
 CI_METHODS = ("auto", "white", "periods")
@@ -401,6 +402,9 @@ class SineFitEstimator(SineEstimator):
         if k_local >= 2:
             cov_local = scores.T @ scores * (k_local / (k_local - 1.0))
             var_local = np.einsum("ij,jk,ik->i", jac, cov_local, jac)
+        # the periods' contributions to ln|L| and arg L, in time order: their lag-1
+        # autocorrelation (closed-loop noise coloured within one period's band)
+        lag1 = lag1_autocorr(scores @ jac.T)
         half, methods, dofs = self._half_widths(var_white, dof, var_local, k_local)
         gain_ci = None if half[0] is None else Interval(gain_db - _DB_PER_NEPER * half[0],
                                                         gain_db + _DB_PER_NEPER * half[0])
@@ -410,7 +414,9 @@ class SineFitEstimator(SineEstimator):
         return PointEstimate(gain=gain, gain_db=gain_db, phase_deg=phase_deg,
                              gain_db_ci=gain_ci, phase_deg_ci=phase_ci, reason="; ".join(notes),
                              snr_hw_db=_snr_db(hw, noise[0, 0]), snr_ch_db=_snr_db(ch, noise[1, 1]),
-                             ci_method=method, ci_dof=min(dofs), **base)
+                             ci_method=method, ci_dof=min(dofs),
+                             ci_lag1_gain=None if lag1 is None else float(lag1[0]),
+                             ci_lag1_phase=None if lag1 is None else float(lag1[1]), **base)
 
     def _half_widths(self, var_white: np.ndarray, dof: float, var_local: np.ndarray | None,
                      k_local: int) -> tuple[list[float | None], list[str], list[float]]:

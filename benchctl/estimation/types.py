@@ -89,6 +89,14 @@ class PointEstimate:
     ci_selection_factor : float
         Factor by which an adaptive point's intervals were widened for the stop rule's
         selection (:mod:`benchctl.estimation.sequential`); 1 if not.
+    ci_lag1_gain, ci_lag1_phase : float or None
+        Lag-1 autocorrelation (bias-corrected) of the periods' contributions to the
+        error of ln|L| and of arg L (:mod:`benchctl.estimation.serialcorr`); ``None``
+        if not computed (fewer than 3 periods, another estimator).
+    ci_serial_factor_gain, ci_serial_factor_phase : float
+        Factors by which a final adaptive point's gain and phase intervals were widened
+        for that correlation (:func:`~benchctl.estimation.serialcorr.
+        widen_for_serial_correlation`); 1 if not.
     """
 
     period_s: float
@@ -112,6 +120,10 @@ class PointEstimate:
     first_period: int = 0
     ci_dof: float | None = None
     ci_selection_factor: float = 1.0
+    ci_lag1_gain: float | None = None
+    ci_lag1_phase: float | None = None
+    ci_serial_factor_gain: float = 1.0
+    ci_serial_factor_phase: float = 1.0
 
     @property
     def response(self) -> complex:

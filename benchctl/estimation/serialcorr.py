@@ -1,0 +1,131 @@
+"""Serial correlation of the per-period contributions, and the widening it calls for.
+
+The ``"periods"`` interval of :mod:`benchctl.estimation.sinefit` takes the variance of
+the estimate from the scatter of the per-period contributions (the scores), which is
+right when those are independent from period to period. In a closed loop the noise is
+shaped by the loop, and a one-period window spans the band 0-2w: when the noise
+spectrum is not flat there (a peak near the oscillator frequency), neighbouring
+periods' contributions are correlated. Measured on the closed loop of
+``benchmarks/settling.py`` (lag-1 autocorrelation of the per-period ln|L| and arg L,
+60 periods, 400-1000 segments): +0.045 / +0.057 at 0.25 s, +0.055 / +0.080 at 0.5 s
+with coloured process noise, about 0 with white measurement noise only, -0.04 / -0.06
+at 5 s. Lag 2 and beyond are about 0. A positive lag-1 correlation ``rho`` makes the
+variance of the mean ``(1 + 2 rho)`` times what the scatter says, and under the stop
+rule the effect grows: replaying the same per-period estimates of the 0.25 s case in
+shuffled period order lifts the stopped points' coverage from 0.921 / 0.931 to
+0.950 / 0.955 (2000 segments).
+
+The correction here is the first-order (lag-1, MA(1)) one: variances times
+``1 + 2 rho``, ``rho`` the lag-1 autocorrelation of the point's own contributions
+(bias-corrected for the zero sum of residual scores, ``+ 1/K``), floored at 0 so that
+a negative estimate never narrows an interval, and used from
+:data:`MIN_PERIODS_SERIAL` periods on. With ``K`` periods the estimate's standard
+error is about ``1 / sqrt(K)`` (0.3 at 12 periods), far above the ``rho`` it is after:
+per point it is mostly noise, and the floor makes it a widening on average under white
+noise too (not in the median: half the estimates are floored). It is therefore applied
+to the *reported* interval only, never to the stop decision (which it would bias
+towards low estimates, and lengthen by about 20 %), like the selection factor of
+:mod:`benchctl.estimation.sequential`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from benchctl.estimation.types import Interval, PointEstimate
+
+MIN_PERIODS_SERIAL = 8
+"""Fewest periods whose lag-1 autocorrelation is used (its standard error is about
+``1 / sqrt(K)``: 0.35 at 8 periods; below, it would only add noise to the interval)."""
+
+MAX_LAG1 = 0.5
+"""Largest lag-1 autocorrelation used (variance at most doubled)."""
+
+
+def lag1_autocorr(contributions: np.ndarray) -> np.ndarray | None:
+    """Bias-corrected lag-1 autocorrelation of per-period contributions, per column.
+
+    Parameters
+    ----------
+    contributions : numpy.ndarray
+        Shape ``(K, m)``: per period (in time order), each quantity's share of the
+        estimate's error (e.g. the scores projected on ln|L| and arg L), summing to
+        about zero over the periods.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        Shape ``(m,)``: ``sum u_k u_{k+1} / sum u_k^2 + 1 / K`` (the ``+ 1/K`` removes
+        the bias that the zero sum gives white contributions); ``None`` with fewer
+        than 3 periods. A column with no scatter gives 0.
+    """
+    u = np.asarray(contributions, dtype=float)
+    if u.ndim != 2 or u.shape[0] < 3:
+        return None
+    k = u.shape[0]
+    num = np.sum(u[1:] * u[:-1], axis=0)
+    den = np.sum(u * u, axis=0)
+    safe = np.where(den > 0.0, den, 1.0)
+    return np.where(den > 0.0, num / safe, -1.0 / k) + 1.0 / k
+
+
+def serial_factor(lag1: float | None, periods: int,
+                  min_periods: int = MIN_PERIODS_SERIAL) -> float:
+    """Factor on a CI half-width for a lag-1 autocorrelation ``lag1``.
+
+    ``sqrt(1 + 2 rho)`` with ``rho = lag1`` clipped to ``[0, MAX_LAG1]``; 1 when
+    ``lag1`` is ``None`` or not finite, or with fewer than ``min_periods`` periods.
+    """
+    if lag1 is None or not math.isfinite(lag1) or periods < min_periods:
+        return 1.0
+    rho = min(max(float(lag1), 0.0), MAX_LAG1)
+    return math.sqrt(1.0 + 2.0 * rho)
+
+
+def widen_for_serial_correlation(est: PointEstimate, *,
+                                 min_periods: int = MIN_PERIODS_SERIAL) -> PointEstimate:
+    """``est`` with its intervals widened for the per-period contributions' correlation.
+
+    Parameters
+    ----------
+    est : PointEstimate
+        A final point (``ci_lag1_gain`` / ``ci_lag1_phase`` set by the estimator).
+    min_periods : int
+        Fewest periods for a correction.
+
+    Returns
+    -------
+    PointEstimate
+        Each of the gain and phase intervals whose method is ``"periods"`` times
+        :func:`serial_factor` of its own lag-1 estimate (about its centre),
+        ``ci_serial_factor_gain`` / ``_phase`` set and a note in ``reason``; ``est``
+        itself when both factors are 1 (white-noise interval, too few periods,
+        estimates at or below 0) or a factor was already applied.
+    """
+    if est.ci_serial_factor_gain != 1.0 or est.ci_serial_factor_phase != 1.0:
+        return est
+    methods = est.ci_method.split("/")
+    gain_method, phase_method = methods[0], methods[-1]
+    used = est.periods_used
+    f_gain = (serial_factor(est.ci_lag1_gain, used, min_periods)
+              if gain_method == "periods" else 1.0)
+    f_phase = (serial_factor(est.ci_lag1_phase, used, min_periods)
+               if phase_method == "periods" else 1.0)
+    if f_gain == 1.0 and f_phase == 1.0:
+        return est
+    note = f"CI x{f_gain:.3f} (gain), x{f_phase:.3f} (phase) for serial correlation"
+    return replace(est, gain_db_ci=_scaled(est.gain_db_ci, f_gain),
+                   phase_deg_ci=_scaled(est.phase_deg_ci, f_phase),
+                   ci_serial_factor_gain=f_gain, ci_serial_factor_phase=f_phase,
+                   reason=note if not est.reason else f"{est.reason}; {note}")
+
+
+def _scaled(interval: Interval | None, factor: float) -> Interval | None:
+    """``interval`` widened ``factor`` times about its centre."""
+    if interval is None or factor == 1.0:
+        return interval
+    centre, half = 0.5 * (interval.lo + interval.hi), factor * interval.half_width
+    return Interval(centre - half, centre + half)
