@@ -16,8 +16,8 @@ shuffled period order lifts the stopped points' coverage from 0.921 / 0.931 to
 0.950 / 0.955 (2000 segments).
 
 The correction here is the first-order (lag-1, MA(1)) one: variances times
-``1 + 2 rho``, ``rho`` the lag-1 autocorrelation of the point's own contributions
-(bias-corrected for the zero sum of residual scores, ``+ 1/K``), floored at 0 so that
+``1 + 2 rho K / (K - 1)``, ``rho`` the lag-1 autocorrelation of the point's own
+contributions (bias-corrected for the zero sum of residual scores), floored at 0 so that
 a negative estimate never narrows an interval, and used from
 :data:`MIN_PERIODS_SERIAL` periods on. With ``K`` periods the estimate's standard
 error is about ``1 / sqrt(K)`` (0.3 at 12 periods), far above the ``rho`` it is after:
@@ -58,9 +58,9 @@ def lag1_autocorr(contributions: np.ndarray) -> np.ndarray | None:
     Returns
     -------
     numpy.ndarray or None
-        Shape ``(m,)``: ``sum u_k u_{k+1} / sum u_k^2 + 1 / K`` (the ``+ 1/K`` removes
-        the bias that the zero sum gives white contributions); ``None`` with fewer
-        than 3 periods. A column with no scatter gives 0.
+        Shape ``(m,)``: ``(r + 1/K) / (1 - 2/K)`` with ``r = sum u_k u_{k+1} /
+        sum u_k^2``, which the zero sum biases to ``rho - (1 + 2 rho) / K`` (first
+        order); ``None`` with fewer than 3 periods. A column with no scatter gives 0.
     """
     u = np.asarray(contributions, dtype=float)
     if u.ndim != 2 or u.shape[0] < 3:
@@ -69,20 +69,23 @@ def lag1_autocorr(contributions: np.ndarray) -> np.ndarray | None:
     num = np.sum(u[1:] * u[:-1], axis=0)
     den = np.sum(u * u, axis=0)
     safe = np.where(den > 0.0, den, 1.0)
-    return np.where(den > 0.0, num / safe, -1.0 / k) + 1.0 / k
+    r = np.where(den > 0.0, num / safe, -1.0 / k)
+    return (r + 1.0 / k) / (1.0 - 2.0 / k)
 
 
 def serial_factor(lag1: float | None, periods: int,
                   min_periods: int = MIN_PERIODS_SERIAL) -> float:
-    """Factor on a CI half-width for a lag-1 autocorrelation ``lag1``.
+    """Factor on a CI half-width for a lag-1 autocorrelation ``lag1`` over ``periods``.
 
-    ``sqrt(1 + 2 rho)`` with ``rho = lag1`` clipped to ``[0, MAX_LAG1]``; 1 when
+    ``sqrt(1 + 2 rho K / (K - 1))`` with ``rho = lag1`` clipped to ``[0, MAX_LAG1]``
+    and ``K = periods``: the variance of the mean of ``K`` MA(1) terms over what their
+    scatter (itself ``1 - 2 rho / K`` low) says, to first order in ``rho``. 1 when
     ``lag1`` is ``None`` or not finite, or with fewer than ``min_periods`` periods.
     """
-    if lag1 is None or not math.isfinite(lag1) or periods < min_periods:
+    if lag1 is None or not math.isfinite(lag1) or periods < max(min_periods, 2):
         return 1.0
     rho = min(max(float(lag1), 0.0), MAX_LAG1)
-    return math.sqrt(1.0 + 2.0 * rho)
+    return math.sqrt(1.0 + 2.0 * rho * periods / (periods - 1.0))
 
 
 def widen_for_serial_correlation(est: PointEstimate, *,
