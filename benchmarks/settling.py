@@ -113,8 +113,9 @@ def main() -> None:
           f"Python {platform.python_version()}, numpy {np.__version__}")
     print(f"closed loop from rest, {args.trials} segments per case; criteria: min 4 periods, "
           f"+/-0.5 dB, +/-3 deg, max 60; old = transient_taus_s=(), ci_method='auto', "
-          f"stop_confidence=None "
-          f"(whole periods discarded), new = transient_taus_s={CRITERIA.transient_taus_s}")
+          f"stop_confidence=None, serial_correction=False "
+          f"(whole periods discarded), new = transient_taus_s={CRITERIA.transient_taus_s}, "
+          f"serial_correction={CRITERIA.serial_correction}")
     print(f"coverage's Monte Carlo standard error at 95 %: "
           f"{math.sqrt(0.95 * 0.05 / args.trials):.4f}; hw = median CI half-width")
     header = (f"{'T s':>5} {'noise':<44} | {'':<3} {'cover g':>7} {'cover p':>7} "

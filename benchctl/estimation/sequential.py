@@ -31,7 +31,11 @@ that stop after 8-14 periods (``tests/test_estimation_sequential.py`` checks 16 
 Not corrected here: the per-period scatter's own bias under noise coloured within the
 band 0-2w that one period's window spans (closed-loop noise peaking near the
 oscillator frequency): at fixed period counts the intervals cover 93.5-94.5 % there
-(0.25 s and 1.5 s cases of ``benchmarks/settling.py``, 1000-2000 segments).
+(0.25 s and 1.5 s cases of ``benchmarks/settling.py``, 1000-2000 segments); it also
+breaks the independence of mean and scatter that the model above rests on, so the
+stopped points lose more (0.25 s: 0.921 / 0.931 against 0.950 / 0.955 for the same
+per-period estimates in shuffled order). :mod:`benchctl.estimation.serialcorr`
+widens the reported interval for it.
 """
 
 from __future__ import annotations

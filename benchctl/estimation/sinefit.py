@@ -32,7 +32,10 @@ largely the same signal: ``Hw = Ch + osc``):
 coefficients' error, from its residuals), which equals the per-period phasors' scatter
 without transient terms; when ln|L| and arg L scatter alike (F test at 1 %, circular
 noise), their variances are pooled, with ``2 (K - 1)`` dof. ``PointEstimate.ci_dof``
-gives the dof used.
+gives the dof used. ``ci_lag1_gain`` / ``ci_lag1_phase`` give the lag-1 autocorrelation
+of the periods' contributions to ln|L| and arg L (:mod:`benchctl.estimation.serialcorr`:
+closed-loop noise can correlate neighbouring periods, which the scatter does not see);
+the interval here does not use it, a final adaptive point's reported one does.
 
 Transient terms (``transient_taus_s``): decaying exponentials counted from the first
 sample fed (the period switch) are fitted in both channels with the sine, so that a
