@@ -334,3 +334,22 @@ def test_restore_that_cannot_write_keeps_the_sweep_running(plan, tmp_path, monke
         prepare_resume(out)
     ecu.write_fails_after = None  # the link is back: a second restore succeeds
     assert restore_directory(out, connect=connect, timeout_s=1.0).ok and ecu.values == ORIGINAL
+
+
+def test_a_points_interval_widening_survives_results_json() -> None:
+    """The factors an interval was widened by (stop rule, serial correlation) are written and read back."""
+    from benchctl.estimation.types import Interval, PointEstimate
+
+    point = PointEstimate(period_s=0.3, omega_rad_s=20.9, gain=0.8, gain_db=-1.94, phase_deg=-170.0,
+                          gain_db_ci=Interval(-2.1, -1.8), phase_deg_ci=Interval(-171.0, -169.0),
+                          periods_used=12, samples_used=360, settled=True, t_start_s=1.0, t_end_s=4.6,
+                          ci_selection_factor=1.07, ci_serial_factor_gain=1.12, ci_serial_factor_phase=1.05,
+                          ci_lag1_gain=0.06, ci_lag1_phase=0.025)
+    entry = point_to_dict(point)
+    assert (entry["ci_selection_factor"], entry["ci_serial_factor_gain"], entry["ci_lag1_phase"]) == (1.07, 1.12, 0.025)
+    back = point_from_dict(json.loads(json.dumps(entry)))
+    assert (back.ci_selection_factor, back.ci_serial_factor_gain, back.ci_serial_factor_phase) == (1.07, 1.12, 1.05)
+    assert (back.ci_lag1_gain, back.ci_lag1_phase) == (0.06, 0.025)
+    # a results.json written before the fields: not widened
+    old = point_from_dict({k: v for k, v in entry.items() if not k.startswith("ci_") or k == "ci_method"})
+    assert (old.ci_selection_factor, old.ci_serial_factor_gain, old.ci_lag1_gain) == (1.0, 1.0, None)

@@ -118,6 +118,8 @@ _POINT_FIELDS = {
                      "samples_used", "t_start_s", "t_end_s"), "number"),
     "gain_db_ci": "interval", "phase_deg_ci": "interval", "settled": "boolean",
     "amplitude": "number", "role": "string", "added": "boolean",
+    **dict.fromkeys(("ci_selection_factor", "ci_serial_factor_gain", "ci_serial_factor_phase",
+                     "ci_lag1_gain", "ci_lag1_phase"), "number"),
 }
 _MARGIN_FIELDS = {
     **dict.fromkeys(("gm", "gm_db", "omega_pc_rad_s", "pm_deg", "omega_gc_rad_s",

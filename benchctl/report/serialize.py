@@ -5,7 +5,13 @@ A point::
     {"period_s", "omega_rad_s", "gain", "gain_db", "phase_deg",
      "gain_db_ci": [lo, hi], "phase_deg_ci": [lo, hi],
      "periods_used", "samples_used", "settled", "t_start_s", "t_end_s",
-     "reason", "snr_hw_db", "snr_ch_db", "gaps", "estimator", "ci_method"}
+     "reason", "snr_hw_db", "snr_ch_db", "gaps", "estimator", "ci_method",
+     "ci_selection_factor", "ci_serial_factor_gain", "ci_serial_factor_phase",
+     "ci_lag1_gain", "ci_lag1_phase"}
+
+(the last five: how much the reported intervals were widened for the stop rule's
+selection and for the serial correlation of the periods, and that correlation;
+1.0 / null where not applied).
 
 Margins::
 
@@ -84,6 +90,11 @@ def _point_fields(point: PointEstimate) -> dict[str, Any]:
         "gaps": int(point.gaps),
         "estimator": point.estimator,
         "ci_method": point.ci_method,
+        "ci_selection_factor": _num(point.ci_selection_factor),
+        "ci_serial_factor_gain": _num(point.ci_serial_factor_gain),
+        "ci_serial_factor_phase": _num(point.ci_serial_factor_phase),
+        "ci_lag1_gain": _num(point.ci_lag1_gain),
+        "ci_lag1_phase": _num(point.ci_lag1_phase),
     }
 
 

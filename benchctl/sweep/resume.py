@@ -143,6 +143,10 @@ def point_from_dict(entry: Mapping[str, Any]) -> PointEstimate:
         value = entry.get(key)
         return None if value is None else float(value)
 
+    def factor(key: str) -> float:  # 1.0: not widened (also a results.json written before the field)
+        value = entry.get(key)
+        return 1.0 if value is None else float(value)
+
     return PointEstimate(
         period_s=num("period_s"), omega_rad_s=num("omega_rad_s"), gain=num("gain"),
         gain_db=num("gain_db"), phase_deg=num("phase_deg"),
@@ -153,6 +157,10 @@ def point_from_dict(entry: Mapping[str, Any]) -> PointEstimate:
         reason=str(entry.get("reason") or ""), snr_hw_db=opt("snr_hw_db"), snr_ch_db=opt("snr_ch_db"),
         gaps=int(entry.get("gaps") or 0), estimator=str(entry.get("estimator") or ""),
         ci_method=str(entry.get("ci_method") or ""),
+        ci_selection_factor=factor("ci_selection_factor"),
+        ci_serial_factor_gain=factor("ci_serial_factor_gain"),
+        ci_serial_factor_phase=factor("ci_serial_factor_phase"),
+        ci_lag1_gain=opt("ci_lag1_gain"), ci_lag1_phase=opt("ci_lag1_phase"),
     )
 
 
