@@ -298,3 +298,53 @@ def test_a_point_whose_targets_are_out_of_reach_is_given_up_early(snr_db, gives_
         assert point.periods_used < 100
     else:
         assert point.settled
+
+
+def _long_point_after_short_ones(seed: int):
+    """The simulated throttle (P = 1.0, its noise) at 0.31 s, then switched to 4.05 s: the
+    first long point after short ones, with the loop's transient at the switch."""
+    from dataclasses import replace
+
+    from sim.config import SimConfig
+    from sim.ecu import SimulatedEcu
+
+    ecu = SimulatedEcu(replace(SimConfig(), seed=seed))
+    for name, value in {"cVcAesCt_B_ThrCtrlFbSel": 1, "cVcAesCt_tc_ImcCorrnCyl": 0.05,
+                        "cVcAesMo_t_CylPresPredAdj": 0.03, "tVcAesCt_Z_ThrCtrlDEst": 0,
+                        "tVcAesMo_rt_MafCorrnDynLvl": 1, "tVcAesCt_fac_ThrCtrlPCmp": 1.0}.items():
+        ecu.memory.set(name, value)
+
+    def run(period_s: float, amplitude: float, seconds: float):
+        ecu.memory.set("cVcAesCo_t_OscrPerd", period_s)
+        ecu.memory.set("cVcAesCo_X_OscrAmp", amplitude)
+        ecu.memory.set("cVcAesCo_B_OscrEna", 1)
+        hw, ch = [], []
+        for _ in range(int(round(seconds / 0.01))):
+            ecu.run(0.01)
+            hw.append(ecu.hw)
+            ch.append(ecu.ch)
+        return np.array(hw), np.array(ch)
+
+    run(0.31, 1.0, 3.0)
+    period_s = 2 * math.pi / 1.55
+    hw, ch = run(period_s, 0.75, 8 * period_s)
+    return np.arange(hw.size) * 0.01, hw, ch, period_s
+
+
+def test_the_first_long_point_after_short_ones_keeps_its_stationary_periods():
+    """With the transient modelled, period 0's transient-corrected phasor is the noisiest: the
+    split-half check compares the later half with the periods after it, not with the whole,
+    which dropped two stationary periods (8 s here) in 8 of 12 seeds."""
+    drops = 0
+    for seed in range(10, 16):
+        t, hw, ch, period_s = _long_point_after_short_ones(seed)
+        tracker = PointTracker(SettleCriteria(min_periods=2, max_periods=8, ci_gain_db=0.5, ci_phase_deg=3.0))
+        for i in range(0, t.size, 10):
+            tracker.feed(t[i:i + 10], hw[i:i + 10], ch[i:i + 10], period_s)
+            if tracker.done:
+                break
+        point = tracker.point()
+        assert point.settled
+        assert point.gain_db == pytest.approx(-1.26, abs=0.15)  # the loop's response there (noise-free: -1.261 dB)
+        drops += tracker.transient_drops
+    assert drops <= 1

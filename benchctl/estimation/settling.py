@@ -278,8 +278,15 @@ class PointTracker:
                       else widen * est.phase_ci_half_width_deg)
         if not (math.isfinite(half_gain) and math.isfinite(half_phase)):
             return False
-        d_gain = abs(late.gain_db - est.gain_db)
-        d_phase = abs((late.phase_deg - est.phase_deg + 180.0) % 360.0 - 180.0)
+        # measured from the switch with the transient modelled, period 0's transient-corrected
+        # phasor is the noisiest by far: the later half is compared with the periods after it
+        # (at a 4 s point after short ones, comparing with the whole dropped two stationary
+        # periods in 8 of 12 seeded segments; a slow transient of L itself still differs)
+        ref = est
+        if self._models_transient and self._first_period == 0 and used >= 3:
+            ref = self.estimator.estimate(1) or est
+        d_gain = abs(late.gain_db - ref.gain_db)
+        d_phase = abs((late.phase_deg - ref.phase_deg + 180.0) % 360.0 - 180.0)
         if d_gain <= half_gain and d_phase <= half_phase:
             return False
         self._first_period = late_first
