@@ -2,13 +2,10 @@
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
 import pytest
+from point_support import point_of
 from throttle_loops import loop_of, throttle_truth
 
-from benchctl.estimation.types import Interval, PointEstimate
 from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
 from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
 from benchctl.sweep.planner import ResponseObservation
@@ -16,15 +13,6 @@ from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
 
 MODEL = MeasurementModel(SettleConfig(min_periods=4))
-
-
-def point_of(omega: float, response: complex) -> PointEstimate:
-    gain_db = 20 * math.log10(abs(response))
-    phase = math.degrees(np.angle(response))
-    return PointEstimate(period_s=2 * math.pi / omega, omega_rad_s=omega, gain=abs(response), gain_db=gain_db,
-                         phase_deg=phase, gain_db_ci=Interval(gain_db - 0.1, gain_db + 0.1),
-                         phase_deg_ci=Interval(phase - 1, phase + 1), periods_used=5, samples_used=500,
-                         settled=True, t_start_s=0.0, t_end_s=1.0)
 
 
 def controller(signal="hw", lo=0.1, hi=2.0, start=0.5, limit=3.0, floor=None) -> AmplitudeController:

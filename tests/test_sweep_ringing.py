@@ -8,23 +8,15 @@ import math
 
 import numpy as np
 import pytest
+from point_support import point_of
 from throttle_loops import loop_of, throttle_truth
 
 from benchctl.estimation import PointTracker, SettleCriteria
 from benchctl.estimation.settling import CriteriaError
-from benchctl.estimation.types import Interval, PointEstimate
+from benchctl.estimation.types import PointEstimate
 from benchctl.sweep.amplitude import PRIOR_FACTOR
 from benchctl.sweep.ringing import SETTLE_TIME_CONSTANTS, ring_time_constant_s, settle_time_s
 from benchctl.sweep.watchdog import GrowthDetector
-
-
-def point_of(omega: float, response: complex) -> PointEstimate:
-    gain_db = 20 * math.log10(abs(response))
-    phase = math.degrees(np.angle(response))
-    return PointEstimate(period_s=2 * math.pi / omega, omega_rad_s=omega, gain=abs(response), gain_db=gain_db,
-                         phase_deg=phase, gain_db_ci=Interval(gain_db - 0.1, gain_db + 0.1),
-                         phase_deg_ci=Interval(phase - 1, phase + 1), periods_used=5, samples_used=500,
-                         settled=True, t_start_s=0.0, t_end_s=1.0)
 
 
 def mode_time_constant_s(p_gain: float) -> float:
