@@ -15,7 +15,7 @@ from benchctl.estimation import PointTracker, SettleCriteria
 from benchctl.estimation.settling import CriteriaError
 from benchctl.estimation.types import PointEstimate
 from benchctl.sweep.amplitude import PRIOR_FACTOR
-from benchctl.sweep.ringing import SETTLE_TIME_CONSTANTS, ring_time_constant_s, settle_time_s
+from benchctl.sweep.ringing import SETTLE_TIME_CONSTANTS, ring_down, ring_time_constant_s
 from benchctl.sweep.watchdog import GrowthDetector
 
 
@@ -64,8 +64,8 @@ def test_settle_time_is_three_time_constants_at_most_the_cap():
     omega = throttle_truth(2.6).omega_pc_rad_s
     pts = points_around(2.6, omega)
     tau = ring_time_constant_s(omega, pts)
-    assert settle_time_s(omega, pts) == pytest.approx(SETTLE_TIME_CONSTANTS * tau)
-    assert settle_time_s(omega, pts, max_s=1.0) == 1.0
+    assert ring_down(omega, None, pts).settle_s() == pytest.approx(SETTLE_TIME_CONSTANTS * tau)
+    assert ring_down(omega, None, pts).settle_s(max_s=1.0) == 1.0
 
 
 def stationary_blocks(period_s: float, periods: int, ts: float = 0.01):
@@ -149,8 +149,6 @@ def test_the_detector_lets_the_forced_response_ring_on_for_the_loops_ring_down()
 def test_a_switch_from_a_long_period_waits_for_the_old_response_to_ring_down():
     """After 4.7 s at throttle P = 2.0 the slow mode (0.7 s) drifts on: a short point next
     waits three of its time constants, more than its own 20 rad/s ring-down needs."""
-    from benchctl.sweep.ringing import ring_down
-
     measured = points_around(2.0, 1.35) + points_around(2.0, 20.5)
     ring = ring_down(20.5, 1.35, measured)
     assert ring.old_tau_s is not None and ring.new_tau_s is not None

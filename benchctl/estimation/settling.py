@@ -379,7 +379,7 @@ class PointTracker:
             # measured from the switch: the exponentials carry the transient and the
             # split-half check drops what they miss (the per-period test below rejected
             # period 0 too often: its transient-corrected response is noisier)
-            return floor if complete > floor or floor == 0 else None
+            return floor if complete > floor else None
         cap = max(cap, floor)
         low = max(min(1, cap), floor)
         w = c.stationarity_periods

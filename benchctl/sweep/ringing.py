@@ -15,14 +15,15 @@ Around the pole ``1 + L(s) ~ L'(p) (s - p)``, so on the frequency axis
 ``sigma <= |1 + L(j omega)| / |dL/d omega|``, with equality at the frequency nearest the
 pole. :func:`ring_time_constant_s` evaluates that bound at a point's frequency from the
 response measured so far (this tuning's points within :data:`NEAR_OCTAVES`, else the
-previous tuning's, with a margin), and :func:`settle_time_s` asks for
-:data:`SETTLE_TIME_CONSTANTS` of it before the point's estimate starts (the mode down to
-5 %), taking the longer of the new point's and the last point's (the old forced
-response rings on as a free transient with the modes near the old frequency: after a
-4.7 s period at throttle P = 2.0 the next point at 20.5 rad/s read 0.24 dB low for 3 s,
-the slow mode's drift); the growth watchdog waits as long before it judges (a build-up from rest near the
-mode rises for that long), and the instability detector lets the forced response it
-leaves at the next switch ring on as long. Far from the pole ``|1 + L|`` is large and
+previous tuning's, with a margin), and :func:`ring_down` takes the longer of the new
+point's and the last point's (the old forced response rings on as a free transient with
+the modes near the old frequency: after a 4.7 s period at throttle P = 2.0 the next
+point at 20.5 rad/s read 0.24 dB low for 3 s, the slow mode's drift);
+:meth:`RingDown.settle_s` asks for :data:`SETTLE_TIME_CONSTANTS` of it before the
+point's estimate starts (the mode down to 5 %). The growth watchdog waits as long
+before it judges (a build-up from rest near the mode rises for that long), and the
+instability detector lets the forced response it leaves at the next switch ring on as
+long. Far from the pole ``|1 + L|`` is large and
 the time is shorter than the settle rule's own discard.
 """
 
@@ -35,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from benchctl.errors import EstimationError
 from benchctl.estimation.margins import frequency_response
 from benchctl.estimation.types import PointEstimate
 from benchctl.sweep.amplitude import PRIOR_FACTOR
@@ -53,17 +55,15 @@ MIN_ONE_PLUS_L = 1e-3
 
 
 def _responses(points: Sequence[PointEstimate], minimum: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
-    """Measured ``L`` by ascending frequency (points at one frequency merged); None with
-    fewer than ``minimum`` frequencies."""
-    usable = [p for p in points if math.isfinite(p.gain_db) and math.isfinite(p.phase_deg)
-              and math.isfinite(p.omega_rad_s) and p.omega_rad_s > 0]
-    if len(usable) < minimum:
+    """Measured ``L`` by ascending frequency (:func:`frequency_response`: non-finite points
+    left out, points at one frequency merged); None with fewer than ``minimum`` frequencies."""
+    try:
+        fr = frequency_response(points)
+    except EstimationError:  # no point with a finite response
         return None
-    fr = frequency_response(usable)
     if fr.omega_rad_s.size < minimum:
         return None
-    loop = 10.0 ** (fr.gain_db / 20.0) * np.exp(1j * np.radians(fr.phase_deg))
-    return fr.omega_rad_s, loop
+    return fr.omega_rad_s, 10.0 ** (fr.gain_db / 20.0) * np.exp(1j * np.radians(fr.phase_deg))
 
 
 def _local(omega_rad_s: float, omegas: np.ndarray, loop: np.ndarray) -> tuple[complex, complex, float]:
@@ -110,7 +110,6 @@ def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
         Seconds; None when neither set gives ``L`` and its slope there.
     """
     own = _responses(measured, minimum=1)
-    prior = _responses(previous or ())
     value: complex | None = None
     slope: complex | None = None
     factor = 1.0
@@ -123,7 +122,8 @@ def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
                 local, local_slope, distance = _local(omega_rad_s, omegas, loop)
                 if distance <= NEAR_OCTAVES:
                     value, slope = local, local_slope
-    if prior is not None and (value is None or slope is None):
+    prior = None if value is not None and slope is not None else _responses(previous or ())
+    if prior is not None:
         p_value, p_slope, _ = _local(omega_rad_s, *prior)
         if value is None:
             value, factor = p_value, PRIOR_FACTOR
@@ -172,17 +172,4 @@ def ring_down(omega_rad_s: float, last_omega_rad_s: float | None, measured: Sequ
     return RingDown(new, old)
 
 
-def settle_time_s(omega_rad_s: float, measured: Sequence[PointEstimate],
-                  previous: Sequence[PointEstimate] | None = None, *,
-                  max_s: float | None = None) -> float | None:
-    """ECU seconds to discard after switching to ``omega``: :data:`SETTLE_TIME_CONSTANTS`
-    ring time constants (:func:`ring_time_constant_s`), at most ``max_s``; None without
-    a response to estimate it from."""
-    tau = ring_time_constant_s(omega_rad_s, measured, previous)
-    if tau is None:
-        return None
-    settle = SETTLE_TIME_CONSTANTS * tau
-    return settle if max_s is None else min(settle, max_s)
-
-
-__all__ = ["NEAR_OCTAVES", "SETTLE_TIME_CONSTANTS", "RingDown", "ring_down", "ring_time_constant_s", "settle_time_s"]
+__all__ = ["NEAR_OCTAVES", "SETTLE_TIME_CONSTANTS", "RingDown", "ring_down", "ring_time_constant_s"]

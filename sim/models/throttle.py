@@ -249,49 +249,17 @@ class ThrottleModel(PlantModel):
 
     # -- 1 ms: plant + servo task --------------------------------------------------------
     def fast_task(self, hw: float) -> None:
-        q, w = self._q, self._w
-        bv = self._b * self._v
-        a0 = self._a0
-        if self._nonlinear:
-            q, w = self._integrate_nonlinear(q, w, bv)
-        else:
-            p00, p01, p10, p11, g0, g1 = self._zoh_linear
-            q, w = p00 * q + p01 * w + g0 * bv, p10 * q + p11 * w + g1 * bv
-        self._q, self._w = q, w
-        # air path, with the angle at the start of the tick held over it
-        theta_old = self._theta_prev
-        m_ss = self._k_air * (theta_old - self._leak)
-        m = self._m_manifold
-        m += (m_ss - m) * (self._beta_up if m_ss >= m else self._beta_down)
-        self._m_manifold = m
-        self._m_delayed = self._induction.push(m)
-        # servo position controller F1 on the measured angle
-        theta = self._theta0 + q
-        error = hw - theta
-        d_filt = self._d_filt
-        d_filt += ((theta - theta_old) * _TICKS_PER_S - d_filt) * self._d_alpha
-        self._d_filt = d_filt
-        ff = a0 * (hw - self._theta0)
-        if self._preload_model:
-            ff += self._preload_model if hw >= self._theta0 else -self._preload_model
-        v = ff * self._inv_b + self._kp * error + self._i_servo - self._kd * d_filt
-        limit = self._v_limit
-        if -limit <= v <= limit:
-            self._i_servo += self._ki_t * error
-        else:
-            v = limit if v > 0.0 else -limit
-            if (v > 0.0) != (error > 0.0):  # anti-windup: integrate only back out of saturation
-                self._i_servo += self._ki_t * error
-        self._v = v
-        self._theta_prev = theta
+        self.fast_ticks(hw, 1)
 
     def fast_ticks(self, hw: float, count: int) -> None:
-        """``count`` ticks of :meth:`fast_task` with ``hw`` held, in one loop over local variables.
+        """``count`` 1 ms ticks with ``hw`` held, in one loop over local variables.
 
-        The same arithmetic in the same order as ``fast_task`` (and its
-        ``_integrate_nonlinear``), so the state afterwards is bit-identical to
-        ``count`` calls (tests/test_sim_fast_ticks.py); only the attribute look-ups
-        and calls per tick are gone.
+        Per tick: the servo plant in ``substeps`` exact ZOH sub-steps (with preload,
+        friction and asymmetric damping when the nonlinearities are on), the air path
+        with the angle at the start of the tick held over it, then the servo position
+        controller F1 on the measured angle (anti-windup: integrate only back out of
+        saturation). :meth:`fast_task` is one of these ticks; the state after ``count``
+        is bit-identical to ``count`` calls of it (tests/test_sim_fast_ticks.py).
         """
         q, w, v = self._q, self._w, self._v
         i_servo, d_filt, theta_old = self._i_servo, self._d_filt, self._theta_prev
@@ -325,7 +293,7 @@ class ThrottleModel(PlantModel):
                             u += preload
                         elif abs(bv - a0 * q) <= preload and abs(w) < _EPS_W:
                             w = 0.0
-                            continue
+                            continue  # held in the limp-home position (equation 2)
                         else:
                             u -= copysign(preload, bv - a0 * q)
                     if friction:
@@ -337,7 +305,7 @@ class ThrottleModel(PlantModel):
                             net = u - a0 * q
                             if abs(net) <= friction:
                                 w = 0.0
-                                continue
+                                continue  # sticking
                             u -= copysign(friction, net)
                     q, w = p00 * q + p01 * w + g0 * u, p10 * q + p11 * w + g1 * u
             else:
@@ -365,36 +333,6 @@ class ThrottleModel(PlantModel):
         self._i_servo, self._d_filt, self._theta_prev = i_servo, d_filt, theta_old
         self._m_manifold, self._m_delayed = m, m_delayed
         induction._index = index
-
-    def _integrate_nonlinear(self, q: float, w: float, bv: float) -> tuple[float, float]:
-        """Sub-steps of the servo plant with preload, friction and asymmetric damping."""
-        preload, friction, a0 = self._preload, self._friction, self._a0
-        for _ in range(self._substeps):
-            p00, p01, p10, p11, g0, g1 = self._zoh_close if w < 0.0 else self._zoh_open
-            u = bv
-            if preload:
-                if q > _EPS_Q:
-                    u -= preload
-                elif q < -_EPS_Q:
-                    u += preload
-                elif abs(bv - a0 * q) <= preload and abs(w) < _EPS_W:
-                    w = 0.0
-                    continue  # held in the limp-home position (equation 2)
-                else:
-                    u -= math.copysign(preload, bv - a0 * q)
-            if friction:
-                if w > _EPS_W:
-                    u -= friction
-                elif w < -_EPS_W:
-                    u += friction
-                else:
-                    net = u - a0 * q
-                    if abs(net) <= friction:
-                        w = 0.0
-                        continue  # sticking
-                    u -= math.copysign(friction, net)
-            q, w = p00 * q + p01 * w + g0 * u, p10 * q + p11 * w + g1 * u
-        return q, w
 
     def fast_outputs(self) -> Sequence[float]:
         theta = self._theta_prev

@@ -31,6 +31,7 @@ import time
 from bisect import bisect_left
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import can
 from can.interfaces.virtual import VirtualBus
@@ -220,47 +221,34 @@ class CanSlaveTransport:
 
     def send(self, payload: bytes) -> None:
         """Send one XCP packet (up to the frame format's ``max_dlc`` bytes) on the slave identifier."""
-        fmt = self.frame_format
-        data = fmt.frame_data(payload)
+        data = self.frame_format.frame_data(payload)
         try:
             if self._virtual is not None:
                 self._send_virtual(self._virtual, data)
             else:
-                message = can.Message(
-                    arbitration_id=self.ids.slave,
-                    is_extended_id=self.ids.extended,
-                    data=data,
-                    dlc=len(data),
-                    is_fd=fmt.fd,
-                    bitrate_switch=fmt.fd and fmt.bitrate_switch,
-                )
-                self.bus.send(message, timeout=self.send_timeout_s)
+                self.bus.send(self._message(data), timeout=self.send_timeout_s)
         except can.CanError as exc:
             self.counters.send_errors += 1
             _LOG.warning("XCP slave could not send %s: %s", payload.hex(" "), exc)
         else:
             self.counters.sent += 1
 
+    def _message(self, data: bytes, **fields: Any) -> can.Message:
+        """A frame of the slave's identifier and frame format carrying ``data`` (plus ``fields``)."""
+        fmt = self.frame_format
+        return can.Message(arbitration_id=self.ids.slave, is_extended_id=self.ids.extended, data=data,
+                           dlc=len(data), is_fd=fmt.fd, bitrate_switch=fmt.fd and fmt.bitrate_switch, **fields)
+
     def _send_virtual(self, bus: VirtualBus, data: bytes) -> None:
         """``VirtualBus.send`` of one frame, a new message per peer queue instead of a deep copy."""
         bus._check_if_open()  # python-can's own check of a closed bus
-        fmt = self.frame_format
         timestamp = 0.0 if bus.preserve_timestamps else time.time()  # a new message's own timestamp is 0
         all_sent = True
         for bus_queue in bus.channel:
             if bus_queue is bus.queue and not bus.receive_own_messages:
                 continue
-            message = can.Message(
-                timestamp=timestamp,
-                arbitration_id=self.ids.slave,
-                is_extended_id=self.ids.extended,
-                data=data,
-                dlc=len(data),
-                is_fd=fmt.fd,
-                bitrate_switch=fmt.fd and fmt.bitrate_switch,
-                channel=bus.channel_id,
-                is_rx=bus_queue is not bus.queue,
-            )
+            message = self._message(data, timestamp=timestamp, channel=bus.channel_id,
+                                    is_rx=bus_queue is not bus.queue)
             try:
                 bus_queue.put(message, block=True, timeout=self.send_timeout_s)
             except queue.Full:
