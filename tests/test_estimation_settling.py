@@ -249,6 +249,19 @@ def test_points_near_a_crossing_get_tighter_ci_targets(response, critical):
     assert (used[0.5] > used[1.0]) == critical
 
 
+def test_a_point_near_a_crossing_that_runs_out_names_the_tightened_targets():
+    from benchctl.estimation.synthetic import sine_pair
+
+    data = sine_pair(0.5 * np.exp(1j * math.radians(-175.0)), PERIOD, 40 * SPP, TS, snr_db=0.0)
+    criteria = SettleCriteria(min_periods=3, max_periods=6, ci_gain_db=0.5, ci_phase_deg=3.0,
+                              critical_ci_factor=0.5)
+    tracker = PointTracker(criteria)
+    feed_in_blocks(tracker, data.t_s, data.hw, data.ch)
+    point = tracker.point()
+    assert not point.settled and point.reason.startswith("max_periods (6) reached")
+    assert "targets +/-0.25 dB, +/-1.5 deg (x0.5, near a crossing)" in point.reason, point.reason
+
+
 def test_critical_factor_is_validated():
     with pytest.raises(CriteriaError, match="critical_ci_factor"):
         SettleCriteria(critical_ci_factor=1.5)

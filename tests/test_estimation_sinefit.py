@@ -111,6 +111,56 @@ def test_jitter_is_fine_and_gaps_are_flagged_not_bridged():
     assert np.abs(per_period[:10]) == pytest.approx(0.9, rel=1e-9)
 
 
+def late_task_stamps(values_t_s: np.ndarray) -> np.ndarray:
+    """Time stamps of a 10 ms task that is late twice, as the simulator's jitter fault.
+
+    Sample 100 is stamped 20 ms late and the two missed cycles follow 30 us apart (their
+    values are those of their own cycles: only the last of the burst is stamped right);
+    sample 300 is stamped 7 ms late, alone (its value is that of its cycle).
+    """
+    stamps = values_t_s.copy()
+    stamps[100:103] = values_t_s[102] + np.array([0.0, 30e-6, 60e-6])
+    stamps[300] = values_t_s[300] + 0.007
+    return stamps
+
+
+@pytest.mark.parametrize("estimator", ["default", "thesis"])
+def test_a_late_tasks_catch_up_burst_is_not_used(estimator: str):
+    t, hw, ch = clean_pair(0.9, -130.0, 0.5, 8.0)
+    stamps = late_task_stamps(t)
+    whole = make_estimator(estimator)
+    whole.feed(stamps, hw, ch, 0.5)
+    in_blocks = make_estimator(estimator)
+    for start in range(0, t.size, 40):  # the bursts inside one DAQ block each
+        in_blocks.feed(stamps[start:start + 40], hw[start:start + 40], ch[start:start + 40], 0.5)
+    keep = np.ones(t.size, dtype=bool)
+    keep[[100, 101, 300]] = False
+    reference = make_estimator(estimator)
+    reference.feed(stamps[keep], hw[keep], ch[keep], 0.5)
+    ref = reference.estimate()
+    for est in (whole, in_blocks):
+        point = est.estimate()
+        assert point.samples_used == ref.samples_used == t.size - 3
+        assert point.gain_db == pytest.approx(ref.gain_db, abs=1e-9)
+        assert point.phase_deg == pytest.approx(ref.phase_deg, abs=1e-7)
+        assert "3 sample(s) of a late task's catch-up not used" in point.reason
+    if estimator == "thesis":
+        return  # its filters restart after the gap left: about as far off either way
+    # fed one sample per block, there is no next sample to see the burst by: used as
+    # stamped, the burst's two samples (20 and 10 ms off) cost far more than the rest
+    as_stamped = make_estimator(estimator)
+    for i in range(t.size):
+        as_stamped.feed(stamps[i:i + 1], hw[i:i + 1], ch[i:i + 1], 0.5)
+    bad = as_stamped.estimate()
+    assert "catch-up" not in bad.reason
+    clean = make_estimator(estimator)
+    clean.feed(t, hw, ch, 0.5)
+    truth = clean.estimate()
+    error_kept = abs(ref.phase_deg - truth.phase_deg)
+    error_used = abs(bad.phase_deg - truth.phase_deg)
+    assert error_used > 10 * error_kept, (error_used, error_kept)
+
+
 def test_first_period_restricts_the_estimate():
     data = sine_pair(0.5 + 0.1j, 0.2, 400, TS, snr_db=20.0, rng=np.random.default_rng(6))
     est = make_estimator("default")

@@ -3,7 +3,8 @@
 :class:`SineEstimator` is a template method (as python-can's ``BusABC``): the public
 :meth:`~SineEstimator.feed` checks and normalises a block of samples (lengths, finite
 values, increasing ECU time, one constant oscillator period), assigns each sample to
-its oscillator period, detects time gaps, and hands a :class:`Block` to the subclass's
+its oscillator period, detects time gaps, drops the samples of a late task's catch-up
+burst but its last, and hands a :class:`Block` to the subclass's
 ``_feed_block``. Subclasses implement ``_feed_block``, ``_reset_state``,
 ``estimate`` and ``period_responses``.
 
@@ -30,6 +31,10 @@ from benchctl.estimation.types import PointEstimate
 
 GAP_FACTOR = 1.5
 """A time step longer than this many nominal sample intervals is a gap."""
+
+CATCH_UP_FACTOR = 0.5
+"""A sample followed by the next within this many nominal sample intervals is part of a
+task's catch-up burst and is not used (the burst's last sample is)."""
 
 PERIOD_REL_TOL = 1e-6
 """Relative change of ``period_s`` that counts as a new oscillator period."""
@@ -105,6 +110,7 @@ class SineEstimator(ABC):
         self._samples = 0
         self._last_period = -1
         self._gap_periods: list[int] = []
+        self._catch_up_periods: list[int] = []
         self._reset_state()
 
     def feed(self, t_s, hw, ch, period_s, osc=None) -> None:
@@ -115,7 +121,12 @@ class SineEstimator(ABC):
         t_s : array_like
             ECU time of each sample in s, strictly increasing (also across blocks).
             Jitter is fine; a step longer than 1.5 nominal sample intervals is a gap
-            (counted in ``PointEstimate.gaps``, never bridged by interpolation).
+            (counted in ``PointEstimate.gaps``, never bridged by interpolation). A late
+            ECU task stamps its samples late and then catches up, sending the missed
+            cycles' samples a few us apart: a sample followed within half a nominal
+            interval by the next one of the same block is not used (only the burst's
+            last sample, the task's current cycle, is), and is counted in the
+            estimate's notes. Its time stamp does not say when its values were taken.
         hw, ch : array_like
             The superimposed signal Hw and the controller output Ch.
         period_s : array_like or float
@@ -156,6 +167,19 @@ class SineEstimator(ABC):
         if self._boundary_offset_s is None and self._nominal_dt_s is not None:
             self._boundary_offset_s = 0.5 * self._nominal_dt_s
         offset = self._boundary_offset_s or 0.0
+        if self._nominal_dt_s is not None and n > 1:
+            burst = np.append(np.diff(t) < CATCH_UP_FACTOR * self._nominal_dt_s, False)
+            if np.any(burst):
+                dropped = t[burst]
+                keep = ~burst
+                t, hw_a, ch_a = t[keep], hw_a[keep], ch_a[keep]
+                osc_a = None if osc_a is None else osc_a[keep]
+                n = t.size
+                steps = np.diff(t, prepend=self._last_t_s if self._last_t_s is not None else t[0])
+                t0 = self._t0_s
+                assert t0 is not None  # set above
+                self._catch_up_periods.extend(
+                    int(p) for p in np.floor((dropped - t0 + offset) / self._period_s))
         k = np.floor((t - self._t0_s + offset) / self._period_s).astype(np.int64)
         if self._samples == 0:
             k[0] = 0
@@ -211,6 +235,21 @@ class SineEstimator(ABC):
     def gaps_in(self, first_period: int, stop_period: int) -> int:
         """Number of gaps that start a sample in periods ``[first_period, stop_period)``."""
         return sum(1 for p in self._gap_periods if first_period <= p < stop_period)
+
+    def catch_up_in(self, first_period: int, stop_period: int) -> int:
+        """Samples of a catch-up burst not used in periods ``[first_period, stop_period)``."""
+        return sum(1 for p in self._catch_up_periods if first_period <= p < stop_period)
+
+    def data_notes(self, first_period: int, stop_period: int) -> list[str]:
+        """What the estimate's data lacks in periods ``[first_period, stop_period)``."""
+        notes = []
+        gaps = self.gaps_in(first_period, stop_period)
+        if gaps:
+            notes.append(f"{gaps} gap(s) in the data")
+        catch_up = self.catch_up_in(first_period, stop_period)
+        if catch_up:
+            notes.append(f"{catch_up} sample(s) of a late task's catch-up not used")
+        return notes
 
     @abstractmethod
     def estimate(self, first_period: int = 0, stop_period: int | None = None

@@ -335,12 +335,10 @@ class PointTracker:
                                 f"{c.max_periods}")
         elif c.max_periods is not None and used >= c.max_periods:
             self._finish(False, f"max_periods ({c.max_periods}) reached before the CI targets "
-                                f"({_ci_text(est)}; targets +/-{c.ci_gain_db:g} dB, "
-                                f"+/-{c.ci_phase_deg:g} deg)")
+                                f"({_ci_text(est)}; {_targets_text(c, scale, sure)})")
         elif self._time_up():
             self._finish(False, f"max_time_s ({c.max_time_s:g} s) reached before the CI "
-                                f"targets ({_ci_text(est)}; targets +/-{c.ci_gain_db:g} dB, "
-                                f"+/-{c.ci_phase_deg:g} deg)")
+                                f"targets ({_ci_text(est)}; {_targets_text(c, scale, sure)})")
 
     def _finish(self, settled: bool, why: str) -> None:
         assert self._current is not None  # only called with an estimate in hand
@@ -429,6 +427,17 @@ def _ci_text(est: PointEstimate) -> str:
         return "n/a" if math.isinf(value) else f"{value:.3g}"
     return (f"CI +/-{fmt(est.gain_ci_half_width_db)} dB, "
             f"+/-{fmt(est.phase_ci_half_width_deg)} deg")
+
+
+def _targets_text(c: SettleCriteria, scale: float, sure: float) -> str:
+    """The targets a point was held to: tightened near a crossing, and the CI that had to
+    be ``sure`` times narrower than them (the stop rule's upper bound of the width)."""
+    text = f"targets +/-{scale * c.ci_gain_db:g} dB, +/-{scale * c.ci_phase_deg:g} deg"
+    if scale < 1.0:
+        text += f" (x{scale:g}, near a crossing)"
+    if sure > 1.0:
+        text += f", met by the CI x{sure:.2f}"
+    return text
 
 
 def _with_outcome(est: PointEstimate, settled: bool, why: str) -> PointEstimate:

@@ -380,7 +380,7 @@ class SineFitEstimator(SineEstimator):
                     samples_used=int(n), settled=False,
                     t_start_s=float(self._t_first[used[0]]), t_end_s=float(self._t_last[used[-1]]),
                     gaps=gaps, estimator=self.name, first_period=first)
-        notes = [f"{gaps} gap(s) in the data"] if gaps else []
+        notes = self.data_notes(first, stop)
         if fit.transient_terms:
             notes.append(f"transient modelled ({fit.transient_terms} decaying term(s))")
         if abs(hw) == 0.0 or not math.isfinite(abs(hw)):

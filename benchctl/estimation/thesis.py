@@ -266,10 +266,8 @@ class ThesisEstimator(SineEstimator):
         if proc is None:
             return None
         gain = abs_sum_ratio(proc.u, proc.y)
-        notes = []
         gaps = self.gaps_in(first, stop)
-        if gaps:
-            notes.append(f"{gaps} gap(s) in the data")
+        notes = self.data_notes(first, stop)
         if proc.phase_deg.size:
             ref = float(np.median(proc.phase_deg))
             phase_deg = wrap_deg(float(np.mean(_wrap_around(proc.phase_deg, ref))))
