@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from benchctl.estimation import SampleError, UnknownEstimatorError, make_estimator
+from benchctl.estimation import SampleError, UnknownEstimatorError, base, make_estimator
 from benchctl.estimation.sinefit import SineFitEstimator
 from benchctl.estimation.synthetic import (
     DiscreteLoop,
@@ -125,7 +125,7 @@ def late_task_stamps(values_t_s: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("estimator", ["default", "thesis"])
-def test_a_late_tasks_catch_up_burst_is_not_used(estimator: str):
+def test_a_late_tasks_catch_up_burst_is_not_used(estimator: str, monkeypatch):
     t, hw, ch = clean_pair(0.9, -130.0, 0.5, 8.0)
     stamps = late_task_stamps(t)
     whole = make_estimator(estimator)
@@ -144,18 +144,24 @@ def test_a_late_tasks_catch_up_burst_is_not_used(estimator: str):
         assert point.gain_db == pytest.approx(ref.gain_db, abs=1e-9)
         assert point.phase_deg == pytest.approx(ref.phase_deg, abs=1e-7)
         assert "3 sample(s) of a late task's catch-up not used" in point.reason
+    # one sample per block: the sample after an irregular step waits for the next one
+    one_by_one = make_estimator(estimator)
+    for i in range(t.size):
+        one_by_one.feed(stamps[i:i + 1], hw[i:i + 1], ch[i:i + 1], 0.5)
+    point = one_by_one.estimate()
+    assert point.samples_used == ref.samples_used
+    assert point.phase_deg == pytest.approx(ref.phase_deg, abs=1e-7)
     if estimator == "thesis":
         return  # its filters restart after the gap left: about as far off either way
-    # fed one sample per block, there is no next sample to see the burst by: used as
-    # stamped, the burst's two samples (20 and 10 ms off) cost far more than the rest
-    as_stamped = make_estimator(estimator)
-    for i in range(t.size):
-        as_stamped.feed(stamps[i:i + 1], hw[i:i + 1], ch[i:i + 1], 0.5)
-    bad = as_stamped.estimate()
-    assert "catch-up" not in bad.reason
+    # used as stamped, the burst's two samples (20 and 10 ms off) cost far more than the rest
     clean = make_estimator(estimator)
     clean.feed(t, hw, ch, 0.5)
     truth = clean.estimate()
+    monkeypatch.setattr(base, "CATCH_UP_FACTOR", 0.0)
+    as_stamped = make_estimator(estimator)
+    as_stamped.feed(stamps, hw, ch, 0.5)
+    bad = as_stamped.estimate()
+    assert "catch-up" not in bad.reason
     error_kept = abs(ref.phase_deg - truth.phase_deg)
     error_used = abs(bad.phase_deg - truth.phase_deg)
     assert error_used > 10 * error_kept, (error_used, error_kept)

@@ -111,6 +111,7 @@ class SineEstimator(ABC):
         self._last_period = -1
         self._gap_periods: list[int] = []
         self._catch_up_periods: list[int] = []
+        self._held: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None = None
         self._reset_state()
 
     def feed(self, t_s, hw, ch, period_s, osc=None) -> None:
@@ -124,9 +125,10 @@ class SineEstimator(ABC):
             (counted in ``PointEstimate.gaps``, never bridged by interpolation). A late
             ECU task stamps its samples late and then catches up, sending the missed
             cycles' samples a few us apart: a sample followed within half a nominal
-            interval by the next one of the same block is not used (only the burst's
-            last sample, the task's current cycle, is), and is counted in the
-            estimate's notes. Its time stamp does not say when its values were taken.
+            interval by the next one is not used (only the burst's last sample, the
+            task's current cycle, is), and is counted in the estimate's notes. Its time
+            stamp does not say when its values were taken. A block's last sample after
+            an irregular step waits for the next block to be judged.
         hw, ch : array_like
             The superimposed signal Hw and the controller output Ch.
         period_s : array_like or float
@@ -162,24 +164,22 @@ class SineEstimator(ABC):
         if self._t0_s is None:
             self._t0_s = float(t[0])
             self._has_osc = osc_a is not None
-        steps = np.diff(t, prepend=self._last_t_s if self._last_t_s is not None else t[0])
-        self._learn_nominal_dt(steps[1:] if self._last_t_s is None else steps)
+        last_seen = float(self._held[0][0]) if self._held is not None else self._last_t_s
+        steps = np.diff(t, prepend=last_seen if last_seen is not None else t[0])
+        self._learn_nominal_dt(steps[1:] if last_seen is None else steps)
         if self._boundary_offset_s is None and self._nominal_dt_s is not None:
             self._boundary_offset_s = 0.5 * self._nominal_dt_s
         offset = self._boundary_offset_s or 0.0
-        if self._nominal_dt_s is not None and n > 1:
-            burst = np.append(np.diff(t) < CATCH_UP_FACTOR * self._nominal_dt_s, False)
-            if np.any(burst):
-                dropped = t[burst]
-                keep = ~burst
-                t, hw_a, ch_a = t[keep], hw_a[keep], ch_a[keep]
-                osc_a = None if osc_a is None else osc_a[keep]
-                n = t.size
-                steps = np.diff(t, prepend=self._last_t_s if self._last_t_s is not None else t[0])
-                t0 = self._t0_s
-                assert t0 is not None  # set above
-                self._catch_up_periods.extend(
-                    int(p) for p in np.floor((dropped - t0 + offset) / self._period_s))
+        if self._held is not None:  # the last block's last sample, judged by this block
+            held, self._held = self._held, None
+            t, hw_a, ch_a = (np.concatenate((a, b)) for a, b in zip(held[:3], (t, hw_a, ch_a)))
+            if osc_a is not None and held[3] is not None:
+                osc_a = np.concatenate((held[3], osc_a))
+        t, hw_a, ch_a, osc_a = self._without_catch_up(t, hw_a, ch_a, osc_a, offset)
+        if t.size == 0:
+            return
+        n = t.size
+        steps = np.diff(t, prepend=self._last_t_s if self._last_t_s is not None else t[0])
         k = np.floor((t - self._t0_s + offset) / self._period_s).astype(np.int64)
         if self._samples == 0:
             k[0] = 0
@@ -194,6 +194,31 @@ class SineEstimator(ABC):
         self._samples += n
         self._last_period = int(k[-1])
         self._feed_block(Block(t, hw_a, ch_a, osc_a, k, run_start))
+
+    def _without_catch_up(self, t: np.ndarray, hw: np.ndarray, ch: np.ndarray,
+                          osc: np.ndarray | None, offset: float
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """The block without its catch-up samples, and without its last sample if the step
+        into it was irregular (a late one, or inside a burst): that one is held until the
+        next block says whether a burst follows it."""
+        dt = self._nominal_dt_s
+        if dt is None:
+            return t, hw, ch, osc
+        keep = np.ones(t.size, dtype=bool)
+        keep[:-1] = np.diff(t) >= CATCH_UP_FACTOR * dt
+        prev = t[-2] if t.size > 1 else self._last_t_s
+        if prev is not None and not CATCH_UP_FACTOR * dt <= t[-1] - prev <= GAP_FACTOR * dt:
+            self._held = (t[-1:], hw[-1:], ch[-1:], None if osc is None else osc[-1:])
+            keep[-1] = False
+        dropped = t[:-1][~keep[:-1]]
+        if dropped.size:
+            t0, period_s = self._t0_s, self._period_s
+            assert t0 is not None and period_s is not None  # set by feed() before this
+            self._catch_up_periods.extend(
+                int(p) for p in np.floor((dropped - t0 + offset) / period_s))
+        if keep.all():
+            return t, hw, ch, osc
+        return t[keep], hw[keep], ch[keep], None if osc is None else osc[keep]
 
     @property
     def samples_seen(self) -> int:
@@ -318,9 +343,10 @@ class SineEstimator(ABC):
             i = int(bad[0]) + 1
             raise SampleError(f"time does not increase at t = {t[i]:.9g} s "
                               f"(previous sample t = {t[i - 1]:.9g} s)")
-        if self._last_t_s is not None and t[0] <= self._last_t_s:
+        last_s = float(self._held[0][0]) if self._held is not None else self._last_t_s
+        if last_s is not None and t[0] <= last_s:
             raise SampleError(f"time does not increase across blocks: t = {t[0]:.9g} s after "
-                              f"{self._last_t_s:.9g} s")
+                              f"{last_s:.9g} s")
 
     def _learn_nominal_dt(self, steps: np.ndarray) -> None:
         if self._nominal_dt_s is not None and len(self._first_steps) >= _NOMINAL_DT_SAMPLES:
