@@ -97,9 +97,15 @@ def test_transient_detection(deviation_deg, trend, expected):
                               noise=0.01, seed=1)
     tracker = PointTracker(SettleCriteria(settle_periods=3, max_periods=None,
                                           transient_taus_s=()))
-    feed_in_blocks(tracker, t, hw, ch)
+    head = 10 * SPP  # decided, and fewer than 8 periods used: no split-half check yet
+    feed_in_blocks(tracker, t[:head], hw[:head], ch[:head])
     assert tracker.first_period == expected
     assert tracker.point().first_period == expected
+    feed_in_blocks(tracker, t[head:], hw[head:], ch[head:])
+    if trend:  # the split-half check, run at 8 and 16 periods with the CI not met, drops
+        assert tracker.transient_drops >= 1 and tracker.first_period > expected
+    else:
+        assert tracker.transient_drops == 0 and tracker.first_period == expected
 
 
 def test_transient_of_a_real_closed_loop_is_skipped():
@@ -260,6 +266,28 @@ def test_a_point_near_a_crossing_that_runs_out_names_the_tightened_targets():
     point = tracker.point()
     assert not point.settled and point.reason.startswith("max_periods (6) reached")
     assert "targets +/-0.25 dB, +/-1.5 deg (x0.5, near a crossing)" in point.reason, point.reason
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_transient_taken_for_stationary_is_dropped_before_the_ci_is_met(seed):
+    """Two periods of a transient accepted (no settle periods) keep the scatter, and so the
+    CI, wide for good: the split-half check runs at 8 periods, not only once the CI is met."""
+    from benchctl.estimation.synthetic import sine_pair
+
+    spp, period = 50, 0.5
+    data = sine_pair(0.5 * np.exp(1j * math.radians(-150.0)), period, 40 * spp, TS, snr_db=20.0,
+                     rng=np.random.default_rng(seed))
+    ch = data.ch.copy()
+    ch[:spp] *= 1.4          # the loop still moving: +2.9 dB, then +1.2 dB
+    ch[spp:2 * spp] *= 1.15
+    tracker = PointTracker(SettleCriteria(settle_periods=0, min_periods=4, max_periods=12,
+                                          ci_gain_db=0.5, ci_phase_deg=3.0))
+    for i in range(0, data.t_s.size, 25):
+        tracker.feed(data.t_s[i:i + 25], data.hw[i:i + 25], ch[i:i + 25], period)
+    point = tracker.point()
+    assert point.settled, point.reason
+    assert tracker.transient_drops == 1 and tracker.first_period == 4
+    assert point.gain_db_ci.contains(20 * math.log10(0.5))
 
 
 def test_critical_factor_is_validated():

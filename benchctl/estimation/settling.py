@@ -147,6 +147,7 @@ class PointTracker:
         self.transient_drops = 0
         self._looks = 0                  # judgements with enough periods to stop
         self._first_look_periods = 0
+        self._unmet_check_periods = 0    # next split-half check while the CI is not met
         self._live: PointEstimate | None = None
         self._live_key = -1
 
@@ -327,6 +328,8 @@ class PointTracker:
             self._current = final
             self._finish(True, f"{what} met after {used} periods ({_ci_text(final)})")
             return
+        if used >= enough and self._split_half_due(used, enough) and self._transient_left(est):
+            return  # a transient taken for stationary kept the CI wide: dropped, go on
         if (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
               and _projected_periods(est, c) > FUTILITY_FACTOR * c.max_periods):
             self._finish(False, f"CI targets out of reach: after {used} periods "
@@ -339,6 +342,21 @@ class PointTracker:
         elif self._time_up():
             self._finish(False, f"max_time_s ({c.max_time_s:g} s) reached before the CI "
                                 f"targets ({_ci_text(est)}; {_targets_text(c, scale, sure)})")
+
+    def _split_half_due(self, used: int, enough: int) -> bool:
+        """Whether to run the split-half check on a point whose CI is not met yet.
+
+        Periods taken for stationary that still carried the transient widen the CI for
+        good, and the check before acceptance is never reached: it runs at twice the
+        fewest periods, then at every doubling of the periods used (each check under
+        stationarity drops half the periods in about 0.6 % of points: time, not bias).
+        """
+        if self._unmet_check_periods == 0:
+            self._unmet_check_periods = 2 * enough
+        if used < self._unmet_check_periods:
+            return False
+        self._unmet_check_periods = 2 * used
+        return True
 
     def _finish(self, settled: bool, why: str) -> None:
         assert self._current is not None  # only called with an estimate in hand
