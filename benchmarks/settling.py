@@ -108,10 +108,15 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=300, help="segments per case")
     parser.add_argument("--cases-only", action="store_true",
                         help="only the coverage table (no efficiency, no throttle bias)")
+    parser.add_argument("--min-periods", type=int, default=CRITERIA.min_periods,
+                        help="settle.min_periods of the new criteria (the settle rule's own "
+                             "floor still holds: 2 with the transient modelled, else 4)")
     args = parser.parse_args()
+    criteria_new = replace(CRITERIA, min_periods=args.min_periods)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
           f"Python {platform.python_version()}, numpy {np.__version__}")
-    print(f"closed loop from rest, {args.trials} segments per case; criteria: min 4 periods, "
+    print(f"closed loop from rest, {args.trials} segments per case; criteria: min "
+          f"{args.min_periods} periods (old: 4), "
           f"+/-0.5 dB, +/-3 deg, max 60; old = transient_taus_s=(), ci_method='auto', "
           f"stop_confidence=None, serial_correction=False "
           f"(whole periods discarded), new = transient_taus_s={CRITERIA.transient_taus_s}, "
@@ -128,7 +133,7 @@ def main() -> None:
     for k, (period_s, noise) in enumerate(CASES):
         text = ", ".join(f"{key.replace('_noise', '').replace('_std', '')}={value:g}"
                          for key, value in noise.items())
-        for name, criteria in (("old", old_crit), ("new", CRITERIA)):
+        for name, criteria in (("old", old_crit), ("new", criteria_new)):
             r = run_case(period_s, noise, criteria, args.trials, seed=100 + k)
             print(f"{period_s:5g} {text:<44} | {name:<3} {r['cov_g']:7.3f} {r['cov_p']:7.3f} "
                   f"{r['half_g']:6.3f} {r['half_p']:6.2f} {r['periods']:7.1f} {r['settled']:7.2f} {r['bias_g']:+8.3f} "
