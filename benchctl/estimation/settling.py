@@ -348,8 +348,10 @@ class PointTracker:
 
         Periods taken for stationary that still carried the transient widen the CI for
         good, and the check before acceptance is never reached: it runs at twice the
-        fewest periods, then at every doubling of the periods used (each check under
-        stationarity drops half the periods in about 0.6 % of points: time, not bias).
+        fewest periods, then at every doubling of the periods used. Under stationarity
+        a check drops half the periods in about 0.6 % of points: mostly time, and a
+        slight selection (benchmarks/settling.py: coverage 0.937-0.969 with it,
+        0.942-0.969 without).
         """
         if self._unmet_check_periods == 0:
             self._unmet_check_periods = 2 * enough
