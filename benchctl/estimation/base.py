@@ -164,7 +164,7 @@ class SineEstimator(ABC):
         if self._t0_s is None:
             self._t0_s = float(t[0])
             self._has_osc = osc_a is not None
-        last_seen = float(self._held[0][0]) if self._held is not None else self._last_t_s
+        last_seen = self._last_seen_s
         steps = np.diff(t, prepend=last_seen if last_seen is not None else t[0])
         self._learn_nominal_dt(steps[1:] if last_seen is None else steps)
         if self._boundary_offset_s is None and self._nominal_dt_s is not None:
@@ -219,6 +219,11 @@ class SineEstimator(ABC):
         if keep.all():
             return t, hw, ch, osc
         return t[keep], hw[keep], ch[keep], None if osc is None else osc[keep]
+
+    @property
+    def _last_seen_s(self) -> float | None:
+        """ECU time of the latest sample received: the held one, else the latest fed."""
+        return float(self._held[0][0]) if self._held is not None else self._last_t_s
 
     @property
     def samples_seen(self) -> int:
@@ -343,7 +348,7 @@ class SineEstimator(ABC):
             i = int(bad[0]) + 1
             raise SampleError(f"time does not increase at t = {t[i]:.9g} s "
                               f"(previous sample t = {t[i - 1]:.9g} s)")
-        last_s = float(self._held[0][0]) if self._held is not None else self._last_t_s
+        last_s = self._last_seen_s
         if last_s is not None and t[0] <= last_s:
             raise SampleError(f"time does not increase across blocks: t = {t[0]:.9g} s after "
                               f"{last_s:.9g} s")
