@@ -372,20 +372,70 @@ def _long_point_after_short_ones(seed: int):
     return np.arange(hw.size) * 0.01, hw, ch, period_s
 
 
-def test_the_first_long_point_after_short_ones_keeps_its_stationary_periods():
-    """With the transient modelled, period 0's transient-corrected phasor is the noisiest: the
-    split-half check compares the later half with the periods after it, not with the whole,
-    which dropped two stationary periods (8 s here) in 8 of 12 seeds."""
+def _track(t, hw, ch, period_s, **criteria):
+    tracker = PointTracker(SettleCriteria(**criteria))
+    for i in range(0, t.size, 10):
+        tracker.feed(t[i:i + 10], hw[i:i + 10], ch[i:i + 10], period_s)
+        if tracker.done:
+            break
+    return tracker
+
+
+def test_the_first_long_point_after_short_ones_drops_period_0_and_keeps_its_stationary_periods():
+    """With the transient modelled, the loop's slow pair (-1.4 +/- 1.5j rad/s, ringing near
+    the 1.55 rad/s excitation) leaves period 0 1 dB off, which the exponentials do not
+    capture: kept in, it widened the scatter (7 periods, -1.38 dB, CI +/-0.78 dB on every
+    seed). Period 0 is dropped, and the stationary periods after it are kept (the split-half
+    check compares the later half with the periods after period 0, and a one-period later
+    half takes the whole's scatter, not its own white-noise interval)."""
     drops = 0
     for seed in range(10, 16):
         t, hw, ch, period_s = _long_point_after_short_ones(seed)
-        tracker = PointTracker(SettleCriteria(min_periods=2, max_periods=8, ci_gain_db=0.5, ci_phase_deg=3.0))
-        for i in range(0, t.size, 10):
-            tracker.feed(t[i:i + 10], hw[i:i + 10], ch[i:i + 10], period_s)
-            if tracker.done:
-                break
+        tracker = _track(t, hw, ch, period_s, min_periods=2, max_periods=8, ci_gain_db=0.5, ci_phase_deg=3.0)
         point = tracker.point()
         assert point.settled
-        assert point.gain_db == pytest.approx(-1.26, abs=0.15)  # the loop's response there (noise-free: -1.261 dB)
+        assert tracker.period_zero_dropped and tracker.first_period == 1
+        assert point.periods_used <= 3
+        assert point.gain_db == pytest.approx(-1.261, abs=0.08)  # the loop's response there (noise-free)
+        assert point.phase_deg == pytest.approx(-111.5, abs=0.5)
         drops += tracker.transient_drops
     assert drops <= 1
+
+
+def _long_point_after_a_long_one(seed: int):
+    """The same loop at 4.05 s for three periods, then switched to 4.65 s (the 0 dB pair's
+    second point): next to no transient at the switch."""
+    from dataclasses import replace
+
+    from sim.config import SimConfig
+    from sim.ecu import SimulatedEcu
+
+    ecu = SimulatedEcu(replace(SimConfig(), seed=seed))
+    for name, value in {"cVcAesCt_B_ThrCtrlFbSel": 1, "cVcAesCt_tc_ImcCorrnCyl": 0.05,
+                        "cVcAesMo_t_CylPresPredAdj": 0.03, "tVcAesCt_Z_ThrCtrlDEst": 0,
+                        "tVcAesMo_rt_MafCorrnDynLvl": 1, "tVcAesCt_fac_ThrCtrlPCmp": 1.0}.items():
+        ecu.memory.set(name, value)
+    ecu.memory.set("cVcAesCo_X_OscrAmp", 0.75)
+    ecu.memory.set("cVcAesCo_B_OscrEna", 1)
+    ecu.memory.set("cVcAesCo_t_OscrPerd", 2 * math.pi / 1.55)
+    ecu.run(3 * 2 * math.pi / 1.55)
+    period_s = 2 * math.pi / 1.35
+    ecu.memory.set("cVcAesCo_t_OscrPerd", period_s)
+    hw, ch = [], []
+    for _ in range(int(round(6 * period_s / 0.01))):
+        ecu.run(0.01)
+        hw.append(ecu.hw)
+        ch.append(ecu.ch)
+    return np.arange(len(hw)) * 0.01, np.array(hw), np.array(ch), period_s
+
+
+def test_a_long_point_after_a_long_one_keeps_period_0():
+    """Without a transient left in it, period 0 is used: the point is accepted after two
+    periods from the switch."""
+    for seed in range(20, 24):
+        t, hw, ch, period_s = _long_point_after_a_long_one(seed)
+        tracker = _track(t, hw, ch, period_s, min_periods=2, max_periods=8, ci_gain_db=0.5, ci_phase_deg=3.0)
+        point = tracker.point()
+        assert point.settled and not tracker.period_zero_dropped and tracker.first_period == 0
+        assert point.periods_used == 2
+        assert point.gain_db == pytest.approx(0.31, abs=0.08)

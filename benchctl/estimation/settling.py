@@ -144,7 +144,8 @@ class PointTracker:
         self._seen_complete = 0
         self._final: PointEstimate | None = None
         self._current: PointEstimate | None = None
-        self.transient_drops = 0
+        self.transient_drops = 0         # split-half checks that dropped the early half
+        self.period_zero_dropped = False  # period 0 dropped (transient modelled)
         self._looks = 0                  # judgements with enough periods to stop
         self._first_look_periods = 0
         self._unmet_check_periods = 0    # next split-half check while the CI is not met
@@ -273,9 +274,12 @@ class PointTracker:
         # a later half too short for its own interval (one period) takes the whole's
         # noise level, scaled to its length
         widen = math.sqrt(used / late.periods_used)
-        half_gain = (late.gain_ci_half_width_db if late.gain_db_ci is not None
+        # (a single period's interval is the white-noise one, too narrow for the coloured
+        # noise the whole's per-period scatter sees)
+        own = late.periods_used > 1 or est.ci_method != "periods"
+        half_gain = (late.gain_ci_half_width_db if own and late.gain_db_ci is not None
                      else widen * est.gain_ci_half_width_db)
-        half_phase = (late.phase_ci_half_width_deg if late.phase_deg_ci is not None
+        half_phase = (late.phase_ci_half_width_deg if own and late.phase_deg_ci is not None
                       else widen * est.phase_ci_half_width_deg)
         if not (math.isfinite(half_gain) and math.isfinite(half_phase)):
             return False
@@ -328,6 +332,9 @@ class PointTracker:
             self._current = final
             self._finish(True, f"{what} met after {used} periods ({_ci_text(final)})")
             return
+        if used >= enough and self._period_zero_left(used):
+            self._judge()  # period 0 kept what the exponentials did not model: dropped
+            return
         if used >= enough and self._split_half_due(used, enough) and self._transient_left(est):
             return  # a transient taken for stationary kept the CI wide: dropped, go on
         if (c.max_periods is not None and scale == 1.0 and used >= FUTILITY_MIN_PERIODS
@@ -342,6 +349,37 @@ class PointTracker:
         elif self._time_up():
             self._finish(False, f"max_time_s ({c.max_time_s:g} s) reached before the CI "
                                 f"targets ({_ci_text(est)}; {_targets_text(c, scale, sure)})")
+
+    def _period_zero_left(self, used: int) -> bool:
+        """Drop period 0 of a point measured from the switch if its transient-corrected
+        response still stands out (checked while the CI targets are not met).
+
+        The exponentials model a transient that decays without ringing; a loop mode that
+        rings near the excitation (the throttle loop's slow pair, -1.4 +/- 1.6j rad/s,
+        at a 4 s point right after short ones) leaves period 0 a few dB off. Kept in, it
+        widens the per-period scatter, and the split-half check that would drop it comes
+        only at twice the fewest periods. The test is the settling test of the
+        unmodelled path applied to period 0 against all later periods: the deviation
+        from their mean over their successive-difference noise scale, against the
+        chi-square (2 dof) quantile at ``1 - stationarity_level``.
+        """
+        if not self._models_transient or self._first_period != 0 or used < 3:
+            return False
+        c = self.criteria
+        v = _log_responses(self.estimator.period_responses()[:used])
+        later = v[1:][np.isfinite(v[1:])]
+        if not np.isfinite(v[0]) or later.size < 2:
+            return False
+        threshold = float(special.chdtri(2, c.stationarity_level))
+        dev2 = abs(v[0] - later.mean()) ** 2
+        if dev2 <= threshold * self._noise_scale2(later) * (1.0 + 1.0 / later.size):
+            return False
+        est = self.estimator.estimate(1)
+        if est is None:
+            return False
+        self._first_period, self._current = 1, est
+        self.period_zero_dropped = True
+        return True
 
     def _split_half_due(self, used: int, enough: int) -> bool:
         """Whether to run the split-half check on a point whose CI is not met yet.
