@@ -65,9 +65,11 @@ frequencies:
   settle:
     mode: adaptive
     settle_periods: 3           # at most this many discarded as transient after a period switch
-    min_periods: 4              # the CI targets decide; 4 is the least the split-half check
-                                # against a slow transient needs (at 5 s and 4 s the loop
-                                # answers with 30 dB SNR: +/-0.02 dB, +/-0.2 deg)
+    min_periods: 2              # the CI targets decide. Points of 2 s and longer are measured
+                                # from the switch with the transient modelled, and 2 periods
+                                # are the least their split-half check needs (shorter points
+                                # need 4 whatever this says); at 5 s and 4 s the loop answers
+                                # with 30 dB SNR: +/-0.02 dB, +/-0.2 deg
     max_periods: 60
     max_time_s: 120
     ci_gain_db: 0.5             # 95 % confidence half-width targets

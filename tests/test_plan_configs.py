@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -72,8 +73,12 @@ def test_static_waves_2_auto_is_the_thesis_experiment_given_only_a_band():
     band = auto.frequencies.auto
     assert band.lo_rad_s <= 2 * 3.14159265 / max(THESIS_PERIODS_S)
     assert band.hi_rad_s >= 2 * 3.14159265 / min(THESIS_PERIODS_S)
-    for field in ("setup", "tunings", "stop", "signals", "oscillator", "settle"):
+    for field in ("setup", "tunings", "stop", "signals", "oscillator"):
         assert getattr(auto, field) == getattr(static, field), field
+    # the same settle rules, except that auto's points of 2 s and longer (measured from the
+    # switch, the transient modelled) may stop after 2 periods
+    assert dataclasses.replace(auto.settle, min_periods=static.settle.min_periods) == static.settle
+    assert auto.settle.min_periods == 2 < static.settle.min_periods
     assert auto.frequencies.amplitude_range is not None and auto.frequencies.response.signal == "hw"
 
 

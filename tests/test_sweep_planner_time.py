@@ -7,6 +7,7 @@ tuning's points, moved as this tuning was measured to move, stay far from a cros
 from __future__ import annotations
 
 import cmath
+import dataclasses
 import math
 
 import numpy as np
@@ -111,7 +112,10 @@ def test_after_a_long_period_the_crossing_next_to_it_is_refined_before_the_sweep
 
 
 def test_points_that_read_nothing_take_the_loose_min_periods_and_read_points_the_plans():
-    plan = load_plan("configs/static-waves-2-auto.yaml")
+    # the shipped auto plan asks for 2 periods, as many as the loose points: with 4 (the
+    # thesis plan's) the two kinds differ
+    shipped = load_plan("configs/static-waves-2-auto.yaml")
+    plan = dataclasses.replace(shipped, settle=dataclasses.replace(shipped.settle, min_periods=4))
     runs = rehearse(_auto(), LOOPS[:4], MODEL, seed=0)
     loose = read = 0
     for run in runs:
