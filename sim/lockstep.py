@@ -62,6 +62,23 @@ class LockstepGate:
             raise ValueError(f"lead_s must be > 0 and finite, not {lead_s}")
         self.lead_s = float(lead_s)
         self._consumed_us: int | None = None
+        self._held = False
+
+    def hold(self, held: bool) -> None:
+        """The master works without taking DAQ (an XCP command, a file written): while
+        held the clock gets no headroom and runs at real time, as a real ECU's does while
+        its master works; released, it may lead the consumed DAQ again.
+
+        Without it a host latency of ``w`` wall seconds cost ``min(lead_s, speed * w)`` of
+        ECU time: a calibration write's 10-20 ms at 20x took 0.2-0.3 s, and the bench time
+        of a sweep of many short points depended on the host's load.
+        """
+        self._held = bool(held)
+
+    @property
+    def held(self) -> bool:
+        """Whether the master said it works without taking DAQ (:meth:`hold`)."""
+        return self._held
 
     def consumed(self, ecu_time_s: float) -> None:
         """The master took the DAQ sample stamped ``ecu_time_s`` (its unwrapped ECU time)."""
@@ -85,10 +102,10 @@ class LockstepGate:
         -------
         float
             ``consumed + lead - now`` (negative when the lead is used up); ``-inf``
-            before anything was consumed.
+            before anything was consumed and while :meth:`held`.
         """
         consumed = self._consumed_us
-        if consumed is None:
+        if consumed is None or self._held:
             return -math.inf
         ahead_us = (daq_clock_us - consumed) % TIMESTAMP_MODULUS_US
         if ahead_us >= TIMESTAMP_MODULUS_US // 2:

@@ -69,6 +69,30 @@ def test_without_consumption_the_clock_runs_at_real_time():
     assert by_wall[1.0] - by_wall[0.7] == pytest.approx(300, abs=2)
 
 
+def test_while_the_master_holds_the_clock_runs_at_real_time():
+    """A calibration write or a checkpoint: the master takes no DAQ for a while. Held, the
+    clock does not run ahead at the simulator's speed into the lead (a 20 ms write cost
+    0.3 s of ECU time at 20x), it runs at real time, as a real ECU's does."""
+    gate = LockstepGate(lead_s=0.3)
+    pacer = LockstepPacer(gate, math.inf, TICK_S)
+    marks: dict[str, int] = {}
+
+    def consume(wall: float, ticks: int) -> float | None:
+        if abs(wall - 0.5) < 1e-9:
+            marks["hold"] = ticks
+            gate.hold(True)  # the master starts a 100 ms write, having consumed all there is
+        if abs(wall - 0.6) < 1e-9:
+            marks["release"] = ticks
+            gate.hold(False)
+        return None if gate.held else ticks * TICK_S
+
+    history = run_paced(pacer, gate, wall_s=0.8, step_s=0.001, consume=consume)
+    by_wall = {round(w, 3): t for w, t, _ in history}
+    assert marks["release"] - marks["hold"] == pytest.approx(100, abs=2)  # 100 ms wall: 100 ms ECU
+    assert by_wall[0.499] * TICK_S > 50.0  # before and after: as fast as the consumer
+    assert (by_wall[0.8] - by_wall[0.6]) * TICK_S > 50.0
+
+
 def test_the_gate_compares_on_the_wrapping_xcp_clock():
     gate = LockstepGate(lead_s=0.3)
     gate.consumed((2**32 - 100_000) * 1e-6)  # 0.1 s before the 4-byte timestamp wraps
@@ -162,6 +186,35 @@ def test_pacing_is_a_checked_sim_key():
     assert SimConfig.from_mapping({"pacing": "free_running"}).pacing == "free_running"
     with pytest.raises(SimConfigError, match="must be one of lockstep, free_running"):
         SimConfig.from_mapping({"pacing": "fast"})
+
+
+def test_a_lockstep_dry_run_holds_the_clock_around_every_write_and_checkpoint(tmp_path, monkeypatch):
+    from test_sweep_dry_run import write_plan
+
+    from benchctl.plan import load_plan
+    from benchctl.sweep import engine
+    from benchctl.sweep.wiring import dry_run
+
+    calls: list[tuple[str, bool]] = []
+    monkeypatch.setattr(LockstepGate, "hold", lambda self, held: calls.append(("hold", held)))
+    write, checkpoint = engine.Sweep._write, engine.Sweep._checkpoint
+
+    def spy_write(self, name, value):
+        calls.append(("write", True))
+        return write(self, name, value)
+
+    def spy_checkpoint(self, text):
+        calls.append(("checkpoint", True))
+        return checkpoint(self, text)
+
+    monkeypatch.setattr(engine.Sweep, "_write", spy_write)
+    monkeypatch.setattr(engine.Sweep, "_checkpoint", spy_checkpoint)
+    plan_path = write_plan(tmp_path, tunings=[{"name": "K=2", "calibration": {"loop_gain": 2.0}}])
+    assert dry_run(load_plan(plan_path), tmp_path / "out").status == "completed"
+    holds = [held for kind, held in calls if kind == "hold"]
+    writes = [kind for kind, _ in calls if kind == "write"]
+    assert writes and len(holds) == 2 * (len(writes) + calls.count(("checkpoint", True)))
+    assert holds[0::2] == [True] * (len(holds) // 2) and holds[1::2] == [False] * (len(holds) // 2)
 
 
 def test_a_free_running_dry_run_still_runs_and_loses_nothing(tmp_path):

@@ -19,12 +19,13 @@ uses wall time, because a stalled stream has no timestamps).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import queue
 import time
 import traceback
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -121,6 +122,11 @@ class Sweep:
     pace : callable, optional
         Dry run only: called with the last ECU time of each DAQ block the sweep takes
         (the simulator's clock runs in lockstep with it: :mod:`sim.lockstep`).
+    hold : callable, optional
+        Dry run only: called with True before a calibration write or a checkpoint and
+        with False after it (the lockstep clock runs at real time meanwhile, as a real
+        ECU's does while its master works, instead of running ahead at the simulator's
+        speed: :meth:`sim.lockstep.LockstepGate.hold`).
     before_outputs : callable, optional
         Dry run only: called once the safe state is reached and ``results.json`` closed,
         before ``bode.png`` and ``report.html`` are drawn from it (the describing-function
@@ -139,6 +145,7 @@ class Sweep:
         safe_state_timeout_s: float | None = None,
         resume: ResumeState | None = None,
         pace: Callable[[float], None] | None = None,
+        hold: Callable[[bool], None] | None = None,
         before_outputs: Callable[[], object] | None = None,
     ) -> None:
         self.plan = plan
@@ -148,6 +155,7 @@ class Sweep:
         self.observer = observer or NullObserver()
         self._truth = truth
         self._pace = pace
+        self._hold = hold
         self._safe_state_timeout_s = safe_state_timeout_s
         self._blocks: queue.Queue[DaqBlockLike] = queue.Queue()
         self._stream: DaqStreamPort | None = None
@@ -493,7 +501,8 @@ class Sweep:
         """Write a calibration; return the ECU time of the write (None if unknown)."""
         first = not self._clock.wrote_any
         self._clock.wrote_any = True
-        record = self.ecu.write(name, value)
+        with self._host_busy():
+            record = self.ecu.write(name, value)
         t_s = record.ecu_time_s if record.ecu_time_s is not None else self._clock.now_s
         if first:
             self._clock.first_write_s = t_s
@@ -509,8 +518,21 @@ class Sweep:
     def _checkpoint(self, text: str) -> None:
         """Put everything measured on disk before the next risky step (a write); ``text`` is its event."""
         self._event(text)
-        self.sinks.checkpoint()
+        with self._host_busy():
+            self.sinks.checkpoint()
         self._check_outputs()
+
+    @contextlib.contextmanager
+    def _host_busy(self) -> Iterator[None]:
+        """The master works and takes no DAQ: a dry run's lockstep clock runs at real time."""
+        if self._hold is None:
+            yield
+            return
+        self._hold(True)
+        try:
+            yield
+        finally:
+            self._hold(False)
 
     def _check_outputs(self) -> None:
         failure = self.sinks.failed
