@@ -61,6 +61,18 @@ def test_the_previous_tuning_is_taken_pessimistically_until_this_one_measures_ne
     assert controller().choose(10.0, far, previous).amplitude == pytest.approx(1.5 * 0.4 / PRIOR_FACTOR)
 
 
+@pytest.mark.parametrize("signal, response, expected", [
+    ("hw", -0.1 + 0j, 1.5 * (1 - 0.2)),      # 2 |1 / (1 + L)| = 2.22; a loop twice as strong: 1.25
+    ("hw", 0.1 + 0j, 1.5 * (1 - 0.2)),       # whatever the phase: 1.82 against 1.25
+    ("hw", -0.6 + 0j, 1.5 * 0.4 / 2.0),      # twice as strong could be unstable: 2 |1 / (1 + L)|
+    ("ch", -0.1 + 0j, 1.5 * 0.9 / (2 * 0.1)),  # Ch: 2 |L / (1 + L)| = 0.222 < 0.2 / 0.8
+])
+def test_the_previous_tuning_far_from_the_edge_is_bounded_by_a_loop_twice_as_strong(signal, response, expected):
+    previous = [point_of(w, response) for w in (9.0, 11.0)]
+    choice = controller(signal, hi=10.0).choose(10.0, [], previous)
+    assert choice.amplitude == pytest.approx(expected)
+
+
 def test_a_recorded_signal_is_limited_through_its_observed_ratio_to_hw():
     ctl = controller(signal="Angle", limit=8.0)
     points = [point_of(w, -0.5 + 0j) for w in (9.0, 11.0)]   # |1 + L| = 0.5

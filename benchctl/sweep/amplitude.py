@@ -15,7 +15,8 @@ the range allows, above ``response.min`` (the noise floor).
 
 The prediction takes the worst case of the points of this tuning (interpolated in log
 frequency, as the margins are, or the nearest one outside their range) and of the
-previous tuning's at the same frequency, the latter times :data:`PRIOR_FACTOR`. Only a
+previous tuning's at the same frequency, the latter times :data:`PRIOR_FACTOR` and at most
+that of a loop twice as strong there (:data:`PRIOR_LOOP_GAIN_FACTOR`). Only a
 prediction from within :data:`TRUST_OCTAVES` of a measured point may raise the
 amplitude above ``amplitude.start``; without one, a prediction from further away can
 only lower it. For a recorded signal (the throttle angle),
@@ -45,6 +46,12 @@ below ``amplitude.start`` (when no nearer one exists), never raise it above."""
 PRIOR_FACTOR = 2.0
 """The previous tuning's response at a frequency, times this, stands for this tuning's
 until this tuning has measured near it (a new tuning is often the more aggressive one)."""
+PRIOR_LOOP_GAIN_FACTOR = 2.0
+"""... and at most the response of a loop whose gain there is this times the previous
+one's, at the worst phase (``1 / (1 - k |L|)`` for Hw). Far from the crossings, where
+``|L|`` is small, this bounds it much tighter than :data:`PRIOR_FACTOR` (``|L|`` = 0.1:
+1.25x, not 2x; the throttle's P = 0.4 measured its 5.9 rad/s point at 0.68 instead of 1.2,
+6 dB less signal in Ch); near them (``|L| >= 0.5``: inf) it does not bound it at all."""
 
 
 @dataclass(frozen=True)
@@ -119,7 +126,10 @@ class AmplitudeController:
                 continue
             per_unit = self._response_per_unit(omega_rad_s, pred.response)
             if per_unit is not None:
-                predictions.append((factor * per_unit, pred.distance_octaves <= TRUST_OCTAVES))
+                if factor != 1.0:  # the previous tuning's
+                    per_unit = min(factor * per_unit, self._response_per_unit_bound(
+                        omega_rad_s, PRIOR_LOOP_GAIN_FACTOR * abs(pred.response)))
+                predictions.append((per_unit, pred.distance_octaves <= TRUST_OCTAVES))
             if predictions and predictions[0][1]:
                 break  # this tuning has measured near: the previous one is not needed
         if not predictions:
@@ -157,6 +167,20 @@ class AmplitudeController:
             return abs(response) / denominator
         ratio = self._signal_per_hw(omega_rad_s)
         return None if ratio is None else ratio / denominator
+
+    def _response_per_unit_bound(self, omega_rad_s: float, loop_gain: float) -> float:
+        """The largest response per unit oscillator amplitude of any loop ``|L| = loop_gain``
+        (its phase at -180 deg); ``inf`` from ``loop_gain >= 1``."""
+        if loop_gain >= 1.0:
+            return math.inf
+        denominator = 1.0 - loop_gain
+        signal = self.limit.signal
+        if signal == "hw":
+            return 1.0 / denominator
+        if signal == "ch":
+            return loop_gain / denominator
+        ratio = self._signal_per_hw(omega_rad_s)
+        return math.inf if ratio is None else ratio / denominator
 
     def _signal_per_hw(self, omega_rad_s: float) -> float | None:
         """``r(omega)``: the recorded signal's amplitude per unit of Hw (log-interpolated)."""
