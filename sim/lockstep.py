@@ -28,7 +28,9 @@ Example
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 DEFAULT_LEAD_S = 0.3
@@ -74,6 +76,15 @@ class LockstepGate:
         of a sweep of many short points depended on the host's load.
         """
         self._held = bool(held)
+
+    @contextlib.contextmanager
+    def holding(self) -> Iterator[None]:
+        """:meth:`hold` for the duration of a ``with`` block."""
+        self.hold(True)
+        try:
+            yield
+        finally:
+            self.hold(False)
 
     @property
     def held(self) -> bool:

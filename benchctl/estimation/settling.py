@@ -355,7 +355,7 @@ class PointTracker:
         response still stands out (checked while the CI targets are not met).
 
         The exponentials model a transient that decays without ringing; a loop mode that
-        rings near the excitation (the throttle loop's slow pair, -1.4 +/- 1.6j rad/s,
+        rings near the excitation (the throttle loop's slow pair, about -1.4 +/- 1.5j rad/s,
         at a 4 s point right after short ones) leaves period 0 a few dB off. Kept in, it
         widens the per-period scatter, and the split-half check that would drop it comes
         only at twice the fewest periods. The test is the settling test of the

@@ -157,30 +157,27 @@ class AmplitudeController:
 
     def _response_per_unit(self, omega_rad_s: float, response: complex) -> float | None:
         """The limited signal's amplitude per unit oscillator amplitude for loop ``L``."""
-        denominator = abs(1.0 + response)
+        return self._per_unit(omega_rad_s, abs(response), abs(1.0 + response))
+
+    def _response_per_unit_bound(self, omega_rad_s: float, loop_gain: float) -> float:
+        """The largest response per unit oscillator amplitude of any loop ``|L| = loop_gain``
+        (its phase at -180 deg); ``inf`` from ``loop_gain >= 1``."""
+        value = self._per_unit(omega_rad_s, loop_gain, 1.0 - loop_gain)
+        return math.inf if value is None else value
+
+    def _per_unit(self, omega_rad_s: float, loop_gain: float, denominator: float) -> float | None:
+        """The limited signal per unit oscillator amplitude: ``Hw = 1 / |1 + L|``,
+        ``Ch = |L| / |1 + L|``, a recorded signal ``r(omega) / |1 + L|`` (``None`` while
+        ``r`` is unknown), with ``denominator`` standing for ``|1 + L|``."""
         if denominator <= 0.0:
             return math.inf
         signal = self.limit.signal
         if signal == "hw":
             return 1.0 / denominator
         if signal == "ch":
-            return abs(response) / denominator
-        ratio = self._signal_per_hw(omega_rad_s)
-        return None if ratio is None else ratio / denominator
-
-    def _response_per_unit_bound(self, omega_rad_s: float, loop_gain: float) -> float:
-        """The largest response per unit oscillator amplitude of any loop ``|L| = loop_gain``
-        (its phase at -180 deg); ``inf`` from ``loop_gain >= 1``."""
-        if loop_gain >= 1.0:
-            return math.inf
-        denominator = 1.0 - loop_gain
-        signal = self.limit.signal
-        if signal == "hw":
-            return 1.0 / denominator
-        if signal == "ch":
             return loop_gain / denominator
         ratio = self._signal_per_hw(omega_rad_s)
-        return math.inf if ratio is None else ratio / denominator
+        return None if ratio is None else ratio / denominator
 
     def _signal_per_hw(self, omega_rad_s: float) -> float | None:
         """``r(omega)``: the recorded signal's amplitude per unit of Hw (log-interpolated)."""

@@ -19,13 +19,13 @@ uses wall time, because a stalled stream has no timestamps).
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import queue
 import time
 import traceback
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -122,11 +122,10 @@ class Sweep:
     pace : callable, optional
         Dry run only: called with the last ECU time of each DAQ block the sweep takes
         (the simulator's clock runs in lockstep with it: :mod:`sim.lockstep`).
-    hold : callable, optional
-        Dry run only: called with True before a calibration write or a checkpoint and
-        with False after it (the lockstep clock runs at real time meanwhile, as a real
-        ECU's does while its master works, instead of running ahead at the simulator's
-        speed: :meth:`sim.lockstep.LockstepGate.hold`).
+    host_busy : callable, optional
+        Dry run only: a context manager around each calibration write and checkpoint
+        (the lockstep clock runs at real time meanwhile, as a real ECU's does while its
+        master works: :meth:`sim.lockstep.LockstepGate.holding`).
     before_outputs : callable, optional
         Dry run only: called once the safe state is reached and ``results.json`` closed,
         before ``bode.png`` and ``report.html`` are drawn from it (the describing-function
@@ -145,7 +144,7 @@ class Sweep:
         safe_state_timeout_s: float | None = None,
         resume: ResumeState | None = None,
         pace: Callable[[float], None] | None = None,
-        hold: Callable[[bool], None] | None = None,
+        host_busy: Callable[[], AbstractContextManager[None]] | None = None,
         before_outputs: Callable[[], object] | None = None,
     ) -> None:
         self.plan = plan
@@ -155,7 +154,7 @@ class Sweep:
         self.observer = observer or NullObserver()
         self._truth = truth
         self._pace = pace
-        self._hold = hold
+        self._host_busy = host_busy or nullcontext
         self._safe_state_timeout_s = safe_state_timeout_s
         self._blocks: queue.Queue[DaqBlockLike] = queue.Queue()
         self._stream: DaqStreamPort | None = None
@@ -521,18 +520,6 @@ class Sweep:
         with self._host_busy():
             self.sinks.checkpoint()
         self._check_outputs()
-
-    @contextlib.contextmanager
-    def _host_busy(self) -> Iterator[None]:
-        """The master works and takes no DAQ: a dry run's lockstep clock runs at real time."""
-        if self._hold is None:
-            yield
-            return
-        self._hold(True)
-        try:
-            yield
-        finally:
-            self._hold(False)
 
     def _check_outputs(self) -> None:
         failure = self.sinks.failed

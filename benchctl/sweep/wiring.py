@@ -12,6 +12,7 @@ import os
 import secrets
 import sys
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,7 @@ def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
                resume: ResumeRequest | None = None, symbols: Any = None,
                pace: Callable[[float], None] | None = None, daq_block_s: float | None = None,
                before_outputs: Callable[[], object] | None = None,
-               hold: Callable[[bool], None] | None = None) -> SweepOutcome:
+               host_busy: Callable[[], AbstractContextManager[None]] | None = None) -> SweepOutcome:
     from benchctl.ecu.session import EcuSession
 
     session = EcuSession(ecu_config, symbols=symbols, daq_block_s=daq_block_s)
@@ -54,7 +55,7 @@ def _run_sweep(plan: Plan, ecu_config: EcuConfig, out_dir: Path,
         start = resume.verify(session) if resume is not None else None  # refused: nothing written
         return Sweep(plan, session, out_dir=out_dir, observer=observer, truth=truth, resume=start,
                      safe_state_timeout_s=ecu_config.safe_state_timeout_s, pace=pace,
-                     hold=hold, before_outputs=before_outputs).run()
+                     host_busy=host_busy, before_outputs=before_outputs).run()
     finally:
         session.close()
 
@@ -150,7 +151,7 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
             outcome = _run_sweep(plan, ecu_config, out_dir, observer,
                                  truth=truth, resume=resume, symbols=simulator_symbols(bench.ecu),
                                  pace=gate.consumed if gate is not None else None,
-                                 hold=gate.hold if gate is not None else None,
+                                 host_busy=gate.holding if gate is not None else None,
                                  daq_block_s=LOCKSTEP_DAQ_BLOCK_S if gate is not None else None,
                                  # auto / refine / amplitude control: the describing function at the
                                  # measured points, in results.json before the plot and the report
