@@ -31,7 +31,7 @@ def test_nothing_measured_gives_the_start_amplitude():
     ("hw", -0.99 + 0j, 0.1),                     # range min, response over its limit
 ])
 def test_amplitude_puts_the_response_at_its_target(signal, response, expected):
-    points = [point_of(w, response) for w in (9.0, 10.0, 11.0)]
+    points = [point_of(w, response) for w in (9.0, 11.0)]  # not measured at 10: predicted
     choice = controller(signal).choose(10.0, points)
     assert choice.amplitude == pytest.approx(expected)
     if expected == 0.1:
@@ -71,6 +71,15 @@ def test_the_previous_tuning_far_from_the_edge_is_bounded_by_a_loop_twice_as_str
     previous = [point_of(w, response) for w in (9.0, 11.0)]
     choice = controller(signal, hi=10.0).choose(10.0, [], previous)
     assert choice.amplitude == pytest.approx(expected)
+
+
+def test_a_re_measure_at_a_measured_frequency_keeps_half_the_headroom():
+    measured = [point_of(w, -0.1 + 0j) for w in (5.25, 5.5, 5.78)]  # Hw = 1.11 osc
+    again = controller(hi=5.0).choose(5.5, measured)
+    assert again.predicted_response == pytest.approx(0.75 * 3.0)   # 2.25 of the 3.0 limit
+    between = controller(hi=5.0).choose(5.64, measured)             # 0.04 octave from both
+    assert between.predicted_response == pytest.approx(0.5 * 3.0)
+    assert again.amplitude == pytest.approx(1.5 * between.amplitude, rel=0.01)
 
 
 def test_a_recorded_signal_is_limited_through_its_observed_ratio_to_hw():

@@ -16,7 +16,8 @@ the range allows, above ``response.min`` (the noise floor).
 The prediction takes the worst case of the points of this tuning (interpolated in log
 frequency, as the margins are, or the nearest one outside their range) and of the
 previous tuning's at the same frequency, the latter times :data:`PRIOR_FACTOR` and at most
-that of a loop twice as strong there (:data:`PRIOR_LOOP_GAIN_FACTOR`). Only a
+that of a loop twice as strong there (:data:`PRIOR_LOOP_GAIN_FACTOR`); at a frequency this
+tuning has measured (:data:`SAME_FREQUENCY_OCTAVES`) the target keeps half the headroom. Only a
 prediction from within :data:`TRUST_OCTAVES` of a measured point may raise the
 amplitude above ``amplitude.start``; without one, a prediction from further away can
 only lower it. For a recorded signal (the throttle angle),
@@ -46,6 +47,11 @@ below ``amplitude.start`` (when no nearer one exists), never raise it above."""
 PRIOR_FACTOR = 2.0
 """The previous tuning's response at a frequency, times this, stands for this tuning's
 until this tuning has measured near it (a new tuning is often the more aggressive one)."""
+SAME_FREQUENCY_OCTAVES = 0.03
+"""Within this of a point this tuning measured (a re-measure), the response is known, not
+predicted: the headroom the target keeps under ``response.max`` is halved (0.5 -> 0.75 of
+it by default). P = 0.2's re-measure at its shallow -180 deg crossing, where the gain
+margin needs the phase to +/-0.4 deg, took 23-31 periods at 1.33 (Ch's SNR 15 dB)."""
 PRIOR_LOOP_GAIN_FACTOR = 2.0
 """... and at most the response of a loop whose gain there is this times the previous
 one's, at the worst phase (``1 / (1 - k |L|)`` for Hw). Far from the crossings, where
@@ -120,10 +126,12 @@ class AmplitudeController:
         AmplitudeChoice
         """
         predictions = []  # (response per unit amplitude, trusted)
+        same_frequency = False
         for points, factor in ((measured, 1.0), (previous or (), PRIOR_FACTOR)):
             pred = _prediction(omega_rad_s, points)
             if pred is None:
                 continue
+            same_frequency |= factor == 1.0 and pred.distance_octaves <= SAME_FREQUENCY_OCTAVES
             per_unit = self._response_per_unit(omega_rad_s, pred.response)
             if per_unit is not None:
                 if factor != 1.0:  # the previous tuning's
@@ -134,7 +142,10 @@ class AmplitudeController:
                 break  # this tuning has measured near: the previous one is not needed
         if not predictions:
             return AmplitudeChoice(self.range.start, None, None, "start")
-        target = self.limit.target_fraction * self.limit.max
+        fraction = self.limit.target_fraction
+        if same_frequency:
+            fraction = 0.5 * (1.0 + fraction)
+        target = fraction * self.limit.max
         if self.limit.min is not None and self.limit.min > target:
             target = self.limit.min
         trusted = [s for s, ok in predictions if ok]
