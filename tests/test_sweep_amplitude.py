@@ -55,7 +55,7 @@ def test_the_previous_tuning_is_taken_pessimistically_until_this_one_measures_ne
     previous = [point_of(w, -0.6 + 0j) for w in (9.0, 11.0)]  # |1 + L| = 0.4
     first = controller().choose(10.0, [], previous)
     assert first.amplitude == pytest.approx(1.5 * 0.4 / PRIOR_FACTOR)
-    here = [point_of(w, -0.6 + 0j) for w in (9.5, 10.5)]
+    here = [point_of(w, -0.6 + 0j) for w in (9.0, 11.0)]  # near, not a close pair (see below)
     assert controller().choose(10.0, here, previous).amplitude == pytest.approx(1.5 * 0.4)
     far = [point_of(2.0, -0.6 + 0j)]  # this tuning's nearest point is 2.3 octaves away
     assert controller().choose(10.0, far, previous).amplitude == pytest.approx(1.5 * 0.4 / PRIOR_FACTOR)
@@ -73,13 +73,16 @@ def test_the_previous_tuning_far_from_the_edge_is_bounded_by_a_loop_twice_as_str
     assert choice.amplitude == pytest.approx(expected)
 
 
-def test_a_re_measure_at_a_measured_frequency_keeps_half_the_headroom():
+def test_a_re_measure_at_a_measured_frequency_or_inside_a_close_pair_keeps_half_the_headroom():
     measured = [point_of(w, -0.1 + 0j) for w in (5.25, 5.5, 5.78)]  # Hw = 1.11 osc
     again = controller(hi=5.0).choose(5.5, measured)
     assert again.predicted_response == pytest.approx(0.75 * 3.0)   # 2.25 of the 3.0 limit
-    between = controller(hi=5.0).choose(5.64, measured)             # 0.04 octave from both
-    assert between.predicted_response == pytest.approx(0.5 * 3.0)
-    assert again.amplitude == pytest.approx(1.5 * between.amplitude, rel=0.01)
+    between = controller(hi=5.0).choose(5.64, measured)             # between two 0.07 octave apart
+    assert between.predicted_response == pytest.approx(0.75 * 3.0)
+    wide = [point_of(w, -0.1 + 0j) for w in (5.0, 6.0)]               # 0.26 octave apart
+    predicted = controller(hi=5.0).choose(5.5, wide)
+    assert predicted.predicted_response == pytest.approx(0.5 * 3.0)
+    assert again.amplitude == pytest.approx(1.5 * predicted.amplitude, rel=0.01)
 
 
 def test_a_recorded_signal_is_limited_through_its_observed_ratio_to_hw():

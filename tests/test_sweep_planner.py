@@ -223,3 +223,23 @@ def test_a_static_plan_with_an_amplitude_range_but_no_refine_measures_only_its_o
     run = rehearse(planner, [loop_of(1.0)], MODEL, seed=0)[0]
     assert [p.period_s for p in run.planned] == [2.0, 0.5]
     assert run.planned[0].amplitude == 0.2  # the start: nothing measured yet
+
+
+def test_a_point_read_again_is_not_a_near_miss_but_a_dip_is():
+    """Two points a hundredth of an octave apart differ by their noise: the one a little
+    lower is not a dip of the gain towards 0 dB (it sent P = 0.2 looking either side of a
+    monotonic response for 25 s). A dip that stands out of its band is one."""
+    import cmath
+
+    from point_support import point_of
+
+    from benchctl.sweep.placement import read_response
+
+    def at(omega: float, gain_db: float, phase_deg: float):
+        return point_of(omega, 10 ** (gain_db / 20) * cmath.exp(1j * math.radians(phase_deg)))
+
+    monotonic = [at(1.0, 3.78, -113.0), at(1.44, 0.03, -122.0), at(1.45, 0.04, -122.4), at(1.81, -2.5, -129.0)]
+    assert not [m for m in read_response(monotonic).near_misses if m.kind == "gain"]
+    dip = [at(1.0, -3.0, -113.0), at(1.45, -0.5, -122.0), at(2.0, -3.0, -130.0)]
+    misses = [m for m in read_response(dip).near_misses if m.kind == "gain"]
+    assert len(misses) == 1 and misses[0].omega_rad_s == pytest.approx(1.45) and misses[0].distance == pytest.approx(0.5)

@@ -48,10 +48,14 @@ PRIOR_FACTOR = 2.0
 """The previous tuning's response at a frequency, times this, stands for this tuning's
 until this tuning has measured near it (a new tuning is often the more aggressive one)."""
 SAME_FREQUENCY_OCTAVES = 0.03
-"""Within this of a point this tuning measured (a re-measure), the response is known, not
-predicted: the headroom the target keeps under ``response.max`` is halved (0.5 -> 0.75 of
-it by default). P = 0.2's re-measure at its shallow -180 deg crossing, where the gain
-margin needs the phase to +/-0.4 deg, took 23-31 periods at 1.33 (Ch's SNR 15 dB)."""
+"""Within this of a point this tuning measured (a re-measure), or between two of its points
+at most :data:`KNOWN_BRACKET_OCTAVES` apart, the response is known, not predicted: the
+headroom the target keeps under ``response.max`` is halved (0.5 -> 0.75 of it by
+default). P = 0.2's re-measure at its shallow -180 deg crossing, where the gain margin
+needs the phase to +/-0.4 deg, took 32-41 periods at 1.33 (Ch's SNR 15 dB), 13-16 at 2.0."""
+KNOWN_BRACKET_OCTAVES = 0.15
+"""See :data:`SAME_FREQUENCY_OCTAVES` (interpolated over 0.15 octave, ``1 / |1 + L|`` is
+within a few % even at a 2.5 dB gain margin; the halved headroom is 33 %)."""
 PRIOR_LOOP_GAIN_FACTOR = 2.0
 """... and at most the response of a loop whose gain there is this times the previous
 one's, at the worst phase (``1 / (1 - k |L|)`` for Hw). Far from the crossings, where
@@ -131,7 +135,8 @@ class AmplitudeController:
             pred = _prediction(omega_rad_s, points)
             if pred is None:
                 continue
-            same_frequency |= factor == 1.0 and pred.distance_octaves <= SAME_FREQUENCY_OCTAVES
+            same_frequency |= factor == 1.0 and (pred.distance_octaves <= SAME_FREQUENCY_OCTAVES
+                                                 or pred.bracket_octaves <= KNOWN_BRACKET_OCTAVES)
             per_unit = self._response_per_unit(omega_rad_s, pred.response)
             if per_unit is not None:
                 if factor != 1.0:  # the previous tuning's
@@ -213,6 +218,7 @@ def _ratio(target: float, per_unit: float) -> float:
 class _Prediction:
     response: complex
     distance_octaves: float
+    bracket_octaves: float  # between the two points around omega (inf outside their range)
 
 
 def _prediction(omega_rad_s: float, points: Sequence[PointEstimate]) -> _Prediction | None:
@@ -227,6 +233,8 @@ def _prediction(omega_rad_s: float, points: Sequence[PointEstimate]) -> _Predict
     gain_db = float(np.interp(x, u, fr.gain_db))
     phase_deg = float(np.interp(x, u, fr.phase_deg))
     distance = float(np.min(np.abs(u - x))) / math.log(2.0)
+    i = int(np.searchsorted(u, x))  # u sorted (frequency_response's Bode order)
+    bracket = float(u[i] - u[i - 1]) / math.log(2.0) if 0 < i < u.size else math.inf
     response = 10.0 ** (gain_db / 20.0) * complex(math.cos(math.radians(phase_deg)),
                                                   math.sin(math.radians(phase_deg)))
-    return _Prediction(response, distance)
+    return _Prediction(response, distance, bracket)

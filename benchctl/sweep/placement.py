@@ -313,7 +313,15 @@ def _spread(fr: FrequencyResponse, i: int, x: float, *, crossed: CrossingKind,
 
 
 def _near_misses(fr: FrequencyResponse, kind: CrossingKind, near: float) -> list[NearMiss]:
+    """Local extrema within ``near`` of a crossing's level that do not cross it. With
+    confidence bands, an extremum must stand out of its own band on both sides: two
+    points a few hundredths of an octave apart (a point read again) differ by their
+    noise, and that is not a dip (P = 0.2's 0 dB re-measure at +0.04 dB next to +0.03 dB
+    sent the sweep looking either side of a monotonic response for 25 s)."""
     values = fr.phase_deg if kind == "phase" else fr.gain_db
+    lo, hi = (fr.phase_deg_lo, fr.phase_deg_hi) if kind == "phase" else (fr.gain_db_lo, fr.gain_db_hi)
+    if not fr.has_band:
+        lo = hi = values
     omega = fr.omega_rad_s
     n = values.size
     out = []
@@ -322,8 +330,8 @@ def _near_misses(fr: FrequencyResponse, kind: CrossingKind, near: float) -> list
         right = values[i + 1] if i < n - 1 else None
         if left is None or right is None:
             continue  # an end of the measured range is not an extremum we can judge
-        is_min = values[i] <= left and values[i] <= right
-        is_max = values[i] >= left and values[i] >= right
+        is_min = hi[i] <= left and hi[i] <= right
+        is_max = lo[i] >= left and lo[i] >= right
         if not (is_min or is_max):
             continue
         if kind == "phase":
