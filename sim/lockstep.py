@@ -72,8 +72,8 @@ class LockstepGate:
         its master works; released, it may lead the consumed DAQ again.
 
         Without it a host latency of ``w`` wall seconds cost ``min(lead_s, speed * w)`` of
-        ECU time: a calibration write's 10-20 ms at 20x took 0.2-0.3 s, and the bench time
-        of a sweep of many short points depended on the host's load.
+        ECU time: a calibration write's 10-20 ms at 20x took 0.2-0.3 s (the master's own
+        work between blocks still may, within the lead).
         """
         self._held = bool(held)
 
