@@ -365,14 +365,9 @@ class PointTracker:
         """
         if not self._models_transient or self._first_period != 0 or used < 3:
             return False
-        c = self.criteria
         v = _log_responses(self.estimator.period_responses()[:used])
         later = v[1:][np.isfinite(v[1:])]
-        if not np.isfinite(v[0]) or later.size < 2:
-            return False
-        threshold = float(special.chdtri(2, c.stationarity_level))
-        dev2 = abs(v[0] - later.mean()) ** 2
-        if dev2 <= threshold * self._noise_scale2(later) * (1.0 + 1.0 / later.size):
+        if not np.isfinite(v[0]) or later.size < 2 or self._agrees(v[0], later, later):
             return False
         est = self.estimator.estimate(1)
         if est is None:
@@ -442,7 +437,6 @@ class PointTracker:
         if complete < low + 1 + w and complete < cap:
             return None
         v = _log_responses(self.estimator.period_responses()[:complete])
-        threshold = float(special.chdtri(2, c.stationarity_level))  # chi2(2) quantile
         for k in range(low, cap):
             window = v[k + 1:k + 1 + w]
             if window.size < w:
@@ -450,10 +444,16 @@ class PointTracker:
             window = window[np.isfinite(window)]
             if not np.isfinite(v[k]) or window.size == 0:
                 continue
-            dev2 = abs(v[k] - window.mean()) ** 2
-            if dev2 <= threshold * self._noise_scale2(v[k + 1:]) * (1.0 + 1.0 / window.size):
+            if self._agrees(v[k], window, v[k + 1:]):
                 return k
         return cap if complete >= cap else None
+
+    def _agrees(self, value: complex, window: np.ndarray, later: np.ndarray) -> bool:
+        """The settling test: ``|value - mean(window)|^2 / (s^2 (1 + 1/w))`` below the
+        chi-square (2 dof) quantile at ``1 - stationarity_level``, ``s`` from ``later``."""
+        threshold = float(special.chdtri(2, self.criteria.stationarity_level))
+        dev2 = abs(value - window.mean()) ** 2
+        return bool(dev2 <= threshold * self._noise_scale2(later) * (1.0 + 1.0 / window.size))
 
     def _noise_scale2(self, later: np.ndarray) -> float:
         """Per-period noise variance of each of log-gain and phase, from the periods after

@@ -52,7 +52,7 @@ SAME_FREQUENCY_OCTAVES = 0.03
 at most :data:`KNOWN_BRACKET_OCTAVES` apart, the response is known, not predicted: the
 headroom the target keeps under ``response.max`` is halved (0.5 -> 0.75 of it by
 default). P = 0.2's re-measure at its shallow -180 deg crossing, where the gain margin
-needs the phase to +/-0.4 deg, took 32-41 periods at 1.33 (Ch's SNR 15 dB), 13-16 at 2.0."""
+needs the phase to +/-0.4 deg, took 32-41 periods at 1.33 (Ch's SNR 15 dB), 13-23 at 2.0."""
 KNOWN_BRACKET_OCTAVES = 0.15
 """See :data:`SAME_FREQUENCY_OCTAVES` (interpolated over 0.15 octave, ``1 / |1 + L|`` is
 within a few % even at a 2.5 dB gain margin; the halved headroom is 33 %)."""
