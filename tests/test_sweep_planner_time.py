@@ -11,6 +11,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 from throttle_loops import THESIS_P, loop_of, throttle_truth
 
 from benchctl.plan import load_plan
@@ -132,5 +133,24 @@ def test_points_that_read_nothing_take_the_loose_min_periods_and_read_points_the
             assert point.periods_used >= criteria.min_periods
     assert loose >= 10 and read >= 10
     far = [p for run in runs[1:] for p in run.planned if "the far end" in p.reason]
-    assert far and all(p.ci_gain_db == plan.settle.ci_gain_db and p.ci_phase_deg == plan.settle.ci_phase_deg
-                       for p in far)
+    loose_factor = PlacementSettings().loose_ci_factor
+    assert far and all(p.ci_gain_db == loose_factor * plan.settle.ci_gain_db
+                       and p.ci_phase_deg == loose_factor * plan.settle.ci_phase_deg for p in far)
+
+
+def test_the_0db_pair_reads_its_near_end_first_and_its_far_end_last_at_a_shorter_period():
+    """The first long point after the short ones loses period 0 to the switch's
+    transient: that is the near end, where the phase margin is read; the far end, a
+    shorter period above the crossing at the loose targets, keeps its period 0."""
+    settings = PlacementSettings(band_rad_s=BAND)
+    runs = rehearse(_auto(), LOOPS, MODEL, seed=0)
+    for p_gain, run in zip(THESIS_P[3:], runs[3:]):
+        near, far = run.planned[3:5]
+        assert "the far end" not in near.reason and "the far end" in far.reason
+        assert near.ci_gain_db is None and far.ci_phase_deg == settings.loose_ci_factor * settings.ci_phase_deg
+        assert far.period_s < near.period_s
+        spread = math.log2(far.omega_rad_s / near.omega_rad_s)
+        assert spread == pytest.approx(settings.far_end_octaves + settings.read_offset_octaves, abs=0.02)
+        truth = throttle_truth(p_gain)
+        assert near.omega_rad_s <= truth.omega_gc_rad_s <= far.omega_rad_s
+        assert abs(run.margins.pm_deg - truth.pm_deg) <= 2.0

@@ -172,8 +172,10 @@ class AdaptivePlanner:
                 shifts.append(0.0)  # last: its amplitude is interpolated between the pair
                 far.append(False)
             elif b.kind == "gain" and relevant and s.read_offset_octaves > 0:
-                # read near one end, the far end measured to the plan's targets only
-                shifts, far = [2 * s.bracket_half_octaves - s.read_offset_octaves, -s.read_offset_octaves], [True, False]
+                # read near one end, measured first: the first long point after the short
+                # ones loses period 0 to the transient, and the points after it keep theirs;
+                # the far end, a shorter period at the loose targets, last
+                shifts, far = [-s.read_offset_octaves, s.far_end_octaves], [False, True]
             for shift, far_end in zip(shifts, far):
                 omega = self._into_band(shifted_octaves(b.predicted_omega_rad_s, shift))
                 if too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
@@ -258,11 +260,17 @@ class AdaptivePlanner:
                    and octaves_between(b.omega_rad_s, carried.predicted_omega_rad_s) <= self.settings.coarse_octaves
                    for b in reading.brackets)
 
+    @property
+    def _pair_radius_octaves(self) -> float:
+        """How far from a carried crossing its pair's points lie at most (with slack)."""
+        s = self.settings
+        return 1.5 * max(s.bracket_half_octaves, s.far_end_octaves if s.read_offset_octaves > 0 else 0.0)
+
     def _extension(self, carried: Bracket, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
         """One point beyond the pair, where the line through the pair crosses the level."""
         s = self.settings
         centre = carried.predicted_omega_rad_s
-        pair = [w for w in reading.omega_rad_s if octaves_between(w, centre) <= 1.5 * s.bracket_half_octaves]
+        pair = [w for w in reading.omega_rad_s if octaves_between(w, centre) <= self._pair_radius_octaves]
         if len(pair) < 2:
             return None
         lo, hi = min(pair), max(pair)
@@ -484,8 +492,8 @@ class AdaptivePlanner:
                 reason += f"; amplitude held at {held:.3g} (a ramp at the last period would take longer)"
         ci_gain = ci_phase = None
         max_periods = min_periods = None
-        if proposal.far_end:
-            ci_gain, ci_phase = s.ci_gain_db, s.ci_phase_deg
+        if proposal.far_end:  # it only has to lie beyond the crossing; the margin's CI is checked
+            ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
             min_periods = s.loose_min_periods
         elif proposal.role in ("coarse", "gap") or proposal.loose:
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg

@@ -85,11 +85,18 @@ class PlacementSettings:
         Longest ring-down discarded at one point (half the plan's ``settle.max_time_s``).
     read_offset_octaves : float
         Auto, later tunings: the pair around a previous 0 dB crossing is placed with one
-        point this far below the predicted crossing (where the phase margin is read,
-        the interpolation weighs it most) and the other ``2 * bracket_half_octaves``
-        above it, at the plan's CI targets without the critical tightening (its weight
-        in the margin is small; the margin's own CI is still checked). 0: a symmetric
-        pair, both at the critical targets.
+        point this far below the predicted crossing, where the phase margin is read (the
+        interpolation weighs it most), measured first; 0: a symmetric pair
+        (``bracket_half_octaves`` either side), both at the critical targets.
+    far_end_octaves : float
+        The pair's other point, this far above the predicted crossing (a shorter period),
+        measured last at the loose targets: it only has to lie beyond the crossing, and
+        the margin's own CI is still checked. Before, the far end was measured first,
+        0.15 octave out, at the plan's targets: it lost its period 0 to the transient of
+        the switch from the short periods, and the near end, switched to from it, took a
+        third period in about half the tunings (its period 0 carried that switch's
+        transient). The throttle dry run's seven later tunings took 267-284 s then and
+        249-266 s now (three runs each).
     """
 
     band_rad_s: tuple[float, float] | None = None
@@ -124,6 +131,7 @@ class PlacementSettings:
     max_phase_step_deg: float = 90.0
     hold_ramp_period_s: float = 1.5
     read_offset_octaves: float = 0.05
+    far_end_octaves: float = 0.4
     settle_periods: int = 3
     max_settle_s: float = 60.0
 
