@@ -88,7 +88,10 @@ def test_a_gap_is_skipped_only_where_the_measured_change_keeps_the_prediction_fa
     shifted = _phase_shifted(l6, -40.0)
     runs = rehearse(_auto(), [*LOOPS[:3], l6, shifted], MODEL, seed=0)
     assert not any(p.role == "gap" for p in runs[3].planned)
-    assert any(p.role == "gap" for p in runs[4].planned)
+    assert not any(2.0 < p.omega_rad_s < 15.0 for p in runs[3].points)
+    # measured inside: as a gap, or (its -180 deg pair at 20 rad/s reading 24 deg and more
+    # beyond -180, so no fit point between them) by the refinement and near misses first
+    assert sum(2.0 < p.omega_rad_s < 15.0 for p in runs[4].points) >= 3
     omegas = sorted(p.omega_rad_s for p in runs[4].points)
     grid = np.geomspace(1.6, 17.0, 2000)
     phase = np.unwrap(np.angle([shifted(w) for w in grid]))
@@ -154,3 +157,22 @@ def test_the_0db_pair_reads_its_near_end_first_and_its_far_end_last_at_a_shorter
         truth = throttle_truth(p_gain)
         assert near.omega_rad_s <= truth.omega_gc_rad_s <= far.omega_rad_s
         assert abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
+
+
+def test_the_fit_point_of_a_carried_phase_crossing_is_skipped_when_its_pair_shows_it_gone():
+    """P = 0.2's phase dips to -192 deg near 5.5-8 rad/s; P = 0.4's stays above -160
+    deg there. Its pair around the carried crossing at 5.5 rad/s reads 25 deg and more
+    above -180 deg: no fit point between them; the crossing at 20 rad/s, still there,
+    gets its fit point and every margin is right."""
+    runs = rehearse(_auto(), LOOPS[:3], MODEL, seed=0)
+    carried = [p for p in runs[1].planned if p.reason.startswith("bracket the previous tuning's -180 deg crossing near 5.5")]
+    assert len(carried) == 2, [(p.omega_rad_s, p.reason) for p in runs[1].planned]
+    measured = {round(p.omega_rad_s, 6): p for p in runs[1].points}
+    for planned in carried:
+        point = measured[round(planned.omega_rad_s, 6)]
+        assert math.remainder(point.phase_deg + 180.0, 360.0) > 20.0 + point.phase_ci_half_width_deg
+    assert not any(p.reason.startswith("at the previous tuning's -180 deg crossing near 5.5") for p in runs[1].planned)
+    assert any(p.reason.startswith("at the previous tuning's -180 deg crossing near 2") for p in runs[2].planned)
+    for p_gain, run in zip(THESIS_P[:3], runs):
+        truth = throttle_truth(p_gain)
+        assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0

@@ -10,8 +10,9 @@ matters):
 1. **Seeds**, in order: the plan's own frequencies (refine); for auto, the coarse pass
    over the band (high frequencies first, so that the gain margin, the one that
    stops a sweep, is known early), or, from the second tuning on, two points around
-   each of the previous tuning's crossings (``bracket``), plus one extension point per
-   crossing that moved out of its pair. If a previous crossing is still not bracketed
+   each of the previous tuning's crossings (``bracket``; a -180 deg crossing whose margin
+   may be the reported one also a third, for its local fit, unless the two show it
+   gone), plus one extension point per crossing that moved out of its pair. If a previous crossing is still not bracketed
    after that, the coarse pass is run after all.
 2. **Gaps** wider than ``max_gap_octaves`` (for auto, also to the band's ends; in later
    auto tunings only where the previous tuning came near a crossing or measured
@@ -89,7 +90,8 @@ class _Proposal:
     ci_gain_db: float | None = None
     ci_phase_deg: float | None = None
     loose: bool = False  # nothing is read there: the coarse/gap targets
-    far_end: bool = False  # the far end of a bracket read near its other end: the plan's targets
+    far_end: bool = False  # the far end of a bracket read near its other end: the loose targets
+    fit_of: Bracket | None = None  # the carried crossing whose local-fit point this is
 
 
 class AdaptivePlanner:
@@ -157,7 +159,8 @@ class AdaptivePlanner:
         shortest periods, highest first), then 0 dB crossings: an amplitude change ramps
         over the old point's period, so the long periods come last. A -180 deg crossing
         whose margin may be the reported one gets a third point at its predicted
-        frequency (the local fit it needs, measured while the periods are short); one
+        frequency (the local fit it needs, measured while the periods are short), unless
+        the pair shows the crossing gone (:meth:`_left_its_pair`); one
         whose margin cannot be (outside ``refine_window_db`` / ``refine_window_deg``)
         gets the loose targets: nothing is read there."""
         s = self.settings
@@ -186,7 +189,8 @@ class AdaptivePlanner:
                     why += " (its margin cannot be the reported one: loose targets)"
                 elif far_end:
                     why += " (the far end: the margin is read near the other end)"
-                seeds.append(_Proposal(omega, "bracket", why, loose=not relevant, far_end=far_end))
+                seeds.append(_Proposal(omega, "bracket", why, loose=not relevant, far_end=far_end,
+                                       fit_of=b if shift == 0.0 and b.kind == "phase" else None))
         return seeds
 
     def observe(self, observation: ResponseObservation) -> None:
@@ -202,12 +206,43 @@ class AdaptivePlanner:
             return None
         if not self.auto and n >= len(s.plan_periods_s) + s.max_added:
             return None
-        if n < len(self._seeds):
-            return self._logged(n, self._planned(self._seeds[n], measured))
+        seed = self._pending_seed(measured)
+        if seed is not None:
+            return self._logged(n, self._planned(seed, measured))
         if not self.auto and not s.refine:
             return None
         proposal = self._next_proposal(measured)
         return None if proposal is None else self._logged(n, self._planned(proposal, measured))
+
+    def _pending_seed(self, measured: Sequence[PointEstimate]) -> _Proposal | None:
+        """The next seed not yet measured; a fit point whose pair shows its crossing gone
+        is skipped (decided on the points before it: the same on a resumed tuning)."""
+        k = 0
+        for seed in self._seeds:
+            if seed.fit_of is not None and self._left_its_pair(seed.fit_of, measured[:k]):
+                continue
+            if k < len(measured):
+                k += 1
+                continue
+            return seed
+        return None
+
+    def _left_its_pair(self, carried: Bracket, measured: Sequence[PointEstimate]) -> bool:
+        """Whether this tuning's points around a carried -180 deg crossing all lie on one
+        side of -180 deg, each more than ``near_phase_deg`` (plus its CI) away: the
+        crossing left the pair, and a local fit inside it reads nothing (P = 0.4's
+        crossing near 5.5 rad/s, where P = 0.2's phase dipped to -192 deg, is gone:
+        -148 and -155 deg at the pair, and the fit point took 7-9 periods, 8-10 s)."""
+        centre = carried.predicted_omega_rad_s
+        pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
+                and octaves_between(p.omega_rad_s, centre) <= self._pair_radius_octaves]
+        if len(pair) < 2 or not (min(p.omega_rad_s for p in pair) < centre < max(p.omega_rad_s for p in pair)):
+            return False
+        offsets = [math.remainder(p.phase_deg + 180.0, 360.0) for p in pair]
+        if not (all(d > 0.0 for d in offsets) or all(d < 0.0 for d in offsets)):
+            return False
+        return all(abs(d) > self.settings.near_phase_deg + p.phase_ci_half_width_deg
+                   for d, p in zip(offsets, pair))
 
     def _logged(self, n: int, planned: PlannedPoint) -> PlannedPoint:
         self._planned_log[n] = planned
