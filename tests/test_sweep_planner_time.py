@@ -176,3 +176,20 @@ def test_the_fit_point_of_a_carried_phase_crossing_is_skipped_when_its_pair_show
     for p_gain, run in zip(THESIS_P[:3], runs):
         truth = throttle_truth(p_gain)
         assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
+
+
+def test_after_a_narrowing_point_lands_on_the_wrong_side_the_next_one_halves_the_bracket():
+    """P = 0.2's phase dips to -197 deg past 5.9 rad/s and rises through -180 deg near 9
+    rad/s: the line through the coarse points puts the crossing next to 5.9 rad/s, and
+    the first point placed there (6.7 rad/s) misses it. The next one goes far enough
+    in that the bracket left is within max_bracket_octaves: two points, not three."""
+    settings = PlacementSettings(band_rad_s=BAND)
+    for seed in (0, 1, 2):
+        run = rehearse(_auto(), LOOPS[:1], MODEL, seed=seed)[0]
+        inside = sorted(p.omega_rad_s for p in run.planned if 6.2 < p.omega_rad_s < 10.0)
+        assert len(inside) == 2, inside
+        above = [p for p in run.points if p.omega_rad_s > inside[-1]]
+        beyond = min(p.omega_rad_s for p in above)
+        assert math.log2(beyond / inside[-1]) <= settings.max_bracket_octaves
+        truth = throttle_truth(0.2)
+        assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0

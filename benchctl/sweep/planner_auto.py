@@ -92,6 +92,7 @@ class _Proposal:
     loose: bool = False  # nothing is read there: the coarse/gap targets
     far_end: bool = False  # the far end of a bracket read near its other end: the loose targets
     fit_of: Bracket | None = None  # the carried crossing whose local-fit point this is
+    narrowing: bool = False  # placed inside a bracket wider than max_bracket_octaves
 
 
 class AdaptivePlanner:
@@ -114,6 +115,7 @@ class AdaptivePlanner:
         self._carried: tuple[Bracket, ...] = ()
         self._measured_phase_ci: list[tuple[float, float]] = []
         self._planned_log: dict[int, PlannedPoint] = {}
+        self._narrowing_omegas: list[float] = []  # this tuning's points placed to narrow a bracket
         self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
 
     @classmethod
@@ -134,6 +136,7 @@ class AdaptivePlanner:
         """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings."""
         self._previous = tuple(previous or ())
         self._planned_log = {}
+        self._narrowing_omegas = []
         if index == 0 or not self._previous:
             self._history = []
         if self._previous:
@@ -212,7 +215,11 @@ class AdaptivePlanner:
         if not self.auto and not s.refine:
             return None
         proposal = self._next_proposal(measured)
-        return None if proposal is None else self._logged(n, self._planned(proposal, measured))
+        if proposal is None:
+            return None
+        if proposal.narrowing:
+            self._narrowing_omegas.append(proposal.omega_rad_s)
+        return self._logged(n, self._planned(proposal, measured))
 
     def _pending_seed(self, measured: Sequence[PointEstimate]) -> _Proposal | None:
         """The next seed not yet measured; a fit point whose pair shows its crossing gone
@@ -380,7 +387,8 @@ class AdaptivePlanner:
                 continue
             if b.kind == "gain" and b.margin_fit is None and b.octaves <= s.unfitted_gain_octaves:
                 continue
-            omega = clip_inside(b.predicted_omega_rad_s, b.omega_lo_rad_s, b.omega_hi_rad_s, 0.2)
+            omega = clip_inside(b.predicted_omega_rad_s, b.omega_lo_rad_s, b.omega_hi_rad_s,
+                                self._keep_off_ends(b))
             if too_close(omega, taken, s.min_spacing_octaves):
                 continue
             if b.octaves > s.max_bracket_octaves:
@@ -389,12 +397,34 @@ class AdaptivePlanner:
                 why = "no local fit yet"
             else:
                 why = f"margin {b.margin:.2f} on the line, {b.margin_fit:.2f} on the local fit"
+            wide = b.octaves > s.max_bracket_octaves
             if not math.isfinite(tolerance):  # only narrowed: nothing is read there
                 return _Proposal(omega, "bracket", f"narrow the bracket of the {what_crossing(b)} ({why}; its "
-                                 "margin cannot be the reported one: loose targets)", loose=True)
+                                 "margin cannot be the reported one: loose targets)", loose=True, narrowing=wide)
             role: PointRole = "refine"
-            return _Proposal(omega, role, f"refine the {what_crossing(b)} ({why})")
+            return _Proposal(omega, role, f"refine the {what_crossing(b)} ({why})", narrowing=wide)
         return None
+
+    def _keep_off_ends(self, b: Bracket) -> float:
+        """How far (share of its log width) a point inside ``b`` stays from its ends.
+
+        A fifth: the point goes where the local fit or the line predicts the crossing.
+        But when an end of a bracket still too wide is a point placed to narrow it (the
+        crossing was not on the side predicted), the prediction has failed once and the
+        point goes far enough in that both halves are within 0.9 ``max_bracket_octaves``
+        (a bisection when the bracket is wider than about twice that): P = 0.2's phase dips to
+        -197 deg past 5.9 rad/s before it rises through -180 deg near 9 rad/s, and the
+        line put three points in turn next to the low end (6.7, 7.3, 7.9 rad/s, 18-25 s).
+        """
+        s = self.settings
+        ends = (b.omega_lo_rad_s, b.omega_hi_rad_s)
+        missed = any(octaves_between(w, end) < 0.5 * s.min_spacing_octaves
+                     for w in self._narrowing_omegas for end in ends)
+        if not missed or b.octaves <= s.max_bracket_octaves:
+            return 0.2
+        # 0.9: the realised period moves a point a little, and a half of exactly the
+        # limit would be narrowed again
+        return min(max(0.2, (b.octaves - 0.9 * s.max_bracket_octaves) / b.octaves), 0.5)
 
     def _near_miss(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
         s = self.settings
