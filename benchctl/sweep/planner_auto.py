@@ -12,8 +12,8 @@ matters):
    stops a sweep, is known early), or, from the second tuning on, two points around
    each of the previous tuning's crossings (``bracket``; a -180 deg crossing whose margin
    may be the reported one also a third, for its local fit, unless the two show it
-   gone), plus one extension point per crossing that moved out of its pair. If a previous crossing is still not bracketed
-   after that, the coarse pass is run after all.
+   gone), plus one extension point per crossing that moved out of its pair. If a
+   previous crossing is still not bracketed after that, the coarse pass is run after all.
 2. **Gaps** wider than ``max_gap_octaves`` (for auto, also to the band's ends; in later
    auto tunings only where the previous tuning came near a crossing or measured
    nothing), and adjacent points whose phases differ by more than
@@ -412,9 +412,11 @@ class AdaptivePlanner:
         But when an end of a bracket still too wide is a point placed to narrow it (the
         crossing was not on the side predicted), the prediction has failed once and the
         point goes far enough in that both halves are within 0.9 ``max_bracket_octaves``
-        (a bisection when the bracket is wider than about twice that): P = 0.2's phase dips to
-        -197 deg past 5.9 rad/s before it rises through -180 deg near 9 rad/s, and the
-        line put three points in turn next to the low end (6.7, 7.3, 7.9 rad/s, 18-25 s).
+        (a bisection when the bracket is wider than about twice that): P = 0.2's phase
+        dips to -197 deg past 5.9 rad/s before it rises through -180 deg near 9 rad/s,
+        and the line put three points in turn next to the low end (6.7, 7.3, 7.9 rad/s,
+        18-25 s). The narrowing points are this run's: a resumed tuning's earlier ones
+        count as predicted (a fifth), which costs at most a point.
         """
         s = self.settings
         ends = (b.omega_lo_rad_s, b.omega_hi_rad_s)
