@@ -14,12 +14,14 @@ import numpy as np
 import pytest
 from throttle_loops import THESIS_P, loop_of, throttle_truth
 
+from benchctl.estimation.margins import compute_margins
 from benchctl.plan import load_plan
 from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
-from benchctl.sweep.amplitude import AmplitudeController
+from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
 from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
 from benchctl.sweep.point import point_criteria
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
+from benchctl.sweep.ringing import ring_prior_factor
 
 MODEL = MeasurementModel(SettleConfig(min_periods=4))
 BAND = (1.0, 35.0)
@@ -193,3 +195,19 @@ def test_after_a_narrowing_point_lands_on_the_wrong_side_the_next_one_halves_the
         assert math.log2(beyond / inside[-1]) <= settings.max_bracket_octaves
         truth = throttle_truth(0.2)
         assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
+
+
+def test_the_forecast_gain_margin_lengthens_the_first_points_ring_down_near_the_edge():
+    """P = 2.1 -> 2.6: the forecast puts the next gain margin at about 0.55 dB, and the
+    first point of the -180 deg triple waits the ring-down that margin means (the loop's
+    slowest mode, about 3 s), not twice P = 2.1's; without a forecast, twice P = 2.1's."""
+    previous = rehearse(_auto(), [loop_of(2.1)], MODEL, seed=0)[0].points
+    with_forecast, without = _auto(), _auto()
+    with_forecast.start_tuning(1, previous, predicted_gm_db=0.55)
+    without.start_tuning(1, previous)
+    first, plain = with_forecast.next_point([]), without.next_point([])
+    assert first is not None and plain is not None and first.period_s == plain.period_s
+    assert first.settle_s is not None and plain.settle_s is not None
+    assert first.settle_s == pytest.approx(plain.settle_s * ring_prior_factor(
+        compute_margins(previous).gm_db, 0.55) / PRIOR_FACTOR, rel=1e-6)
+    assert first.settle_s > 1.5 * plain.settle_s

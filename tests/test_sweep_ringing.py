@@ -15,7 +15,13 @@ from benchctl.estimation import PointTracker, SettleCriteria
 from benchctl.estimation.settling import CriteriaError
 from benchctl.estimation.types import PointEstimate
 from benchctl.sweep.amplitude import PRIOR_FACTOR
-from benchctl.sweep.ringing import SETTLE_TIME_CONSTANTS, ring_down, ring_time_constant_s
+from benchctl.sweep.ringing import (
+    MAX_PRIOR_FACTOR,
+    SETTLE_TIME_CONSTANTS,
+    ring_down,
+    ring_prior_factor,
+    ring_time_constant_s,
+)
 from benchctl.sweep.watchdog import GrowthDetector
 
 
@@ -158,3 +164,54 @@ def test_a_switch_from_a_long_period_waits_for_the_old_response_to_ring_down():
     assert ring.settle_s() == pytest.approx(SETTLE_TIME_CONSTANTS * ring.old_tau_s)
     # from rest (the first point of a tuning) only the new point counts
     assert ring_down(20.5, None, measured).tau_s == ring.new_tau_s
+
+
+def test_the_prior_factor_follows_the_forecast_gain_margin_towards_the_edge():
+    # throttle P = 2.1 (GM 2.3 dB) -> P = 2.6, forecast 0.55 dB: |1 + L| at the crossing 3.8x smaller
+    factor = ring_prior_factor(2.33, 0.55)
+    assert factor == pytest.approx((1 - 10 ** (-2.33 / 20)) / (1 - 10 ** (-0.55 / 20)))
+    assert 3.5 < factor < 4.0
+    assert ring_prior_factor(5.9, 2.8) == PRIOR_FACTOR      # a step that gains less than 2x: the floor
+    assert ring_prior_factor(2.33, None) == PRIOR_FACTOR    # no forecast
+    assert ring_prior_factor(None, 0.5) == PRIOR_FACTOR     # no previous gain margin
+    assert ring_prior_factor(2.33, -1.0) == MAX_PRIOR_FACTOR  # forecast past the edge: capped
+    omega = throttle_truth(2.6).omega_pc_rad_s
+    previous = points_around(2.1, omega)
+    assert ring_time_constant_s(omega, [], previous, prior_factor=factor) == pytest.approx(
+        factor / PRIOR_FACTOR * ring_time_constant_s(omega, [], previous))
+
+
+def test_a_point_beside_the_mode_rings_as_long_as_one_at_it():
+    """The least damped mode rings after any switch near it, and the frequency-axis bound
+    is tightest at the pole: a point 0.1 octave beside the crossing (the throttle's -180 deg
+    triple) gets the time constant found at the previous tuning's point there."""
+    truth = throttle_truth(2.6)
+    omega = truth.omega_pc_rad_s
+    previous = points_around(2.6, omega, octaves=(-0.1, 0.0, 0.1))
+    beside = omega * 2 ** 0.1
+    at_the_pole = ring_time_constant_s(omega, [], previous)
+    assert ring_time_constant_s(beside, [], previous) == pytest.approx(at_the_pole)
+    assert at_the_pole >= 0.6 * PRIOR_FACTOR * mode_time_constant_s(2.6)
+
+
+def test_one_own_point_beside_the_frequency_does_not_stand_for_the_loop_there():
+    """After the first point of the triple (0.1 octave above the crossing), the second (0.1
+    below) took |1 + L| from the first, 5x the pole's, and a third of the P = 2.6 dry runs
+    tripped the growth watchdog on its build-up; the previous tuning's points count there."""
+    omega = throttle_truth(2.6).omega_pc_rad_s
+    previous = points_around(2.1, omega, octaves=(-0.1, 0.0, 0.1))
+    first = [point_of(omega * 2 ** 0.1, loop_of(2.6)(omega * 2 ** 0.1))]
+    below = omega * 2 ** -0.1
+    assert ring_time_constant_s(below, first, previous) >= ring_time_constant_s(below, [], previous)
+
+
+def test_a_re_measure_a_hair_away_is_merged_not_differentiated():
+    """Two points 0.01 octave apart (P = 0.2's 0 dB refine and its re-measure) differ by
+    their noise: a slope between them made the next tuning wait 35 s there."""
+    loop = loop_of(0.2)
+    omega = 1.45
+    points = [point_of(w, loop(w)) for w in (1.0, 1.81)]
+    twin = [point_of(omega, loop(omega) * 1.01), point_of(omega * 2 ** 0.01, loop(omega * 2 ** 0.01) / 1.01)]
+    single = ring_time_constant_s(omega, [], [*points, point_of(omega, loop(omega))])
+    merged = ring_time_constant_s(omega, [], [*points, *twin])
+    assert merged == pytest.approx(single, rel=0.1)

@@ -131,9 +131,12 @@ class Planner(Protocol):
     not change the planner: asked twice with the same points, it answers the same.
     """
 
-    def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None) -> None:
+    def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None,
+                     predicted_gm_db: float | None = None) -> None:
         """Begin tuning ``index`` (from 0); ``previous``: the previous tuning's measured
-        points, ``None`` for the first tuning (or after a tuning measured nothing)."""
+        points, ``None`` for the first tuning (or after a tuning measured nothing);
+        ``predicted_gm_db``: this tuning's gain margin as the forecast predicts it
+        (:mod:`benchctl.sweep.forecast`), ``None`` without one."""
         ...
 
     def next_point(self, measured: Sequence[PointEstimate]) -> PlannedPoint | None:
@@ -161,7 +164,8 @@ class StaticPlanner:
             PlannedPoint(period_s=p.period_s, amplitude=p.amplitude, role="plan", added=False)
             for p in frequencies.points)
 
-    def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None) -> None:
+    def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None,
+                     predicted_gm_db: float | None = None) -> None:
         """Nothing to prepare: every tuning measures the same points."""
 
     def next_point(self, measured: Sequence[PointEstimate]) -> PlannedPoint | None:

@@ -54,9 +54,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from benchctl.errors import EstimationError
+from benchctl.estimation.margins import compute_margins
 from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import Plan
-from benchctl.sweep.amplitude import AmplitudeController
+from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
 from benchctl.sweep.placement import (
     Bracket,
     ResponseReading,
@@ -74,7 +76,7 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
-from benchctl.sweep.ringing import ring_down
+from benchctl.sweep.ringing import ring_down, ring_prior_factor
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -116,6 +118,7 @@ class AdaptivePlanner:
         self._measured_phase_ci: list[tuple[float, float]] = []
         self._planned_log: dict[int, PlannedPoint] = {}
         self._narrowing_omegas: list[float] = []  # this tuning's points placed to narrow a bracket
+        self._ring_prior_factor = PRIOR_FACTOR  # the previous tuning's ring-down times this
         self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
 
     @classmethod
@@ -132,9 +135,11 @@ class AdaptivePlanner:
         """Whether the planner chooses every frequency (``frequencies.auto``)."""
         return self.settings.band_rad_s is not None
 
-    def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None) -> None:
+    def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None,
+                     predicted_gm_db: float | None = None) -> None:
         """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings."""
         self._previous = tuple(previous or ())
+        self._ring_prior_factor = ring_prior_factor(_gain_margin_db(self._previous), predicted_gm_db)
         self._planned_log = {}
         self._narrowing_omegas = []
         if index == 0 or not self._previous:
@@ -576,7 +581,8 @@ class AdaptivePlanner:
         # the ring-down: the new forced response builds up with the modes near omega, and
         # the old one rings on with the modes near the last point's frequency (after a long
         # period a slow mode's drift biased the next short point 0.2 dB for 3 s)
-        ring = ring_down(omega, measured[-1].omega_rad_s if measured else None, measured, self._previous)
+        ring = ring_down(omega, measured[-1].omega_rad_s if measured else None, measured, self._previous,
+                         prior_factor=self._ring_prior_factor)
         settle_s = ring.settle_s(s.max_settle_s)
         if settle_s is not None and settle_s > s.settle_periods * period_s:
             where = "here" if ring.tau_s == ring.new_tau_s else "at the last point"
@@ -587,3 +593,13 @@ class AdaptivePlanner:
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
                             min_periods=min_periods, settle_s=settle_s, ring_tau_s=ring.new_tau_s)
+
+
+def _gain_margin_db(points: Sequence[PointEstimate]) -> float | None:
+    """The gain margin the points give, or None (none read, or no points)."""
+    if not points:
+        return None
+    try:
+        return compute_margins(points).gm_db
+    except EstimationError:
+        return None

@@ -50,20 +50,39 @@ NEAR_OCTAVES = 0.5
 sides or two on one side, to estimate ``L`` and ``dL/d omega`` there; else the previous
 tuning's points are used."""
 
+NEIGHBOURHOOD_OCTAVES = 0.25
+"""The bound is taken at the point's frequency and at every measured frequency (this
+tuning's and the previous one's) this close to it, and the largest kept: the least damped
+mode nearby rings after any switch near it, and the bound is tightest nearest its pole."""
+
+SAME_POINT_OCTAVES = 0.03
+"""Without two of this tuning's points around the frequency, its one point nearest gives
+``L`` only this close to it (else the previous tuning's, with the prior factor)."""
+
 MIN_ONE_PLUS_L = 1e-3
 """``|1 + L|`` floor: a loop predicted at -1 itself has no finite ring-down."""
 
 
 def _responses(points: Sequence[PointEstimate], minimum: int = 2) -> tuple[np.ndarray, np.ndarray] | None:
     """Measured ``L`` by ascending frequency (:func:`frequency_response`: non-finite points
-    left out, points at one frequency merged); None with fewer than ``minimum`` frequencies."""
+    left out; points within :data:`SAME_POINT_OCTAVES` merged); None with fewer than
+    ``minimum`` frequencies."""
     try:
         fr = frequency_response(points)
     except EstimationError:  # no point with a finite response
         return None
-    if fr.omega_rad_s.size < minimum:
+    omegas = fr.omega_rad_s
+    loop = 10.0 ** (fr.gain_db / 20.0) * np.exp(1j * np.radians(fr.phase_deg))
+    # points closer than SAME_POINT_OCTAVES (a re-measure) are one: the slope between
+    # them is their noise over next to no frequency (P = 0.2's two at 1.45 rad/s gave
+    # the next tuning an 11.7 s ring-down there)
+    groups = np.concatenate(([0], np.cumsum(np.diff(np.log2(omegas)) >= SAME_POINT_OCTAVES)))
+    if groups[-1] + 1 < omegas.size:
+        omegas = np.exp(np.array([np.mean(np.log(omegas[groups == g])) for g in range(groups[-1] + 1)]))
+        loop = np.array([np.mean(loop[groups == g]) for g in range(groups[-1] + 1)])
+    if omegas.size < minimum:
         return None
-    return fr.omega_rad_s, 10.0 ** (fr.gain_db / 20.0) * np.exp(1j * np.radians(fr.phase_deg))
+    return omegas, loop
 
 
 def _local(omega_rad_s: float, omegas: np.ndarray, loop: np.ndarray) -> tuple[complex, complex, float]:
@@ -84,8 +103,35 @@ def _local(omega_rad_s: float, omegas: np.ndarray, loop: np.ndarray) -> tuple[co
     return value, slope, distance
 
 
+MAX_PRIOR_FACTOR = 20.0
+"""The most :func:`ring_prior_factor` scales the previous tuning's ring-down by."""
+
+
+def ring_prior_factor(previous_gm_db: float | None, predicted_gm_db: float | None) -> float:
+    """How much longer than the previous tuning's this tuning's ring-down may be.
+
+    Near the -180 deg crossing the least damped pole decays at ``sigma ~ |1 + L| / |L'|``
+    and ``|1 + L|`` there is ``1 - 10 ** (-GM / 20)``: from the previous tuning's gain margin
+    to the one the forecast predicts for this tuning, the time constant grows by their
+    ratio. At least :data:`~benchctl.sweep.amplitude.PRIOR_FACTOR` (a new tuning is often the
+    more aggressive one), at most :data:`MAX_PRIOR_FACTOR`. Throttle P = 2.1 -> 2.6 (2.3 dB
+    -> 0.55 dB predicted, 0.58 dB true): 3.8, where the factor of 2 left the first point's
+    growth watchdog judging the build-up after 4 s of a 9 s ring-down, and it tripped in
+    about a third of the dry runs.
+    """
+    if previous_gm_db is None or predicted_gm_db is None:
+        return PRIOR_FACTOR
+    if not (math.isfinite(previous_gm_db) and math.isfinite(predicted_gm_db) and previous_gm_db > 0.0):
+        return PRIOR_FACTOR
+    new = 1.0 - 10.0 ** (-max(predicted_gm_db, 0.0) / 20.0)
+    old = 1.0 - 10.0 ** (-previous_gm_db / 20.0)
+    ratio = old / new if new > 0.0 else math.inf
+    return min(max(PRIOR_FACTOR, ratio), MAX_PRIOR_FACTOR)
+
+
 def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
-                         previous: Sequence[PointEstimate] | None = None) -> float | None:
+                         previous: Sequence[PointEstimate] | None = None,
+                         prior_factor: float = PRIOR_FACTOR) -> float | None:
     """Upper bound on the decay rate's inverse, ``|dL/d omega| / |1 + L|``, at ``omega``.
 
     ``L`` is this tuning's where it measured within :data:`NEAR_OCTAVES` (interpolated
@@ -103,30 +149,46 @@ def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
         This tuning's points so far.
     previous : sequence of PointEstimate, optional
         The previous tuning's points.
+    prior_factor : float
+        The previous tuning's estimate times this (:func:`ring_prior_factor`).
 
     Returns
     -------
     float or None
         Seconds; None when neither set gives ``L`` and its slope there.
     """
+    candidates = [omega_rad_s]
+    for points in (measured, previous or ()):
+        fr = _responses(points, minimum=1)
+        if fr is not None:
+            candidates += [float(w) for w in fr[0] if abs(math.log2(w / omega_rad_s)) <= NEIGHBOURHOOD_OCTAVES]
+    taus = [tau for tau in (_tau_at(w, measured, previous, prior_factor) for w in candidates) if tau is not None]
+    return max(taus) if taus else None
+
+
+def _tau_at(omega_rad_s: float, measured: Sequence[PointEstimate],
+            previous: Sequence[PointEstimate] | None, prior_factor: float) -> float | None:
+    """:func:`ring_time_constant_s`'s bound evaluated at ``omega`` alone."""
     own = _responses(measured, minimum=1)
     value: complex | None = None
     slope: complex | None = None
     factor = 1.0
     if own is not None:
         omegas, loop = own
+        if omegas.size >= 2:
+            local, local_slope, distance = _local(omega_rad_s, omegas, loop)
+            if distance <= NEAR_OCTAVES:
+                value, slope = local, local_slope
         nearest = int(np.argmin(np.abs(np.log2(omegas / omega_rad_s))))
-        if abs(math.log2(omegas[nearest] / omega_rad_s)) <= NEAR_OCTAVES:
+        # one point of this tuning stands for L only where it was measured: 0.1 octave
+        # from a lightly damped pole, |1 + L| is several times the pole's
+        if value is None and abs(math.log2(omegas[nearest] / omega_rad_s)) <= SAME_POINT_OCTAVES:
             value = complex(loop[nearest])
-            if omegas.size >= 2:
-                local, local_slope, distance = _local(omega_rad_s, omegas, loop)
-                if distance <= NEAR_OCTAVES:
-                    value, slope = local, local_slope
     prior = None if value is not None and slope is not None else _responses(previous or ())
     if prior is not None:
         p_value, p_slope, _ = _local(omega_rad_s, *prior)
         if value is None:
-            value, factor = p_value, PRIOR_FACTOR
+            value, factor = p_value, prior_factor
         slope = p_slope
     if value is None or slope is None:
         return None
@@ -163,13 +225,14 @@ class RingDown:
 
 
 def ring_down(omega_rad_s: float, last_omega_rad_s: float | None, measured: Sequence[PointEstimate],
-              previous: Sequence[PointEstimate] | None = None) -> RingDown:
+              previous: Sequence[PointEstimate] | None = None, prior_factor: float = PRIOR_FACTOR) -> RingDown:
     """The ring-down of a switch to ``omega`` from ``last_omega`` (None: from rest)."""
-    new = ring_time_constant_s(omega_rad_s, measured, previous)
+    new = ring_time_constant_s(omega_rad_s, measured, previous, prior_factor)
     old = None
     if last_omega_rad_s is not None and math.isfinite(last_omega_rad_s) and last_omega_rad_s > 0:
-        old = ring_time_constant_s(last_omega_rad_s, measured, previous)
+        old = ring_time_constant_s(last_omega_rad_s, measured, previous, prior_factor)
     return RingDown(new, old)
 
 
-__all__ = ["NEAR_OCTAVES", "SETTLE_TIME_CONSTANTS", "RingDown", "ring_down", "ring_time_constant_s"]
+__all__ = ["MAX_PRIOR_FACTOR", "NEAR_OCTAVES", "NEIGHBOURHOOD_OCTAVES", "SETTLE_TIME_CONSTANTS", "RingDown",
+           "ring_down", "ring_prior_factor", "ring_time_constant_s"]
