@@ -24,6 +24,9 @@ from typing import Any
 
 CANDIDATES = ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable")
 INSTALL_HINT = "apt-get update && apt-get install -y chromium (.ci/run does this)"
+PROFILE_CLEANUP_TRIES = 25
+PROFILE_CLEANUP_WAIT_S = 0.2
+"""Removing the profile is retried this often, this far apart (5 s in all)."""
 
 
 class BrowserUnavailable(RuntimeError):
@@ -240,6 +243,14 @@ class Browser:
                 self._process.wait()
         self._stderr.close()
         os.close(self._from_chrome)
+        # Chromium's helper processes may still write to the profile for a moment after the
+        # browser itself exited ("Directory not empty: 'Default'" in one CI run): retry
+        for _ in range(PROFILE_CLEANUP_TRIES - 1):
+            try:
+                self._profile.cleanup()
+                return
+            except OSError:
+                time.sleep(PROFILE_CLEANUP_WAIT_S)
         self._profile.cleanup()
 
     def __enter__(self) -> Browser:
