@@ -371,6 +371,36 @@ def gaps(omega_rad_s: Sequence[float], max_octaves: float) -> list[tuple[float, 
     return [(a, b) for a, b in zip(ordered[:-1], ordered[1:]) if octaves_between(a, b) > max_octaves]
 
 
+def crossing_left_pair(carried: Bracket, measured: Sequence[PointEstimate], radius_octaves: float,
+                       near_phase_deg: float) -> bool:
+    """Whether the points around a carried -180 deg crossing all lie on one side of -180
+    deg, each more than ``near_phase_deg`` (plus its CI) away: the crossing left the pair,
+    and a local fit inside it reads nothing (P = 0.4's crossing near 5.5 rad/s, where P =
+    0.2's phase dipped to -192 deg, is gone: -148 and -155 deg at the pair, and the fit
+    point took 7-9 periods, 8-10 s).
+
+    Parameters
+    ----------
+    carried : Bracket
+        The previous tuning's crossing.
+    measured : sequence of PointEstimate
+        This tuning's points so far.
+    radius_octaves : float
+        The pair's points lie at most this far from the predicted crossing.
+    near_phase_deg : float
+        How far from -180 deg (beyond its CI) each must lie.
+    """
+    centre = carried.predicted_omega_rad_s
+    pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
+            and octaves_between(p.omega_rad_s, centre) <= radius_octaves]
+    if len(pair) < 2 or not (min(p.omega_rad_s for p in pair) < centre < max(p.omega_rad_s for p in pair)):
+        return False
+    offsets = [math.remainder(p.phase_deg + 180.0, 360.0) for p in pair]
+    if not (all(d > 0.0 for d in offsets) or all(d < 0.0 for d in offsets)):
+        return False
+    return all(abs(d) > near_phase_deg + p.phase_ci_half_width_deg for d, p in zip(offsets, pair))
+
+
 def clip_inside(omega_rad_s: float, lo_rad_s: float, hi_rad_s: float, fraction: float) -> float:
     """``omega`` moved at least ``fraction`` of the (log) width away from both ends."""
     u_lo, u_hi = math.log(lo_rad_s), math.log(hi_rad_s)

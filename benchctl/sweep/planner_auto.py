@@ -63,6 +63,7 @@ from benchctl.sweep.placement import (
     Bracket,
     ResponseReading,
     clip_inside,
+    crossing_left_pair,
     gaps,
     geometric_mean,
     log_grid,
@@ -168,7 +169,7 @@ class AdaptivePlanner:
         over the old point's period, so the long periods come last. A -180 deg crossing
         whose margin may be the reported one gets a third point at its predicted
         frequency (the local fit it needs, measured while the periods are short), unless
-        the pair shows the crossing gone (:meth:`_left_its_pair`); one
+        the pair shows the crossing gone (:func:`~benchctl.sweep.placement.crossing_left_pair`); one
         whose margin cannot be (outside ``refine_window_db`` / ``refine_window_deg``)
         gets the loose targets: nothing is read there."""
         s = self.settings
@@ -231,30 +232,14 @@ class AdaptivePlanner:
         is skipped (decided on the points before it: the same on a resumed tuning)."""
         k = 0
         for seed in self._seeds:
-            if seed.fit_of is not None and self._left_its_pair(seed.fit_of, measured[:k]):
+            if seed.fit_of is not None and crossing_left_pair(seed.fit_of, measured[:k], self._pair_radius_octaves,
+                                                              self.settings.near_phase_deg):
                 continue
             if k < len(measured):
                 k += 1
                 continue
             return seed
         return None
-
-    def _left_its_pair(self, carried: Bracket, measured: Sequence[PointEstimate]) -> bool:
-        """Whether this tuning's points around a carried -180 deg crossing all lie on one
-        side of -180 deg, each more than ``near_phase_deg`` (plus its CI) away: the
-        crossing left the pair, and a local fit inside it reads nothing (P = 0.4's
-        crossing near 5.5 rad/s, where P = 0.2's phase dipped to -192 deg, is gone:
-        -148 and -155 deg at the pair, and the fit point took 7-9 periods, 8-10 s)."""
-        centre = carried.predicted_omega_rad_s
-        pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
-                and octaves_between(p.omega_rad_s, centre) <= self._pair_radius_octaves]
-        if len(pair) < 2 or not (min(p.omega_rad_s for p in pair) < centre < max(p.omega_rad_s for p in pair)):
-            return False
-        offsets = [math.remainder(p.phase_deg + 180.0, 360.0) for p in pair]
-        if not (all(d > 0.0 for d in offsets) or all(d < 0.0 for d in offsets)):
-            return False
-        return all(abs(d) > self.settings.near_phase_deg + p.phase_ci_half_width_deg
-                   for d, p in zip(offsets, pair))
 
     def _logged(self, n: int, planned: PlannedPoint) -> PlannedPoint:
         self._planned_log[n] = planned
