@@ -39,6 +39,11 @@ class Forecast:
     phase: Prediction | None
     stop_reason: str | None
 
+    @property
+    def gain_margin_db(self) -> float | None:
+        """The predicted gain margin, dB (None without a prediction)."""
+        return self.gain.margin if self.gain is not None else None
+
     def to_dict(self) -> dict[str, Any]:
         return {"gain_margin_db": self.gain.to_dict() if self.gain else None,
                 "phase_margin_deg": self.phase.to_dict() if self.phase else None,

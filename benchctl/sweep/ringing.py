@@ -135,11 +135,13 @@ def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
     """Upper bound on the decay rate's inverse, ``|dL/d omega| / |1 + L|``, at ``omega``.
 
     ``L`` is this tuning's where it measured within :data:`NEAR_OCTAVES` (interpolated
-    between the two points around ``omega``, else the nearest point's), and
-    ``dL/d omega`` too where two of its points lie there; what this tuning lacks comes
-    from the previous tuning's points, whose estimate is multiplied by
-    :data:`~benchctl.sweep.amplitude.PRIOR_FACTOR` (a new tuning is often the more
-    aggressive one: P = 2.0 -> 2.6 on the throttle took it from 0.6 s to 3 s).
+    between the two points around ``omega``, or one point's within
+    :data:`SAME_POINT_OCTAVES`), and ``dL/d omega`` too where two of its points lie
+    there; what this tuning lacks comes from the previous tuning's points, whose
+    estimate is multiplied by ``prior_factor`` (a new tuning is often the more
+    aggressive one: P = 2.0 -> 2.6 on the throttle took it from 0.6 s to 3 s). The bound
+    is evaluated at ``omega`` and at every measured frequency within
+    :data:`NEIGHBOURHOOD_OCTAVES`, and the largest returned.
 
     Parameters
     ----------
@@ -157,19 +159,25 @@ def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
     float or None
         Seconds; None when neither set gives ``L`` and its slope there.
     """
+    own = _responses(measured, minimum=1)
+    prior = _responses(previous or (), minimum=1)
     candidates = [omega_rad_s]
-    for points in (measured, previous or ()):
-        fr = _responses(points, minimum=1)
+    for fr in (own, prior):
         if fr is not None:
             candidates += [float(w) for w in fr[0] if abs(math.log2(w / omega_rad_s)) <= NEIGHBOURHOOD_OCTAVES]
-    taus = [tau for tau in (_tau_at(w, measured, previous, prior_factor) for w in candidates) if tau is not None]
+    if prior is not None and prior[0].size < 2:
+        prior = None  # a slope needs two
+    taus = [tau for tau in (_tau_at(w, own, prior, prior_factor) for w in candidates) if tau is not None]
     return max(taus) if taus else None
 
 
-def _tau_at(omega_rad_s: float, measured: Sequence[PointEstimate],
-            previous: Sequence[PointEstimate] | None, prior_factor: float) -> float | None:
-    """:func:`ring_time_constant_s`'s bound evaluated at ``omega`` alone."""
-    own = _responses(measured, minimum=1)
+_Responses = tuple[np.ndarray, np.ndarray]
+
+
+def _tau_at(omega_rad_s: float, own: _Responses | None, prior: _Responses | None,
+            prior_factor: float) -> float | None:
+    """:func:`ring_time_constant_s`'s bound evaluated at ``omega`` alone, from this
+    tuning's and the previous tuning's responses (:func:`_responses`)."""
     value: complex | None = None
     slope: complex | None = None
     factor = 1.0
@@ -184,8 +192,7 @@ def _tau_at(omega_rad_s: float, measured: Sequence[PointEstimate],
         # from a lightly damped pole, |1 + L| is several times the pole's
         if value is None and abs(math.log2(omegas[nearest] / omega_rad_s)) <= SAME_POINT_OCTAVES:
             value = complex(loop[nearest])
-    prior = None if value is not None and slope is not None else _responses(previous or ())
-    if prior is not None:
+    if prior is not None and (value is None or slope is None):
         p_value, p_slope, _ = _local(omega_rad_s, *prior)
         if value is None:
             value, factor = p_value, prior_factor
