@@ -395,6 +395,7 @@ class SimulatedBench:
                 frames = faults.sample(
                     fired, self._sample_channel, tick=self.ecu.tick,
                     timestamp_us=self.ecu.timestamp_us + self.slave.clock_offset_us, now_s=self.ecu.time_s,
+                    daq_running=self.slave.connected and self.slave.daq_running,
                 )  # fmt: skip
             self._ticks += 1
             self._daq_packets_sent += len(frames.send)

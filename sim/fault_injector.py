@@ -234,6 +234,7 @@ class FaultInjector:
         tick: int,
         timestamp_us: int,
         now_s: float,
+        daq_running: bool = True,
     ) -> Outgoing:
         """DAQ packets of the channels that fired at ``tick``, through jitter, loss and silence.
 
@@ -249,7 +250,14 @@ class FaultInjector:
             The XCP clock now.
         now_s : float
             ECU time.
+        daq_running : bool
+            Whether the DAQ still runs: late samples held when it has stopped are
+            discarded, as an ECU clears its DAQ transmit queue on STOP (sent after it, a
+            master that stopped listening never saw them: 3 of 2495 in one jitter dry run).
         """
+        if not daq_running:
+            for state in self._jitter.values():
+                state.held, state.release_tick = [], None
         out: list[bytes] = []
         jitters = [(i, s) for i, s in enumerate(self.specs) if isinstance(s, Jitter)]
         for channel in fired:

@@ -337,3 +337,22 @@ def test_faults_apply_on_can_too(can_channel: str) -> None:
     assert answers[2] is None  # the 2nd answer
     assert answers[3][0] == PID_RES
     assert [r.kind for r in records] == ["busy", "drop_answer"]
+
+
+def test_late_samples_held_when_the_daq_stops_are_discarded_not_sent() -> None:
+    """A jittered sample released after STOP would reach a master that stopped listening:
+    an ECU clears its DAQ transmit queue on STOP."""
+    from sim.fault_injector import FaultInjector
+    from sim.faults import Jitter
+
+    def sampler(channel: int, stamp_us: int) -> list[bytes]:
+        return [stamp_us.to_bytes(4, "little")]
+
+    def sent_after_one_sample(daq_running_later: bool) -> int:
+        injector = FaultInjector([Jitter(max_cycles=5, rate=1.0, seed=1)], event_period_ticks={0: 10})
+        assert injector.sample([0], sampler, tick=0, timestamp_us=0, now_s=0.0).send == []  # held: late
+        return sum(len(injector.sample([], sampler, tick=tick, timestamp_us=tick * 1000, now_s=tick / 1000,
+                                       daq_running=daq_running_later).send) for tick in range(1, 100))
+
+    assert sent_after_one_sample(True) == 1   # released late, nothing lost
+    assert sent_after_one_sample(False) == 0  # the DAQ stopped first: discarded
