@@ -402,6 +402,41 @@ def test_the_first_long_point_after_short_ones_drops_period_0_and_keeps_its_stat
     assert drops <= 1
 
 
+def test_the_first_long_point_after_short_ones_measured_from_skip_s_keeps_its_period_0():
+    """``skip_s`` (3/8 of the period) leaves the slow pair's ringing out: the estimate
+    starts there, keeps its period 0 and ends earlier than measured from the switch (in 5 of
+    these 6 seeds after 2.4 periods instead of 3; the sixth took a third period)."""
+    kept = early = 0
+    for seed in range(10, 16):
+        t, hw, ch, period_s = _long_point_after_short_ones(seed)
+        skip_s = 0.375 * period_s
+        tracker = _track(t, hw, ch, period_s, min_periods=2, max_periods=8, ci_gain_db=0.5, ci_phase_deg=3.0,
+                         skip_s=skip_s)
+        point = tracker.point()
+        assert point.settled
+        assert tracker.estimator.start_time_s == pytest.approx(skip_s, abs=0.011)
+        assert point.t_start_s == pytest.approx(skip_s, abs=0.011)
+        kept += not tracker.period_zero_dropped
+        early += point.t_end_s - t[0] < 2.5 * period_s  # from the switch: 3 (period 0 dropped, 2 more)
+        assert point.gain_db == pytest.approx(-1.261, abs=0.08)
+        assert point.phase_deg == pytest.approx(-111.5, abs=0.5)
+    assert kept >= 5 and early >= 5
+
+
+def test_skip_s_drops_the_samples_before_it_across_blocks():
+    """Blocks wholly inside ``skip_s`` feed nothing; the one across it feeds its tail."""
+    period_s = 4.0
+    t = np.arange(0.0, 3 * period_s, 0.01)
+    hw = np.sin(2 * math.pi * t / period_s)
+    tracker = PointTracker(SettleCriteria(min_periods=2, skip_s=1.234))
+    for i in range(0, 150, 50):
+        tracker.feed(t[i:i + 50], hw[i:i + 50], -0.5 * hw[i:i + 50], period_s)
+    assert tracker.estimator.samples_seen == 150 - 124
+    assert tracker.estimator.start_time_s == pytest.approx(1.24)
+    with pytest.raises(CriteriaError, match="skip_s"):
+        SettleCriteria(skip_s=-1.0)
+
+
 def _long_point_after_a_long_one(seed: int):
     """The same loop at 4.05 s for three periods, then switched to 4.65 s (the 0 dB pair's
     second point): next to no transient at the switch."""

@@ -21,7 +21,7 @@ from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
 from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
 from benchctl.sweep.point import point_criteria
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
-from benchctl.sweep.ringing import ring_prior_factor
+from benchctl.sweep.ringing import SWITCH_FAR_OCTAVES, SWITCH_SKIP_PERIODS, ring_prior_factor, switch_skip_s
 
 MODEL = MeasurementModel(SettleConfig(min_periods=4))
 BAND = (1.0, 35.0)
@@ -159,6 +159,24 @@ def test_the_0db_pair_reads_its_near_end_first_and_its_far_end_last_at_a_shorter
         truth = throttle_truth(p_gain)
         assert near.omega_rad_s <= truth.omega_gc_rad_s <= far.omega_rad_s
         assert abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
+
+
+def test_the_near_end_after_the_short_periods_leaves_out_the_start_of_its_period_0():
+    """The near end follows the -180 deg triple (20 rad/s, 3.9 octaves away): its
+    estimate starts SWITCH_SKIP_PERIODS of its period after the switch. The far end,
+    switched to from the near end (0.45 octave), and the short points start at theirs."""
+    runs = rehearse(_auto(), LOOPS, MODEL, seed=0)
+    plan = load_plan("configs/static-waves-2-auto.yaml")
+    for run in runs[3:]:
+        triple, (near, far) = run.planned[:3], run.planned[3:5]
+        assert near.skip_s == pytest.approx(SWITCH_SKIP_PERIODS * near.period_s)
+        assert point_criteria(plan, near).skip_s == near.skip_s and point_criteria(plan, far).skip_s == 0.0
+        assert "left out" in near.reason
+        assert far.skip_s is None and all(p.skip_s is None for p in triple)
+    assert switch_skip_s(4.7, None, 2.0) == pytest.approx(SWITCH_SKIP_PERIODS * 4.7)  # from rest
+    assert switch_skip_s(4.7, 2 * math.pi / 4.7 * 2.0 ** SWITCH_FAR_OCTAVES * 0.99, 2.0) is None
+    assert switch_skip_s(4.7, 20.0, None) is None  # the transient is not modelled
+    assert switch_skip_s(1.9, 20.0, 2.0) is None
 
 
 def test_the_fit_point_of_a_carried_phase_crossing_is_skipped_when_its_pair_shows_it_gone():

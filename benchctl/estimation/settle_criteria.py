@@ -76,6 +76,13 @@ class SettleCriteria:
         20 rad/s: 0.45 dB low after 4 periods, 10 s to settle); the sweep's planner sets
         this from the mode's time constant (:mod:`benchctl.sweep.ringing`). Raises the
         most discarded (``settle_periods``) where it is higher.
+    skip_s : float
+        Adaptive: ECU seconds after the first sample that are not fed to the estimator,
+        a part of a period (0: none). Where the transient is modelled, a switch from far
+        away starts the closed loop's slow modes ringing near the excitation, which the
+        exponentials do not fit: measured from the switch, period 0 is then dropped
+        whole; measured from ``skip_s`` on (the exponentials counted from there), it is
+        kept. The sweep's planner sets it (:func:`benchctl.sweep.ringing.switch_skip_s`).
     stop_confidence : float or None
         Adaptive: a point stops when the CI targets hold for the half-widths' upper
         bound at this confidence (default ``STOP_CONFIDENCE``, 0.8; see
@@ -110,6 +117,7 @@ class SettleCriteria:
     stop_confidence: float | None = STOP_CONFIDENCE
     min_settle_periods: int = 0
     serial_correction: bool = True
+    skip_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -134,7 +142,7 @@ class SettleCriteria:
                 and 0.0 < self.critical_ci_factor <= 1.0):
             raise CriteriaError(f"critical_ci_factor must lie in (0, 1], "
                                 f"not {self.critical_ci_factor!r}")
-        for name in ("critical_phase_deg", "critical_gain_db"):
+        for name in ("critical_phase_deg", "critical_gain_db", "skip_s"):
             value = getattr(self, name)
             if not isinstance(value, numbers.Real) or not value >= 0:
                 raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")

@@ -151,6 +151,7 @@ class PointTracker:
         self._unmet_check_periods = 0    # next split-half check while the CI is not met
         self._live: PointEstimate | None = None
         self._live_key = -1
+        self._skip_until_s: float | None = None  # criteria.skip_s after the first sample
 
     # ------------------------------------------------------------------ state
 
@@ -191,6 +192,10 @@ class PointTracker:
         """Add a block of samples (see :meth:`SineEstimator.feed`); ignored once done."""
         if self.done:
             return
+        if self.criteria.skip_s > 0.0:
+            t_s, hw, ch, period_s, osc = self._after_skip(t_s, hw, ch, period_s, osc)
+            if t_s is None:
+                return
         self.estimator.feed(t_s, hw, ch, period_s, osc)
         complete = self.estimator.periods_complete
         if complete == self._seen_complete:
@@ -210,6 +215,25 @@ class PointTracker:
                 self._first_period, self._current = first, est
                 self._finish(False, f"max_time_s ({self.criteria.max_time_s:g} s) reached "
                                     "while settling")
+
+    def _after_skip(self, t_s, hw, ch, period_s, osc):
+        """The block without its samples inside ``criteria.skip_s`` of the first one
+        (all None when nothing is left)."""
+        t = np.asarray(t_s, dtype=float).reshape(-1)
+        if t.size == 0:
+            return None, None, None, None, None
+        if self._skip_until_s is None:
+            self._skip_until_s = float(t[0]) + self.criteria.skip_s
+        if t[0] >= self._skip_until_s:
+            return t_s, hw, ch, period_s, osc
+        keep = t >= self._skip_until_s
+        if not keep.any():
+            return None, None, None, None, None
+
+        def cut(values):
+            a = np.asarray(values, dtype=float)
+            return a if a.ndim == 0 or a.size != t.size else a.reshape(-1)[keep]
+        return t[keep], cut(hw), cut(ch), cut(period_s), None if osc is None else cut(osc)
 
     def live(self) -> PointEstimate | None:
         """The estimate so far (``None`` before a whole period)."""

@@ -74,6 +74,10 @@ class PlannedPoint:
         ECU seconds to discard as transient after the switch at least (the closed
         loop's ringing near a lightly damped mode, :mod:`benchctl.sweep.ringing`);
         ``None``: the settle rule's own.
+    skip_s : float or None
+        ECU seconds after the switch left out of the estimate, a part of a period, where
+        the transient is modelled (:func:`benchctl.sweep.ringing.switch_skip_s`: a switch
+        from far away rings near the new frequency); ``None``: none.
     reason : str
         Why the point is measured (for ``results.json`` and the display), e.g.
         ``"bracket the -180 deg crossing near 5.52 rad/s (0.74 octave wide)"``.
@@ -90,6 +94,7 @@ class PlannedPoint:
     min_periods: int | None = None
     settle_s: float | None = None
     ring_tau_s: float | None = None
+    skip_s: float | None = None
 
     @property
     def omega_rad_s(self) -> float:

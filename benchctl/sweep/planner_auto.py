@@ -77,7 +77,7 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
-from benchctl.sweep.ringing import ring_down, ring_prior_factor
+from benchctl.sweep.ringing import ring_down, ring_prior_factor, switch_skip_s
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -574,10 +574,16 @@ class AdaptivePlanner:
             reason += f"; {settle_s:.3g} s discarded first (the loop rings with a {ring.tau_s:.3g} s time constant {where})"
         else:
             settle_s = None
+        last_omega = measured[-1].omega_rad_s if measured else None
+        skip_s = None if settle_s is not None else switch_skip_s(period_s, last_omega, s.modelled_from_period_s)
+        if skip_s is not None:
+            reason += f"; the first {skip_s:.3g} s left out (the slow modes ring after the switch from " + (
+                "rest)" if last_omega is None else f"{last_omega:.3g} rad/s)")
         return PlannedPoint(period_s=period_s, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
-                            min_periods=min_periods, settle_s=settle_s, ring_tau_s=ring.new_tau_s)
+                            min_periods=min_periods, settle_s=settle_s, ring_tau_s=ring.new_tau_s,
+                            skip_s=skip_s)
 
 
 def _gain_margin_db(points: Sequence[PointEstimate]) -> float | None:

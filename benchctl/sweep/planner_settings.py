@@ -10,7 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from benchctl.estimation.settle_criteria import DEFAULT_TRANSIENT_TAUS_S
+from benchctl.estimation.sinefit import TRANSIENT_MIN_PERIOD_FACTOR
 from benchctl.plan.model import Plan
+
+MODELLED_FROM_PERIOD_S = TRANSIENT_MIN_PERIOD_FACTOR * max(DEFAULT_TRANSIENT_TAUS_S)
+"""The shortest period whose transient the default estimator models in adaptive mode (2 s)."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,11 @@ class PlacementSettings:
         ``settle_s``.
     max_settle_s : float
         Longest ring-down discarded at one point (half the plan's ``settle.max_time_s``).
+    modelled_from_period_s : float or None
+        The shortest period measured from the switch with the transient modelled
+        (:data:`MODELLED_FROM_PERIOD_S`; ``None``: none is, the thesis's estimator or
+        fixed mode): such a point after a switch from far away gets ``skip_s``
+        (:func:`benchctl.sweep.ringing.switch_skip_s`).
     read_offset_octaves : float
         Auto, later tunings: the pair around a previous 0 dB crossing is placed with one
         point this far below the predicted crossing, where the phase margin is read (the
@@ -134,6 +144,7 @@ class PlacementSettings:
     far_end_octaves: float = 0.4
     settle_periods: int = 3
     max_settle_s: float = 60.0
+    modelled_from_period_s: float | None = MODELLED_FROM_PERIOD_S
 
     @classmethod
     def from_plan(cls, plan: Plan) -> PlacementSettings:
@@ -151,6 +162,8 @@ class PlacementSettings:
             ci_gain_db=settle.ci_gain_db, ci_phase_deg=settle.ci_phase_deg,
             critical_ci_factor=settle.critical_ci_factor, settle_periods=settle.settle_periods,
             max_settle_s=0.5 * settle.max_time_s if settle.max_time_s else 60.0,
+            modelled_from_period_s=(MODELLED_FROM_PERIOD_S if settle.mode == "adaptive"
+                                    and freq.estimator == "default" else None),
         )
 
     @property

@@ -33,7 +33,7 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
     A planner's CI targets replace the plan's, and ``critical_ci_factor`` is not applied
     on top of them (the planner already chose them for the point's role); its
     ``max_periods`` and ``min_periods`` replace the plan's; its ``settle_s`` becomes the
-    fewest periods discarded (``min_settle_periods``).
+    fewest periods discarded (``min_settle_periods``), its ``skip_s`` the criteria's.
     """
     criteria = settle_criteria(plan.settle)
     changes: dict[str, object] = {}
@@ -49,6 +49,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
         changes["min_periods"] = planned.min_periods
     if planned.settle_s is not None and planned.settle_s > 0:
         changes["min_settle_periods"] = math.ceil(planned.settle_s / planned.period_s - 1e-9)
+    if planned.skip_s is not None and planned.skip_s > 0:
+        changes["skip_s"] = planned.skip_s
     return dataclasses.replace(criteria, **changes) if changes else criteria  # type: ignore[arg-type]
 
 

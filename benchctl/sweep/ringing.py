@@ -241,5 +241,50 @@ def ring_down(omega_rad_s: float, last_omega_rad_s: float | None, measured: Sequ
     return RingDown(new, old)
 
 
-__all__ = ["MAX_PRIOR_FACTOR", "NEAR_OCTAVES", "NEIGHBOURHOOD_OCTAVES", "SETTLE_TIME_CONSTANTS", "RingDown",
-           "ring_down", "ring_prior_factor", "ring_time_constant_s"]
+SWITCH_FAR_OCTAVES = 1.5
+"""A switch from at least this far (octaves) starts the slow modes from rest."""
+
+SWITCH_SKIP_PERIODS = 0.375
+"""The part of a period :func:`switch_skip_s` leaves out after such a switch."""
+
+
+def switch_skip_s(period_s: float, last_omega_rad_s: float | None,
+                  modelled_from_period_s: float | None) -> float | None:
+    """ECU seconds left out of a point's estimate after its switch (None: none).
+
+    A point measured from the switch with the transient modelled (decaying exponentials,
+    periods of at least ``modelled_from_period_s``) fits a transient that decays without
+    ringing. After a switch from far away (:data:`SWITCH_FAR_OCTAVES`, or from rest) the
+    closed loop's slow pair starts from rest and rings near the new frequency: the
+    throttle loop's -1.4 +/- 1.5j rad/s at its 0 dB crossing (1.35 rad/s, 4.7 s), which a
+    later tuning's point there reaches from the -180 deg crossing's 20 rad/s. In earlier
+    dry runs period 0 was then dropped whole in 200 of 246 points after a switch of 1.75
+    octaves or more to a lower frequency, and in 4 of 192 after one of at most 1.25. Left
+    out for :data:`SWITCH_SKIP_PERIODS` of a period, the
+    ringing is down to what the exponentials fit: offline on the throttle loop (P = 0.4,
+    1.0, 2.1; 200 seeded noisy runs each, the critical CI targets) the point cost
+    3.5-4.0 periods instead of 4.0-4.5, period 0 was dropped in 12-17 % instead of
+    90-100 %, the gain bias stayed within 0.02 dB and the intervals covered 0.92-0.96.
+    A quarter period left more ringing (period 0 dropped in 14-27 %, a bias of 0.03 dB).
+
+    Parameters
+    ----------
+    period_s : float
+        The point's period.
+    last_omega_rad_s : float or None
+        The last point's frequency (None: the oscillator was off).
+    modelled_from_period_s : float or None
+        The shortest period whose transient is modelled (None: none is).
+    """
+    if modelled_from_period_s is None or period_s < modelled_from_period_s:
+        return None
+    omega_rad_s = 2.0 * math.pi / period_s
+    if (last_omega_rad_s is not None and last_omega_rad_s > 0
+            and abs(math.log2(last_omega_rad_s / omega_rad_s)) < SWITCH_FAR_OCTAVES):
+        return None
+    return SWITCH_SKIP_PERIODS * period_s
+
+
+__all__ = ["MAX_PRIOR_FACTOR", "NEAR_OCTAVES", "NEIGHBOURHOOD_OCTAVES", "SETTLE_TIME_CONSTANTS", "SWITCH_FAR_OCTAVES",
+           "SWITCH_SKIP_PERIODS", "RingDown", "ring_down", "ring_prior_factor", "ring_time_constant_s",
+           "switch_skip_s"]
