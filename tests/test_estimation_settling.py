@@ -124,6 +124,40 @@ def test_transient_of_a_real_closed_loop_is_skipped():
     assert point.phase_deg_ci.contains(math.degrees(np.angle(truth)))
 
 
+def _clear_run(omega_rad_s: float, stop_when_clear: bool):
+    loop = DiscreteLoop.from_continuous([1.0], [0.02, 0.3, 1.0], TS, delay_samples=2)
+    period = 2 * math.pi / omega_rad_s
+    n = int(40 * period / TS)
+    data = simulate_closed_loop(loop, period, n, measurement_noise_std=0.02, rng=np.random.default_rng(5))
+    criteria = SettleCriteria(ci_gain_db=0.01, ci_phase_deg=0.1, min_periods=4, max_periods=30, max_time_s=None,
+                              stop_when_clear=stop_when_clear)
+    tracker = PointTracker(criteria)
+    for i in range(0, n, 25):
+        sl = slice(i, i + 25)
+        tracker.feed(data.t_s[sl], data.hw[sl], data.ch[sl], period, data.osc[sl])
+        if tracker.done:
+            break
+    return tracker.point()
+
+
+def test_a_point_clear_of_both_levels_stops_early_when_asked_and_one_near_a_level_does_not():
+    """At 10 rad/s the loop reads -10 dB and -123 deg: clear of 0 dB and of -180 deg by
+    far more than the critical distances (3 dB, 30 deg) plus the CIs, long before the
+    (unreachable) CI targets. At 20 rad/s (-168 deg) it is not clear, nor at 3 rad/s
+    (-1.7 dB): both run on until the futility rule or max_periods, as without the rule."""
+    clear = _clear_run(10.0, True)
+    assert clear.settled and clear.reason.startswith("clear of 0 dB and -180 deg after")
+    assert clear.periods_used < 30
+    assert clear.phase_deg == pytest.approx(-122.8, abs=3.0)
+    assert not _clear_run(10.0, False).settled
+    for omega in (20.0, 3.0):
+        point = _clear_run(omega, True)
+        assert not point.settled and not point.reason.startswith("clear")
+        assert point.periods_used > clear.periods_used
+    with pytest.raises(CriteriaError, match="stop_when_clear"):
+        SettleCriteria(stop_when_clear=1)  # type: ignore[arg-type]
+
+
 def test_max_periods_ends_an_unsettled_point():
     t, hw, ch = drifting_loop(60, deviation_deg=0.0, noise=0.5)
     tracker = PointTracker(SettleCriteria(ci_gain_db=0.01, ci_phase_deg=0.1, min_periods=5,

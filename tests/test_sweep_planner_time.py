@@ -179,6 +179,21 @@ def test_the_near_end_after_the_short_periods_leaves_out_the_start_of_its_period
     assert switch_skip_s(1.9, 20.0, 2.0) is None
 
 
+def test_points_that_only_look_for_crossings_may_stop_once_clear_of_both_levels():
+    """Coarse and gap points (nothing is read there) carry stop_when_clear to their settle
+    criteria; the points a margin is read from, and the far end of a 0 dB pair, do not."""
+    plan = load_plan("configs/static-waves-2-auto.yaml")
+    runs = rehearse(_auto(), LOOPS[:3], MODEL, seed=0)
+    roles = set()
+    for run in runs:
+        for planned in run.planned:
+            looks = planned.role in ("coarse", "gap") or "cannot be the reported one" in planned.reason
+            assert planned.stop_when_clear == looks, planned
+            assert point_criteria(plan, planned).stop_when_clear == looks
+            roles.add((planned.role, looks))
+    assert {("coarse", True), ("bracket", False)} <= roles
+
+
 def test_the_fit_point_of_a_carried_phase_crossing_is_skipped_when_its_pair_shows_it_gone():
     """P = 0.2's phase dips to -192 deg near 5.5-8 rad/s; P = 0.4's stays above -160
     deg there. Its pair around the carried crossing at 5.5 rad/s reads 25 deg and more

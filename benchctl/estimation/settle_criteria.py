@@ -76,6 +76,14 @@ class SettleCriteria:
         20 rad/s: 0.45 dB low after 4 periods, 10 s to settle); the sweep's planner sets
         this from the mode's time constant (:mod:`benchctl.sweep.ringing`). Raises the
         most discarded (``settle_periods``) where it is higher.
+    stop_when_clear : bool
+        Adaptive: also stop, settled, as soon as the point lies clear of both levels the
+        margins are read at: its phase more than ``critical_phase_deg`` plus the phase
+        CI's upper bound (the stop rule's) away from -180 deg (mod 360), its gain more
+        than ``critical_gain_db`` plus the gain CI's bound away from 0 dB, and the phase
+        CI's bound at most ``settling.CLEAR_MAX_PHASE_CI_DEG`` (30 deg). For points that
+        only look for crossings (the sweep's coarse and gap points): nothing is read
+        there, and at a low loop gain the CI targets took their ``max_periods``.
     skip_s : float
         Adaptive: ECU seconds after the first sample that are not fed to the estimator,
         a part of a period (0: none). Where the transient is modelled, a switch from far
@@ -118,6 +126,7 @@ class SettleCriteria:
     min_settle_periods: int = 0
     serial_correction: bool = True
     skip_s: float = 0.0
+    stop_when_clear: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -146,6 +155,8 @@ class SettleCriteria:
             value = getattr(self, name)
             if not isinstance(value, numbers.Real) or not value >= 0:
                 raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")
+        if not isinstance(self.stop_when_clear, bool):
+            raise CriteriaError(f"stop_when_clear must be true or false, not {self.stop_when_clear!r}")
         if not isinstance(self.serial_correction, bool):
             raise CriteriaError(f"serial_correction must be true or false, "
                                 f"not {self.serial_correction!r}")

@@ -102,6 +102,24 @@ def _width_bound_factor(est: PointEstimate, confidence: float | None) -> float:
     return bound_factor(dof, confidence)
 
 
+CLEAR_MAX_PHASE_CI_DEG = 30.0
+"""``stop_when_clear``: the phase CI's upper bound may be at most this (the unwrapping
+between neighbouring points, and the phase-step rule of the sweep's planner, stay
+unambiguous)."""
+
+
+def _clear_of_levels(est: PointEstimate, criteria: SettleCriteria, sure: float) -> bool:
+    """Whether the point lies clear of -180 deg and of 0 dB (``SettleCriteria.stop_when_clear``)."""
+    half_phase = sure * est.phase_ci_half_width_deg
+    half_gain = sure * est.gain_ci_half_width_db
+    if not (math.isfinite(half_phase) and math.isfinite(half_gain) and math.isfinite(est.gain_db)):
+        return False
+    phase_off = abs((est.phase_deg + 180.0 + 180.0) % 360.0 - 180.0)
+    return (half_phase <= CLEAR_MAX_PHASE_CI_DEG
+            and phase_off > criteria.critical_phase_deg + half_phase
+            and abs(est.gain_db) > criteria.critical_gain_db + half_gain)
+
+
 def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
     """Whether a point lies near the -180 deg or the 0 dB crossing (see SettleCriteria)."""
     if criteria.critical_ci_factor >= 1.0:
@@ -345,16 +363,11 @@ class PointTracker:
                 self._first_look_periods = used
         if (used >= enough and sure * est.gain_ci_half_width_db <= scale * c.ci_gain_db
                 and sure * est.phase_ci_half_width_deg <= scale * c.ci_phase_deg):
-            if self._transient_left(est):
-                return  # the early half still carried the transient: dropped, go on
             what = "tightened CI targets (near a crossing)" if scale < 1.0 else "CI targets"
-            final = est
-            if self._looks > 1:  # a single look (a whole segment at once) selects nothing
-                final = widen_for_selection(est, first_look=self._first_look_periods,
-                                            last_look=c.max_periods,
-                                            confidence=c.stop_confidence)
-            self._current = final
-            self._finish(True, f"{what} met after {used} periods ({_ci_text(final)})")
+            self._accept(est, f"{what} met after {used} periods")
+            return
+        if used >= enough and c.stop_when_clear and _clear_of_levels(est, c, sure):
+            self._accept(est, f"clear of 0 dB and -180 deg after {used} periods")
             return
         if used >= enough and self._period_zero_left(used):
             self._judge()  # period 0 kept what the exponentials did not model: dropped
@@ -373,6 +386,18 @@ class PointTracker:
         elif self._time_up():
             self._finish(False, f"max_time_s ({c.max_time_s:g} s) reached before the CI "
                                 f"targets ({_ci_text(est)}; {_targets_text(c, scale, sure)})")
+
+    def _accept(self, est: PointEstimate, why: str) -> None:
+        """Finish, settled, unless the split-half check drops the early half (then go on)."""
+        if self._transient_left(est):
+            return  # the early half still carried the transient: dropped, go on
+        final = est
+        if self._looks > 1:  # a single look (a whole segment at once) selects nothing
+            final = widen_for_selection(est, first_look=self._first_look_periods,
+                                        last_look=self.criteria.max_periods,
+                                        confidence=self.criteria.stop_confidence)
+        self._current = final
+        self._finish(True, f"{why} ({_ci_text(final)})")
 
     def _period_zero_left(self, used: int) -> bool:
         """Drop period 0 of a point measured from the switch if its transient-corrected

@@ -78,6 +78,9 @@ class PlannedPoint:
         ECU seconds after the switch left out of the estimate, a part of a period, where
         the transient is modelled (:func:`benchctl.sweep.ringing.switch_skip_s`: a switch
         from far away rings near the new frequency); ``None``: none.
+    stop_when_clear : bool
+        The point only looks for crossings: it may stop as soon as it lies clear of 0 dB
+        and -180 deg (``SettleCriteria.stop_when_clear``).
     reason : str
         Why the point is measured (for ``results.json`` and the display), e.g.
         ``"bracket the -180 deg crossing near 5.52 rad/s (0.74 octave wide)"``.
@@ -95,6 +98,7 @@ class PlannedPoint:
     settle_s: float | None = None
     ring_tau_s: float | None = None
     skip_s: float | None = None
+    stop_when_clear: bool = False
 
     @property
     def omega_rad_s(self) -> float:

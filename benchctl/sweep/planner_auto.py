@@ -41,7 +41,8 @@ tuning; a tuning ends after ``max_points`` points (auto) or ``max_added`` added 
 (refine), or when nothing is left to do. Seeds of the plan keep the plan's CI targets;
 coarse and gap points get targets ``loose_ci_factor`` times the plan's and at most
 ``loose_max_periods`` periods (nothing is read there), as do the points around a
-crossing whose margin cannot be the reported one; bracket and refine points get the
+crossing whose margin cannot be the reported one, and they stop as soon as they lie
+clear of 0 dB and -180 deg (``SettleCriteria.stop_when_clear``); bracket and refine points get the
 plan's targets, which the settle rule tightens by ``critical_ci_factor`` when the
 point's own estimate lies near a crossing (a bracket placed where the previous
 tuning's crossing was is measured no longer than that if the crossing moved away);
@@ -549,12 +550,14 @@ class AdaptivePlanner:
                 reason += f"; amplitude held at {held:.3g} (a ramp at the last period would take longer)"
         ci_gain = ci_phase = None
         max_periods = min_periods = None
+        clear = False
         if proposal.far_end:  # it only has to lie beyond the crossing; the margin's CI is checked
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
             min_periods = s.loose_min_periods
         elif proposal.role in ("coarse", "gap") or proposal.loose:
             ci_gain, ci_phase = s.loose_ci_factor * s.ci_gain_db, s.loose_ci_factor * s.ci_phase_deg
             max_periods, min_periods = s.loose_max_periods, s.loose_min_periods
+            clear = True  # it looks for crossings: done once it lies clear of both levels
         elif proposal.ci_gain_db is not None or proposal.ci_phase_deg is not None:
             # a re-measure at a crossing: the targets its margin needs, at most the critical ones
             ci_gain = min(s.critical_ci_factor * s.ci_gain_db, proposal.ci_gain_db or math.inf)
@@ -583,7 +586,7 @@ class AdaptivePlanner:
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
                             min_periods=min_periods, settle_s=settle_s, ring_tau_s=ring.new_tau_s,
-                            skip_s=skip_s)
+                            skip_s=skip_s, stop_when_clear=clear)
 
 
 def _gain_margin_db(points: Sequence[PointEstimate]) -> float | None:

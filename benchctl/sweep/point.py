@@ -33,7 +33,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
     A planner's CI targets replace the plan's, and ``critical_ci_factor`` is not applied
     on top of them (the planner already chose them for the point's role); its
     ``max_periods`` and ``min_periods`` replace the plan's; its ``settle_s`` becomes the
-    fewest periods discarded (``min_settle_periods``), its ``skip_s`` the criteria's.
+    fewest periods discarded (``min_settle_periods``), its ``skip_s`` and
+    ``stop_when_clear`` the criteria's.
     """
     criteria = settle_criteria(plan.settle)
     changes: dict[str, object] = {}
@@ -51,6 +52,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
         changes["min_settle_periods"] = math.ceil(planned.settle_s / planned.period_s - 1e-9)
     if planned.skip_s is not None and planned.skip_s > 0:
         changes["skip_s"] = planned.skip_s
+    if planned.stop_when_clear:
+        changes["stop_when_clear"] = True
     return dataclasses.replace(criteria, **changes) if changes else criteria  # type: ignore[arg-type]
 
 
