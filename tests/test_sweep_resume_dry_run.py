@@ -8,6 +8,7 @@ intervals, the points measured before the stop are kept, the recording is contin
 from __future__ import annotations
 
 import json
+import math
 import signal
 
 from asammdf import MDF
@@ -72,7 +73,13 @@ def test_resume_after_sigterm_matches_an_uninterrupted_run(tmp_path, capsys):
                 continue
             lo, hi = got["margins"][ci]
             wlo, whi = want["margins"][ci]
-            assert lo <= w <= hi or wlo <= g <= whi, (key, g, w)
+            # two runs' independent estimates: their difference within 1.5 times its own 95 %
+            # interval (from each interval's side facing the other; a false alarm 0.3 % of the
+            # time). "Each inside the other's interval" asks the difference to be within one
+            # half-width: it failed once in a full suite run (pm 44.17 against 44.96,
+            # half-widths 0.66 and 0.68), which two agreeing runs give a few % of the time
+            half = math.hypot(hi - g, w - wlo) if g <= w else math.hypot(g - lo, whi - w)
+            assert abs(g - w) <= 1.5 * half, (key, g, w, (lo, hi), (wlo, whi))
 
     # analyze reads both segments of the resumed tuning
     assert main(["analyze", str(out), "--tuning", "K=2", "--skip-short", "--json", str(tmp_path / "a.json")]) == 0
