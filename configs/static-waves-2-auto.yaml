@@ -56,7 +56,8 @@ tunings:
 frequencies:
   auto:
     band_rad_s: [1.0, 35.0]     # where the crossings are looked for
-    coarse_octaves: 1.0         # the first tuning's coarse pass: 7 points
+    coarse_octaves: 1.0         # the first tuning's coarse pass: 7 points (its last, 1 rad/s, replaced by
+                                # one just beyond the 0 dB crossing the others approach)
     max_points: 20
   refine: {max_bracket_octaves: 0.5, max_gap_octaves: 1.5}
   amplitude: {min: 0.25, max: 2.0, start: 1.0}   # % of throttle demand

@@ -111,4 +111,5 @@ def test_auto_plan_shows_the_band_the_coarse_pass_and_the_amplitude_range(capsys
     assert "9 tunings x frequencies chosen by the sweep" in out
     assert "Frequencies chosen by the sweep in 1-35 rad/s" in out
     assert "First tuning's coarse pass, periods s: 0.17952" in out and "6.28319" in out
+    assert "the last is replaced by a point just beyond the 0 dB crossing" in " ".join(out.split())
     assert "Amplitude chosen per point in [0.25, 2] (first 1)" in out and "below 3" in out

@@ -102,7 +102,10 @@ def test_auto_costs_less_bench_time_than_the_fixed_protocol_and_later_tunings_sk
     fixed = rehearse(_static(), LOOPS, FIXED, seed=0)
     auto_s, fixed_s = sum(r.bench_time_s for r in auto), sum(r.bench_time_s for r in fixed)
     assert auto_s <= 0.5 * fixed_s, (auto_s, fixed_s)
-    assert [p.role for p in auto[0].planned][:7] == ["coarse"] * 7
+    # the coarse pass, its band's end (1 rad/s) replaced by a point just beyond the 0 dB
+    # crossing its two lowest points approach (benchctl.sweep.coarse_end)
+    assert [p.role for p in auto[0].planned][:7] == ["coarse"] * 6 + ["bracket"]
+    assert "instead of the band's end" in auto[0].planned[6].reason
     for run in auto[2:]:  # P = 0.4 re-searched the crossing P = 0.2 had and P = 0.4 has not
         assert "coarse" not in {p.role for p in run.planned}
         assert len(run.planned) <= 8 and run.bench_time_s < auto[0].bench_time_s

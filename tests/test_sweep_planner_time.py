@@ -106,12 +106,14 @@ def test_a_gap_is_skipped_only_where_the_measured_change_keeps_the_prediction_fa
 
 
 def test_after_a_long_period_the_crossing_next_to_it_is_refined_before_the_sweep_leaves():
-    """P = 0.2's coarse pass ends at 1 rad/s (6.3 s), next to the 0 dB crossing at
-    1.45 rad/s: that crossing is refined there and then, not after the short periods."""
-    run = rehearse(_auto(), LOOPS[:1], MODEL, seed=0)[0]
+    """Over 1-32 rad/s P = 0.2's coarse pass ends at 1 rad/s (6.3 s), next to the 0 dB
+    crossing at 1.45 rad/s (its point at 2 rad/s is too far above the crossing for the
+    band's end to be replaced, see coarse_end): that crossing is refined there and then,
+    not after the short periods."""
+    run = rehearse(AdaptivePlanner(PlacementSettings(band_rad_s=(1.0, 32.0))), LOOPS[:1], MODEL, seed=0)[0]
     roles = [p.role for p in run.planned]
-    assert roles[:7] == ["coarse"] * 7 and run.planned[6].period_s > 6.0
-    after = run.planned[7:9]
+    assert roles[:6] == ["coarse"] * 6 and run.planned[5].period_s > 6.0
+    after = run.planned[6:8]
     assert all(p.role == "refine" and "0 dB crossing" in p.reason and p.period_s > 3.0 for p in after)
     truth = throttle_truth(0.2)
     assert abs(run.margins.pm_deg - truth.pm_deg) <= 2.0 and abs(run.margins.gm_db - truth.gm_db) <= 0.5

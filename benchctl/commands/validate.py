@@ -98,7 +98,8 @@ def _excitation_lines(summary: PlanSummary) -> list[str]:
                      f"({2 * 3.141592653589793 / hi:.3g}-{2 * 3.141592653589793 / lo:.3g} s), "
                      f"at most {ex.max_points_per_tuning} points per tuning")
         lines.append("First tuning's coarse pass, periods s: " + _format_values(ex.coarse_periods_s)
-                     + f" ({_range_text(ex.first_tuning)})")
+                     + f" ({_range_text(ex.first_tuning)}; the last is replaced by a point just beyond "
+                     "the 0 dB crossing the others approach, where that brackets it)")
         lines.append("Later tunings start from the previous tuning's crossings: "
                      f"{_range_text(ex.added_per_tuning)} each")
     elif ex.mode == "refined":

@@ -9,7 +9,9 @@ matters):
 
 1. **Seeds**, in order: the plan's own frequencies (refine); for auto, the coarse pass
    over the band (high frequencies first, so that the gain margin, the one that
-   stops a sweep, is known early), or, from the second tuning on, two points around
+   stops a sweep, is known early; its last point, the band's low end and its longest
+   period, replaced by one just beyond the 0 dB crossing its lowest points approach,
+   :mod:`~benchctl.sweep.coarse_end`), or, from the second tuning on, two points around
    each of the previous tuning's crossings (``bracket``; a -180 deg crossing whose margin
    may be the reported one also a third, for its local fit, unless the two show it
    gone), plus one extension point per crossing that moved out of its pair. If a
@@ -60,6 +62,7 @@ from benchctl.estimation.margins import compute_margins
 from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import Plan
 from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
+from benchctl.sweep.coarse_end import band_end_replacement, crossed_zero_db
 from benchctl.sweep.placement import (
     Bracket,
     ResponseReading,
@@ -122,6 +125,7 @@ class AdaptivePlanner:
         self._narrowing_omegas: list[float] = []  # this tuning's points placed to narrow a bracket
         self._ring_prior_factor = PRIOR_FACTOR  # the previous tuning's ring-down times this
         self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
+        self._coarse_pass = False  # this tuning's seeds are the coarse pass
 
     @classmethod
     def from_plan(cls, plan: Plan) -> AdaptivePlanner:
@@ -153,12 +157,14 @@ class AdaptivePlanner:
             self._seeds = tuple(_Proposal(_TWO_PI / p, "plan", "the plan's frequency", i)
                                 for i, p in enumerate(s.plan_periods_s))
             self._carried = ()
+            self._coarse_pass = False
             return
         reading = read_response(self._previous) if self._previous else None
         carried = tuple(b for b in relevant_brackets(reading.brackets if reading else (),
                                              s.carry_window_db, s.carry_window_deg)
                         if self._in_band(b.predicted_omega_rad_s))
         self._carried = carried
+        self._coarse_pass = not carried
         if not carried:
             self._seeds = self._coarse_seeds()
             return
@@ -230,12 +236,26 @@ class AdaptivePlanner:
 
     def _pending_seed(self, measured: Sequence[PointEstimate]) -> _Proposal | None:
         """The next seed not yet measured; a fit point whose pair shows its crossing gone
-        is skipped (decided on the points before it: the same on a resumed tuning)."""
+        is skipped, and the coarse pass's last point replaced by the 0 dB crossing its
+        points approach (:mod:`benchctl.sweep.coarse_end`; both decided on the points
+        before it: the same on a resumed tuning)."""
+        s = self.settings
         k = 0
-        for seed in self._seeds:
+        for i, seed in enumerate(self._seeds):
             if seed.fit_of is not None and crossing_left_pair(seed.fit_of, measured[:k], self._pair_radius_octaves,
-                                                              self.settings.near_phase_deg):
+                                                              s.near_phase_deg):
                 continue
+            if self._coarse_pass and i == len(self._seeds) - 1:
+                omega = band_end_replacement(measured[:k], seed.omega_rad_s, max_bracket_octaves=s.max_bracket_octaves,
+                                             min_spacing_octaves=s.min_spacing_octaves)
+                if omega is not None and k == len(measured):
+                    return _Proposal(omega, "bracket", f"just beyond the 0 dB crossing the coarse pass approaches, "
+                                     f"instead of the band's end {seed.omega_rad_s:.3g} rad/s (measured only "
+                                     "if this point lies below 0 dB)")
+                if omega is not None:
+                    k += 1
+                    if crossed_zero_db(measured[k - 1], measured[:k - 1]):
+                        continue  # bracketed: the band's end is not needed
             if k < len(measured):
                 k += 1
                 continue
