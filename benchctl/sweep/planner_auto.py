@@ -81,7 +81,7 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
-from benchctl.sweep.ringing import ring_down, ring_prior_factor, switch_skip_s
+from benchctl.sweep.ringing import ring_prior_factor, switch_waits
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -586,26 +586,15 @@ class AdaptivePlanner:
         # only if the point's own estimate lies near a crossing (the settle rule): a point
         # placed to bracket a crossing that has moved away is not measured as a bracket end
         period_s = _TWO_PI / omega
-        # the ring-down: the new forced response builds up with the modes near omega, and
-        # the old one rings on with the modes near the last point's frequency (after a long
-        # period a slow mode's drift biased the next short point 0.2 dB for 3 s)
-        ring = ring_down(omega, measured[-1].omega_rad_s if measured else None, measured, self._previous,
-                         prior_factor=self._ring_prior_factor)
-        settle_s = ring.settle_s(s.max_settle_s)
-        if settle_s is not None and settle_s > s.settle_periods * period_s:
-            where = "here" if ring.tau_s == ring.new_tau_s else "at the last point"
-            reason += f"; {settle_s:.3g} s discarded first (the loop rings with a {ring.tau_s:.3g} s time constant {where})"
-        else:
-            settle_s = None
-        last_omega = measured[-1].omega_rad_s if measured else None
-        skip_s = None if settle_s is not None else switch_skip_s(period_s, last_omega, s.modelled_from_period_s)
-        if skip_s is not None:
-            reason += f"; the first {skip_s:.3g} s left out (the slow modes ring after the switch from " + (
-                "rest)" if last_omega is None else f"{last_omega:.3g} rad/s)")
+        waits = switch_waits(omega, measured, self._previous, prior_factor=self._ring_prior_factor,
+                             settle_periods=s.settle_periods, max_settle_s=s.max_settle_s,
+                             modelled_from_period_s=s.modelled_from_period_s)
+        reason += waits.note
+        settle_s, skip_s = waits.settle_s, waits.skip_s
         return PlannedPoint(period_s=period_s, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
-                            min_periods=min_periods, settle_s=settle_s, ring_tau_s=ring.new_tau_s,
+                            min_periods=min_periods, settle_s=settle_s, ring_tau_s=waits.ring_tau_s,
                             skip_s=skip_s, stop_when_clear=clear)
 
 

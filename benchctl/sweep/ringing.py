@@ -285,6 +285,56 @@ def switch_skip_s(period_s: float, last_omega_rad_s: float | None,
     return SWITCH_SKIP_PERIODS * period_s
 
 
+@dataclass(frozen=True)
+class SwitchWaits:
+    """What a point waits out after its switch (:func:`switch_waits`).
+
+    Attributes
+    ----------
+    settle_s : float or None
+        The ring-down discarded first (whole periods), where it is longer than the settle
+        rule's own discard; None: the settle rule's.
+    skip_s : float or None
+        :func:`switch_skip_s`, where ``settle_s`` is None.
+    ring_tau_s : float or None
+        The ring-down time constant at the point (:attr:`RingDown.new_tau_s`).
+    note : str
+        What the point's reason says about them ("" for nothing).
+    """
+
+    settle_s: float | None
+    skip_s: float | None
+    ring_tau_s: float | None
+    note: str
+
+
+def switch_waits(omega_rad_s: float, measured: Sequence[PointEstimate], previous: Sequence[PointEstimate] | None, *,
+                 prior_factor: float, settle_periods: int, max_settle_s: float | None,
+                 modelled_from_period_s: float | None) -> SwitchWaits:
+    """The ring-down and the skip of a switch from this tuning's last point to ``omega``.
+
+    The new forced response builds up with the modes near ``omega``, and the old one rings
+    on with the modes near the last point's frequency (after a long period a slow mode's
+    drift biased the next short point 0.2 dB for 3 s): :func:`ring_down`, discarded first
+    where it is longer than ``settle_periods`` of the point's periods. Otherwise a point
+    whose transient is modelled gets :func:`switch_skip_s`.
+    """
+    period_s = 2.0 * math.pi / omega_rad_s
+    last_omega = measured[-1].omega_rad_s if measured else None
+    ring = ring_down(omega_rad_s, last_omega, measured, previous, prior_factor=prior_factor)
+    settle_s = ring.settle_s(max_settle_s)
+    if settle_s is not None and settle_s > settle_periods * period_s:
+        where = "here" if ring.tau_s == ring.new_tau_s else "at the last point"
+        note = f"; {settle_s:.3g} s discarded first (the loop rings with a {ring.tau_s:.3g} s time constant {where})"
+        return SwitchWaits(settle_s, None, ring.new_tau_s, note)
+    skip_s = switch_skip_s(period_s, last_omega, modelled_from_period_s)
+    note = ""
+    if skip_s is not None:
+        note = f"; the first {skip_s:.3g} s left out (the slow modes ring after the switch from " + (
+            "rest)" if last_omega is None else f"{last_omega:.3g} rad/s)")
+    return SwitchWaits(None, skip_s, ring.new_tau_s, note)
+
+
 __all__ = ["MAX_PRIOR_FACTOR", "NEAR_OCTAVES", "NEIGHBOURHOOD_OCTAVES", "SETTLE_TIME_CONSTANTS", "SWITCH_FAR_OCTAVES",
-           "SWITCH_SKIP_PERIODS", "RingDown", "ring_down", "ring_prior_factor", "ring_time_constant_s",
-           "switch_skip_s"]
+           "SWITCH_SKIP_PERIODS", "RingDown", "SwitchWaits", "ring_down", "ring_prior_factor",
+           "ring_time_constant_s", "switch_skip_s", "switch_waits"]
