@@ -27,11 +27,11 @@ from benchctl.sweep.placement import octaves_between, shifted_octaves
 BEYOND_OCTAVES = 0.1
 """How far beyond the predicted crossing the point goes. The line through the coarse
 points missed the throttle's crossing by 0.02-0.04 octave (it predicted 1.48-1.50 rad/s
-for 1.445); at the 0.05 octave a later tuning's near end lies below its crossing, the
+for 1.445). At 0.05 octave (where a later tuning's near end lies below its crossing) the
 point read +0.1 dB with a gain interval reaching under 0 dB, and the phase margin had no
-interval (the crossing could lie below the point). At 0.1 octave (about +0.9 dB) the
-point is clear of 0 dB, and the far end's weight in the phase margin (the coarse point
-above, at the loose targets) stays about a quarter."""
+interval (the crossing could lie below the point). At 0.1 octave (+0.5 to +0.6 dB in
+dry runs) the point is clear of 0 dB, and the other end's weight in the phase margin
+(the coarse point above, at the loose targets) stays about a quarter."""
 
 
 def band_end_replacement(measured: Sequence[PointEstimate], band_end_rad_s: float, *,
