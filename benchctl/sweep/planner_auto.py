@@ -63,6 +63,7 @@ from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import Plan
 from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
 from benchctl.sweep.coarse_end import band_end_replacement, crossed_zero_db
+from benchctl.sweep.gap_watch import previous_came_near
 from benchctl.sweep.placement import (
     Bracket,
     ResponseReading,
@@ -74,7 +75,6 @@ from benchctl.sweep.placement import (
     octaves_between,
     read_response,
     relevant_brackets,
-    response_change,
     shifted_octaves,
     too_close,
     what_crossing,
@@ -465,7 +465,8 @@ class AdaptivePlanner:
             frequencies = sorted(set(frequencies))
         widest = sorted(gaps(frequencies, s.max_gap_octaves), key=lambda g: -octaves_between(*g))
         if self.auto and self._carried:
-            widest = [g for g in widest if self._previous_came_near(*g, reading)]
+            widest = [g for g in widest if previous_came_near(*g, reading, self._history or [self._previous],
+                                                              self._previous, self._carried, s)]
         steps = reading.phase_steps(s.max_phase_step_deg)
         for a, b in steps:
             omega = geometric_mean(a, b)
@@ -479,48 +480,6 @@ class AdaptivePlanner:
             return _Proposal(omega, "gap", f"{a:.3g} and {b:.3g} rad/s are "
                              f"{octaves_between(a, b):.1f} octaves apart")
         return None
-
-    def _previous_came_near(self, lo_rad_s: float, hi_rad_s: float, reading: ResponseReading) -> bool:
-        """Whether the previous tuning, between ``lo`` and ``hi``, came near a crossing.
-
-        When this tuning has measured both ends, the previous tuning's points inside are
-        taken with the change measured at the ends (this tuning minus the previous one,
-        gain in dB and phase in deg, interpolated in log frequency between the ends):
-        the prediction a gap's interior is skipped on is the previous response moved as
-        this tuning was measured to move there, not the previous response as it was.
-        When the previous tuning skipped the gap, the latest earlier tuning that
-        measured inside it stands in (with the change measured from it), and only if
-        this tuning measured both ends."""
-        s = self.settings
-        margin = s.near_resolution_octaves  # the gap's ends are this tuning's points: not its inside
-        for points in reversed(self._history or [self._previous]):
-            # the latest tuning that measured inside the gap (a tuning that skipped it did not)
-            previous = read_response(points)
-            inside = [i for i, w in enumerate(previous.omega_rad_s)
-                      if octaves_between(lo_rad_s, w) > margin and octaves_between(w, hi_rad_s) > margin
-                      and lo_rad_s < w < hi_rad_s]
-            if inside:
-                break
-        else:
-            return True
-        if points is not self._previous and not self._carried_from(lo_rad_s, hi_rad_s, reading):
-            return True
-        change = response_change(previous, reading, lo_rad_s, hi_rad_s)
-        if any(lo_rad_s < b.omega_rad_s < hi_rad_s and (points is not self._previous or b not in self._carried)
-               for b in previous.brackets):
-            return True
-        for i in inside:
-            d_gain, d_phase = change(previous.omega_rad_s[i])
-            phase, gain = previous.phase_deg[i] + d_phase, previous.gain_db[i] + d_gain
-            level = -180.0 + 360.0 * round((phase + 180.0) / 360.0)
-            if abs(phase - level) <= s.watch_phase_deg or abs(gain) <= s.watch_gain_db:
-                return True
-        return False
-
-    def _carried_from(self, lo_rad_s: float, hi_rad_s: float, reading: ResponseReading) -> bool:
-        """Whether this tuning measured both ends of the gap (the change from an older
-        tuning is then measured there, not assumed)."""
-        return lo_rad_s in reading.omega_rad_s and hi_rad_s in reading.omega_rad_s
 
     # -- helpers ------------------------------------------------------------------------
 
