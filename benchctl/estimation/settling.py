@@ -108,15 +108,19 @@ between neighbouring points, and the phase-step rule of the sweep's planner, sta
 unambiguous)."""
 
 
+def _off_minus_180_deg(phase_deg: float) -> float:
+    """How far ``phase_deg`` lies from -180 deg (mod 360), in deg."""
+    return abs((phase_deg + 180.0 + 180.0) % 360.0 - 180.0)
+
+
 def _clear_of_levels(est: PointEstimate, criteria: SettleCriteria, sure: float) -> bool:
     """Whether the point lies clear of -180 deg and of 0 dB (``SettleCriteria.stop_when_clear``)."""
     half_phase = sure * est.phase_ci_half_width_deg
     half_gain = sure * est.gain_ci_half_width_db
     if not (math.isfinite(half_phase) and math.isfinite(half_gain) and math.isfinite(est.gain_db)):
         return False
-    phase_off = abs((est.phase_deg + 180.0 + 180.0) % 360.0 - 180.0)
     return (half_phase <= CLEAR_MAX_PHASE_CI_DEG
-            and phase_off > criteria.critical_phase_deg + half_phase
+            and _off_minus_180_deg(est.phase_deg) > criteria.critical_phase_deg + half_phase
             and abs(est.gain_db) > criteria.critical_gain_db + half_gain)
 
 
@@ -124,8 +128,7 @@ def is_critical(estimate: PointEstimate, criteria: SettleCriteria) -> bool:
     """Whether a point lies near the -180 deg or the 0 dB crossing (see SettleCriteria)."""
     if criteria.critical_ci_factor >= 1.0:
         return False
-    phase_off = abs((estimate.phase_deg + 180.0 + 180.0) % 360.0 - 180.0)
-    return (phase_off <= criteria.critical_phase_deg
+    return (_off_minus_180_deg(estimate.phase_deg) <= criteria.critical_phase_deg
             or abs(estimate.gain_db) <= criteria.critical_gain_db)
 
 

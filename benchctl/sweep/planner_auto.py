@@ -248,11 +248,11 @@ class AdaptivePlanner:
             if self._coarse_pass and i == len(self._seeds) - 1:
                 omega = band_end_replacement(measured[:k], seed.omega_rad_s, max_bracket_octaves=s.max_bracket_octaves,
                                              min_spacing_octaves=s.min_spacing_octaves)
-                if omega is not None and k == len(measured):
-                    return _Proposal(omega, "bracket", f"just beyond the 0 dB crossing the coarse pass approaches, "
-                                     f"instead of the band's end {seed.omega_rad_s:.3g} rad/s (measured only "
-                                     "if this point lies below 0 dB)")
                 if omega is not None:
+                    if k == len(measured):
+                        return _Proposal(omega, "bracket", f"just beyond the 0 dB crossing the coarse pass approaches, "
+                                         f"instead of the band's end {seed.omega_rad_s:.3g} rad/s (measured only "
+                                         "if this point lies below 0 dB)")
                     k += 1
                     if crossed_zero_db(measured[k - 1], measured[:k - 1]):
                         continue  # bracketed: the band's end is not needed
