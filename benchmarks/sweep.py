@@ -167,9 +167,9 @@ def main() -> int:
     parser.add_argument("--quick-start", action="store_true",
                         help="configs/static-waves-2.yaml as shipped (its sim: section, speed and refinement)")
     parser.add_argument("--daq-block-s", type=float, default=None,
-                        help="a lockstep dry run's DAQ block, ECU s (default wiring.LOCKSTEP_DAQ_BLOCK_S, 0.1)")
+                        help="a lockstep dry run's DAQ block, ECU s (default wiring.LOCKSTEP_DAQ_BLOCK_S, 0.03)")
     parser.add_argument("--lead-s", type=float, default=None,
-                        help="a lockstep dry run's lead, ECU s (default sim.lockstep.DEFAULT_LEAD_S, 0.3)")
+                        help="a lockstep dry run's lead, ECU s (default wiring.LOCKSTEP_LEAD_BLOCKS blocks, 0.09)")
     parser.add_argument("--switch-interval", type=float, default=None,
                         help="the dry run's GIL switch interval, s (default wiring.DRY_RUN_SWITCH_INTERVAL_S)")
     args = parser.parse_args()

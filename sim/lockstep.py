@@ -33,10 +33,12 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-DEFAULT_LEAD_S = 0.3
+DEFAULT_LEAD_S = 0.09
 """How far (ECU seconds) the clock may lead the consumed DAQ: three dry-run DAQ blocks of
-0.1 s, so the stream's pipeline (slave -> pyxcp -> buffer -> consumer -> sweep) always
-holds a full block the consumer can take without waiting for its wall-clock flush."""
+0.03 s (``benchctl.sweep.wiring.lockstep_timing``), so the stream's pipeline (slave ->
+pyxcp -> buffer -> consumer -> sweep) always holds a full block the consumer can take
+without waiting for its wall-clock flush, and a decision lands about as late in ECU time
+as on a real bench (whose stream hands samples over every 50 ms)."""
 
 REAL_TIME = 1.0
 """The clock's speed beyond the lead: simulated seconds per wall second."""

@@ -231,3 +231,51 @@ def test_a_free_running_dry_run_still_runs_and_loses_nothing(tmp_path):
     assert outcome.status == "completed"
     stamps = MDF(tmp_path / "out" / "recording.mf4").get("sVcAesHw_X_ThrTar").timestamps
     assert np.allclose(np.diff(stamps), 0.01, atol=1e-6)  # nothing lost
+
+
+@pytest.mark.parametrize(("task_period_s", "block_s", "lead_s"),
+                         [(0.01, 0.03, 0.09), (0.001, 0.03, 0.09), (0.02, 0.04, 0.12), (0.1, 0.1, 0.3)])
+def test_the_lockstep_lead_is_three_blocks_of_whole_samples(task_period_s, block_s, lead_s):
+    """A decision lands at most the lead late in ECU time: 0.09 s for a 10 ms task, about
+    a real bench's 50 ms flush; a slow task's block is one sample, and the lead stays three
+    blocks above it (else the clock would wait for each sample at real time)."""
+    from benchctl.sweep.wiring import lockstep_timing
+
+    block, lead = lockstep_timing(task_period_s)
+    assert block == pytest.approx(block_s) and lead == pytest.approx(lead_s)
+    assert lead > block
+
+
+def test_lockstep_lead_set_by_hand_wins(monkeypatch):
+    from benchctl.sweep import wiring
+
+    monkeypatch.setattr(wiring, "LOCKSTEP_LEAD_S", 0.3)
+    assert wiring.lockstep_timing(0.01) == (pytest.approx(0.03), 0.3)
+
+
+def test_a_lockstep_dry_run_uses_the_task_s_blocks_and_lead(tmp_path, monkeypatch):
+    from test_sweep_dry_run import write_plan
+
+    import sim.lockstep
+    from benchctl.ecu.session import EcuSession
+    from benchctl.plan import load_plan
+    from benchctl.sweep.wiring import dry_run
+
+    seen: dict[str, float] = {}
+    gate_init = sim.lockstep.LockstepGate.__init__
+    session_init = EcuSession.__init__
+
+    def spy_gate(self, lead_s=sim.lockstep.DEFAULT_LEAD_S):
+        seen["lead_s"] = lead_s
+        gate_init(self, lead_s)
+
+    def spy_session(self, *args, **kwargs):
+        seen["block_s"] = kwargs.get("daq_block_s")
+        session_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(sim.lockstep.LockstepGate, "__init__", spy_gate)
+    monkeypatch.setattr(EcuSession, "__init__", spy_session)
+    plan_path = write_plan(tmp_path, sim={"task_period_s": 0.02}, signals={"event": "20ms"},
+                           tunings=[{"name": "K=2", "calibration": {"loop_gain": 2.0}}])
+    assert dry_run(load_plan(plan_path), tmp_path / "out").status == "completed"
+    assert seen["block_s"] == pytest.approx(0.04) and seen["lead_s"] == pytest.approx(0.12)

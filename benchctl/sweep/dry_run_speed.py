@@ -2,7 +2,8 @@
 
 A dry run's simulator runs in **lockstep** by default (``sim.pacing: lockstep``,
 :mod:`sim.lockstep`): its clock leads the ECU time the sweep has consumed by at most
-:data:`sim.lockstep.DEFAULT_LEAD_S` (0.3 s) and runs at real time beyond it, so nothing
+:func:`~benchctl.sweep.wiring.lockstep_timing`'s lead (0.09 s for a 10 ms task) and runs
+at real time beyond it, so nothing
 piles up in the DAQ stream whatever the speed, and a host latency costs at most the lead
 plus itself in ECU time, as on a real bench. The plan's ``sim.speed`` (or ``--speed``) is
 then only an upper bound and this module does not apply: the speed it reaches is what

@@ -26,14 +26,55 @@ from benchctl.sweep.engine import Sweep, SweepOutcome
 from benchctl.sweep.observer import SweepObserver
 from benchctl.sweep.resume import ResumeRequest
 
-LOCKSTEP_DAQ_BLOCK_S = 0.1
-"""A lockstep dry run's DAQ blocks, ECU seconds: well under the clock's lead
-(:data:`sim.lockstep.DEFAULT_LEAD_S`, 0.3 s), so blocks are handed over by count, never
-by the stream's 50 ms wall-clock flush, and the watchdogs see each sample sooner."""
+LOCKSTEP_DAQ_BLOCK_S = 0.03
+"""A lockstep dry run's DAQ blocks, ECU seconds (at least one sample of the loop task):
+a third of the clock's lead (:data:`LOCKSTEP_LEAD_BLOCKS`), so blocks are handed over by
+count, never by the stream's 50 ms wall-clock flush, and the watchdogs see each sample
+sooner."""
+
+LOCKSTEP_LEAD_BLOCKS = 3
+"""A lockstep dry run's lead in DAQ blocks: the stream's pipeline (slave -> pyxcp ->
+buffer -> consumer -> sweep) always holds a full block the consumer can take without
+waiting for its wall-clock flush. With 0.03 s blocks of a 10 ms task the lead is 0.09 s:
+a decision (a point settled, the next point's writes) lands at most that late in ECU
+time, as on a real bench, whose stream hands samples over every 50 ms
+(``EcuSession.start_daq``'s ``flush_interval_s``). A 0.3 s lead (0.1 s blocks) made the
+dry run pay 0.2-0.3 s per decision that a real bench does not: 30-40 s of the auto
+plan's 460 s."""
 
 LOCKSTEP_LEAD_S: float | None = None
 """A lockstep dry run's lead (ECU seconds the clock may run ahead of the consumed DAQ);
-None: :data:`sim.lockstep.DEFAULT_LEAD_S`. Must stay above :data:`LOCKSTEP_DAQ_BLOCK_S`."""
+None: :data:`LOCKSTEP_LEAD_BLOCKS` blocks (:func:`lockstep_timing`). Must stay above the
+block."""
+
+
+def lockstep_timing(task_period_s: float) -> tuple[float, float]:
+    """A lockstep dry run's DAQ block and lead for a loop task of ``task_period_s``.
+
+    Parameters
+    ----------
+    task_period_s : float
+        The simulated ECU's loop task period (its DAQ event), seconds.
+
+    Returns
+    -------
+    tuple of float
+        ``(block_s, lead_s)``: :data:`LOCKSTEP_DAQ_BLOCK_S` rounded to whole samples (at
+        least one), and :data:`LOCKSTEP_LEAD_S` if set, else :data:`LOCKSTEP_LEAD_BLOCKS`
+        blocks.
+
+    Examples
+    --------
+    >>> [round(x, 6) for x in lockstep_timing(0.01)]
+    [0.03, 0.09]
+    >>> [round(x, 6) for x in lockstep_timing(0.1)]
+    [0.1, 0.3]
+    """
+    samples = max(1, round(LOCKSTEP_DAQ_BLOCK_S / task_period_s))
+    block_s = samples * task_period_s
+    lead_s = LOCKSTEP_LEAD_S if LOCKSTEP_LEAD_S is not None else LOCKSTEP_LEAD_BLOCKS * block_s
+    return block_s, lead_s
+
 
 DRY_RUN_SWITCH_INTERVAL_S = 0.0002
 """GIL switch interval for a dry run: pyxcp ingests ~3x more frames/s with a short one
@@ -96,7 +137,7 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     speed : float, optional
         Simulated seconds per wall second; default the plan's ``sim.speed``. In lockstep
         (``sim.pacing``, the default) an upper bound: the clock runs at most
-        :data:`sim.lockstep.DEFAULT_LEAD_S` ahead of the DAQ the sweep consumed, as fast
+        :func:`lockstep_timing`'s lead ahead of the DAQ the sweep consumed, as fast
         as the host allows up to ``speed``, at real time beyond. Free-running, the speed
         against the wall clock, capped to what the transport sustains
         (:mod:`benchctl.sweep.dry_run_speed`).
@@ -113,8 +154,8 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
     sim_config = sim_config_of(plan)
     frame_format = CAN_FD if sim_config.can_fd else CLASSIC_CAN
     requested = speed if speed is not None else sim_config.speed
-    lead_s = LOCKSTEP_LEAD_S
-    gate = (LockstepGate() if lead_s is None else LockstepGate(lead_s)) if sim_config.pacing == "lockstep" else None
+    block_s, lead_s = lockstep_timing(sim_config.task_period_s)
+    gate = LockstepGate(lead_s) if sim_config.pacing == "lockstep" else None
     if gate is None:
         pace = max_dry_run_speed(plan, sim_config, requested)
         if pace.capped and observer is not None:
@@ -152,7 +193,7 @@ def dry_run(plan: Plan, out_dir: Path, *, speed: float | None = None,
                                  truth=truth, resume=resume, symbols=simulator_symbols(bench.ecu),
                                  pace=gate.consumed if gate is not None else None,
                                  host_busy=gate.holding if gate is not None else None,
-                                 daq_block_s=LOCKSTEP_DAQ_BLOCK_S if gate is not None else None,
+                                 daq_block_s=block_s if gate is not None else None,
                                  # auto / refine / amplitude control: the describing function at the
                                  # measured points, in results.json before the plot and the report
                                  before_outputs=truth.finish)
