@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import cmath
+import math
+
+import numpy as np
 import pytest
 from point_support import point_of
 from throttle_loops import loop_of, throttle_truth
 
 from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
-from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
+from benchctl.sweep.amplitude import MIN_PHASE_DRIFT_DEG, PRIOR_FACTOR, AmplitudeController, sector_response_bound
 from benchctl.sweep.planner import ResponseObservation
 from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
@@ -112,3 +116,96 @@ def test_hw_stays_under_its_limit_near_the_edge_on_the_throttle_loop():
     away = [p.amplitude for p, k in zip(edge.planned, sensitivity) if k < 1.0]
     assert near and away and max(near) < 0.6 * min(away)  # it drops near the edge only
     assert max(sensitivity) > 3.0  # at a fixed amplitude of 1 % these points would break the limit
+
+
+@pytest.mark.parametrize("loop", [cmath.rect(1.04, math.radians(-104)), cmath.rect(0.3, math.radians(-170)),
+                                  cmath.rect(0.7, math.radians(150)), cmath.rect(2.0, math.radians(-60)),
+                                  cmath.rect(0.1, math.radians(20))])
+@pytest.mark.parametrize("half_angle_deg", [0.0, 5.0, 20.0, 60.0])
+@pytest.mark.parametrize("signal", ["hw", "ch"])
+def test_the_sector_bound_is_the_largest_response_of_any_loop_in_the_sector(loop, half_angle_deg, signal):
+    """Closed form against a dense search over |z| in [|L| / 2, 2 |L|], arg z within the angle."""
+    r = np.exp(np.linspace(math.log(abs(loop) / 2), math.log(abs(loop) * 2), 601))
+    theta = cmath.phase(loop) + np.radians(np.linspace(-half_angle_deg, half_angle_deg, 601))
+    z = r[None, :] * np.exp(1j * theta[:, None])
+    searched = float(np.max((1.0 if signal == "hw" else np.abs(z)) / np.abs(1.0 + z)))
+    bound = sector_response_bound(loop, 2.0, half_angle_deg, signal)
+    if math.isinf(bound):  # the sector holds -1: the search comes arbitrarily close
+        assert searched > 100.0
+    else:
+        assert bound >= searched * (1 - 1e-9) and bound == pytest.approx(searched, rel=2e-3)
+
+
+NEAR_0_DB = cmath.rect(1.04, math.radians(-104))  # a later throttle tuning at its 0 dB pair (1.33 rad/s)
+
+
+def test_two_earlier_tunings_bound_how_far_the_loop_moved_near_0_db():
+    """Near 0 dB the loop-gain bound says nothing (|L| = 1): from the previous tuning alone the
+    amplitude assumes twice its response. A step of 3 deg and 4 % between the two tunings before
+    bounds this one's L to 2x / 10 deg of the previous one's: the worst loop of that sector is
+    what the target is aimed at, 1.47x the amplitude."""
+    previous = [point_of(w, NEAR_0_DB) for w in (1.3, 1.4)]
+    earlier = [point_of(w, NEAR_0_DB / 1.04 * cmath.rect(1.0, math.radians(3.0))) for w in (1.3, 1.4)]
+    alone = controller(hi=5.0).choose(1.35, [], previous)
+    assert alone.amplitude == pytest.approx(1.5 * abs(1 + NEAR_0_DB) / PRIOR_FACTOR)
+    bounded = controller(hi=5.0).choose(1.35, [], previous, earlier)
+    worst = sector_response_bound(NEAR_0_DB, 2.0, MIN_PHASE_DRIFT_DEG)
+    assert bounded.amplitude == pytest.approx(1.5 / worst)
+    assert bounded.amplitude > 1.4 * alone.amplitude
+
+
+@pytest.mark.parametrize("earlier_loop", [
+    cmath.rect(1.04, math.radians(-104 + 40)),  # a 40 deg step: 120 deg either side holds -1
+    cmath.rect(1.0, math.radians(-104 + 25)),   # 25 deg: 75 deg either side comes within 1 deg of it
+])
+def test_a_large_step_between_the_earlier_tunings_leaves_the_previous_one_pessimistic(earlier_loop):
+    previous = [point_of(w, NEAR_0_DB) for w in (1.3, 1.4)]
+    earlier = [point_of(w, earlier_loop) for w in (1.3, 1.4)]
+    alone = controller(hi=5.0).choose(1.35, [], previous)
+    assert controller(hi=5.0).choose(1.35, [], previous, earlier).amplitude == pytest.approx(alone.amplitude)
+
+
+def test_near_minus_180_deg_the_drift_bound_changes_nothing():
+    """|L| = 0.8 at -180 deg: a loop twice as strong is unstable whatever the step was."""
+    previous = [point_of(w, -0.8 + 0j) for w in (19.0, 21.0)]
+    earlier = [point_of(w, -0.78 + 0j) for w in (19.0, 21.0)]
+    alone = controller().choose(20.0, [], previous)
+    assert controller().choose(20.0, [], previous, earlier).amplitude == pytest.approx(alone.amplitude)
+
+
+def test_the_drift_bound_needs_both_earlier_tunings_measured_near():
+    previous = [point_of(w, NEAR_0_DB) for w in (1.3, 1.4)]
+    far = [point_of(w, NEAR_0_DB) for w in (18.0, 21.0)]  # 3.7 octaves away
+    alone = controller(hi=5.0).choose(1.35, [], previous)
+    assert controller(hi=5.0).choose(1.35, [], previous, far).amplitude == pytest.approx(alone.amplitude)
+
+
+def test_later_throttle_tunings_run_their_0_db_pair_nearer_the_target_and_never_over_it(monkeypatch):
+    """P = 1.2, 1.4, 2.0, 2.1 after P = 0.2 and 0.4: the planner hands the tuning before the
+    previous one to the controller. The points it raises run at a true Hw under the target
+    (1.5 % of the 3 % limit); the 0 dB pair (1.3-2.1 rad/s) 1.3x or more higher than without
+    (0.65-0.78 % of the 1.5 % aimed at); the -180 deg points are left alone."""
+    loops = [loop_of(p) for p in (0.2, 0.4, 1.2, 1.4, 2.0, 2.1)]
+
+    def run():
+        ctl = AmplitudeController(AmplitudeRange(0.25, 2.0, 1.0), ResponseLimit("hw", 3.0, None))
+        return rehearse(AdaptivePlanner(PlacementSettings(band_rad_s=(1.0, 35.0)), ctl), loops, MODEL, seed=0)
+
+    with_drift = run()
+    monkeypatch.setattr(AmplitudeController, "_drift_bound", lambda self, *args: math.inf)
+    without = run()
+    assert [p.amplitude for r in with_drift[:2] for p in r.planned] == [
+        p.amplitude for r in without[:2] for p in r.planned]  # no tuning before the previous one
+    pair_with, pair_without = [], []
+    for a, b in zip(with_drift[2:], without[2:]):
+        for pa, ha, pb, hb in zip(a.planned, a.hw_amplitudes, b.planned, b.hw_amplitudes):
+            if abs(pa.omega_rad_s / pb.omega_rad_s - 1) > 0.01:
+                break  # the plans part
+            if pa.omega_rad_s > 15.0:
+                assert pa.amplitude == pytest.approx(pb.amplitude)
+            if pa.amplitude != pytest.approx(pb.amplitude, rel=0.02):
+                assert hb < ha <= 1.5 * 1.001, (pa.omega_rad_s, ha, hb)
+            if pa.omega_rad_s < 2.2:
+                pair_with.append(ha)
+                pair_without.append(hb)
+    assert len(pair_with) >= 3 and sum(pair_with) >= 1.3 * sum(pair_without), (pair_with, pair_without)

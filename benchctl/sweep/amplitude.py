@@ -16,7 +16,10 @@ the range allows, above ``response.min`` (the noise floor).
 The prediction takes the worst case of the points of this tuning (interpolated in log
 frequency, as the margins are, or the nearest one outside their range) and of the
 previous tuning's at the same frequency, the latter times :data:`PRIOR_FACTOR` and at most
-that of a loop twice as strong there (:data:`PRIOR_LOOP_GAIN_FACTOR`); at a frequency this
+that of a loop twice as strong there (:data:`PRIOR_LOOP_GAIN_FACTOR`) or, when the tuning
+before it was measured there too, of any loop whose gain and phase moved from the
+previous tuning's as much as three times the last step moved them
+(:func:`sector_response_bound`); at a frequency this
 tuning has measured (:data:`SAME_FREQUENCY_OCTAVES`) the target keeps half the headroom. Only a
 prediction from within :data:`TRUST_OCTAVES` of a measured point may raise the
 amplitude above ``amplitude.start``; without one, a prediction from further away can
@@ -29,6 +32,7 @@ from, the amplitude is ``amplitude.start``.
 
 from __future__ import annotations
 
+import cmath
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -62,6 +66,17 @@ one's, at the worst phase (``1 / (1 - k |L|)`` for Hw). Far from the crossings, 
 ``|L|`` is small, this bounds it much tighter than :data:`PRIOR_FACTOR` (``|L|`` = 0.1:
 1.25x, not 2x; the throttle's P = 0.4 measured its 5.9 rad/s point at 0.68 instead of 1.2,
 6 dB less signal in Ch); near them (``|L| >= 0.5``: inf) it does not bound it at all."""
+DRIFT_FACTOR = 3.0
+"""With two earlier tunings measured near a frequency, this tuning's ``L`` there is taken to
+lie within this many times the last step's change of the previous one's: the phase within
+``DRIFT_FACTOR`` times the step's phase change (at least :data:`MIN_PHASE_DRIFT_DEG`), the
+gain within its gain ratio to this power (at least :data:`PRIOR_LOOP_GAIN_FACTOR`). Near the
+0 dB crossing, where ``|L|`` is about 1 and the loop-gain bound says nothing, this is what
+bounds ``1 / |1 + L|``: a later tuning's 0 dB pair (1.3-1.8 rad/s, 4.7 s and 3.4 s, ``L``
+near 1 at -104 deg) ran at Hw 0.7 % against the 1.5 % aimed at, from ``PRIOR_FACTOR``
+alone; a P step moved the phase there by 3-9 deg."""
+MIN_PHASE_DRIFT_DEG = 10.0
+"""See :data:`DRIFT_FACTOR`."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +128,8 @@ class AmplitudeController:
             self._observations.append(observation)
 
     def choose(self, omega_rad_s: float, measured: Sequence[PointEstimate],
-               previous: Sequence[PointEstimate] | None = None) -> AmplitudeChoice:
+               previous: Sequence[PointEstimate] | None = None,
+               earlier: Sequence[PointEstimate] | None = None) -> AmplitudeChoice:
         """The amplitude for a point at ``omega_rad_s``.
 
         Parameters
@@ -124,6 +140,9 @@ class AmplitudeController:
             This tuning's points so far.
         previous : sequence of PointEstimate, optional
             The previous tuning's points.
+        earlier : sequence of PointEstimate, optional
+            The points of the tuning before the previous one (the step between the two
+            bounds how far this tuning may have moved from the previous one).
 
         Returns
         -------
@@ -141,7 +160,8 @@ class AmplitudeController:
             if per_unit is not None:
                 if factor != 1.0:  # the previous tuning's
                     per_unit = min(factor * per_unit, self._response_per_unit_bound(
-                        omega_rad_s, PRIOR_LOOP_GAIN_FACTOR * abs(pred.response)))
+                        omega_rad_s, PRIOR_LOOP_GAIN_FACTOR * abs(pred.response)),
+                        self._drift_bound(omega_rad_s, pred, earlier))
                 predictions.append((per_unit, pred.distance_octaves <= TRUST_OCTAVES))
             if predictions and predictions[0][1]:
                 break  # this tuning has measured near: the previous one is not needed
@@ -170,6 +190,27 @@ class AmplitudeController:
             limited_by = ("amplitude.min: the response is predicted over its limit"
                           if amplitude * s_all > self.limit.max else "amplitude.min")
         return AmplitudeChoice(amplitude, s_all, amplitude * s_all, limited_by)
+
+    def _drift_bound(self, omega_rad_s: float, pred: _Prediction,
+                     earlier: Sequence[PointEstimate] | None) -> float:
+        """The largest response per unit amplitude of a loop that moved from the previous
+        tuning's ``L`` by at most :data:`DRIFT_FACTOR` times the last step (``inf`` without
+        two tunings measured within :data:`TRUST_OCTAVES`, or for a recorded signal whose
+        ratio to Hw is not known yet)."""
+        before = _prediction(omega_rad_s, earlier or ())
+        if (before is None or pred.distance_octaves > TRUST_OCTAVES
+                or before.distance_octaves > TRUST_OCTAVES or pred.response == 0 or before.response == 0):
+            return math.inf
+        step_deg = abs(math.degrees(cmath.phase(pred.response / before.response)))
+        step_ratio = max(abs(pred.response) / abs(before.response), abs(before.response) / abs(pred.response))
+        half_angle_deg = max(MIN_PHASE_DRIFT_DEG, DRIFT_FACTOR * step_deg)
+        gain_factor = max(PRIOR_LOOP_GAIN_FACTOR, math.exp(min(DRIFT_FACTOR * math.log(step_ratio), 50.0)))
+        if self.limit.signal in ("hw", "ch"):
+            return sector_response_bound(pred.response, gain_factor, half_angle_deg, self.limit.signal)
+        ratio = self._signal_per_hw(omega_rad_s)
+        if ratio is None:
+            return math.inf
+        return ratio * sector_response_bound(pred.response, gain_factor, half_angle_deg, "hw")
 
     def _response_per_unit(self, omega_rad_s: float, response: complex) -> float | None:
         """The limited signal's amplitude per unit oscillator amplitude for loop ``L``."""
@@ -208,6 +249,55 @@ class AmplitudeController:
         u = np.array([r[0] for r in rows])
         r = np.array([r[1] for r in rows])
         return float(np.interp(math.log(omega_rad_s), u, r))
+
+
+def sector_response_bound(loop: complex, gain_factor: float, half_angle_deg: float,
+                          signal: str = "hw") -> float:
+    """The largest closed-loop response per unit oscillator amplitude of any loop ``z``
+    with ``|z| / |loop|`` within ``[1 / gain_factor, gain_factor]`` and ``arg z`` within
+    ``half_angle_deg`` of ``arg loop``: ``max 1 / |1 + z|`` (``signal="hw"``) or
+    ``max |z| / |1 + z|`` (``"ch"``), exactly (``inf`` when the sector holds ``-1``).
+
+    Parameters
+    ----------
+    loop : complex
+        The loop response the sector is centred on (nonzero).
+    gain_factor : float
+        At least 1.
+    half_angle_deg : float
+        Non-negative; 180 or more: any phase.
+    signal : {"hw", "ch"}
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> round(sector_response_bound(complex(-0.5, 0.0), 1.0, 0.0), 6)  # the loop itself
+    2.0
+    >>> sector_response_bound(complex(-0.25, 0.0), 2.0, 10.0) == 2.0  # |z| = 0.5 at -180 deg
+    True
+    >>> sector_response_bound(complex(0.0, -1.0), 2.0, 90.0)  # reaches -1
+    inf
+    """
+    r0, phi0 = abs(loop), math.degrees(cmath.phase(loop))
+    if not (r0 > 0 and math.isfinite(r0) and 1.0 <= gain_factor < 1e12):
+        return math.inf
+    if half_angle_deg >= 180.0:
+        theta_deg = 180.0
+    else:  # the sector's angle nearest 180 deg (where 1 + z is smallest for any |z|)
+        off = abs(((phi0 - 180.0) + 180.0) % 360.0 - 180.0)  # distance of arg loop from 180 deg
+        theta_deg = 180.0 - max(0.0, off - half_angle_deg)
+    c = math.cos(math.radians(theta_deg))  # cos of the angle from +1's direction: -1 at 180 deg
+    r_lo, r_hi = r0 / gain_factor, r0 * gain_factor
+    if signal == "ch":  # |z| / |1 + z| = 1 / sqrt(s^2 + 2 c s + 1), s = 1 / |z|
+        s_ = min(max(-c, 1.0 / r_hi), 1.0 / r_lo)
+        squared = s_ * s_ + 2.0 * c * s_ + 1.0
+    else:  # 1 / |1 + z| = 1 / sqrt(r^2 + 2 c r + 1)
+        r = min(max(-c, r_lo), r_hi)
+        squared = r * r + 2.0 * c * r + 1.0
+    return math.inf if squared <= 1e-18 else 1.0 / math.sqrt(squared)
 
 
 def _ratio(target: float, per_unit: float) -> float:

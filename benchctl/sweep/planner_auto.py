@@ -519,7 +519,8 @@ class AdaptivePlanner:
             amplitude = s.added_amplitude
         reason = proposal.reason
         if self.amplitude is not None:
-            choice = self.amplitude.choose(omega, measured, self._previous)
+            earlier = self._history[-2] if len(self._history) >= 2 else None  # bounds the step
+            choice = self.amplitude.choose(omega, measured, self._previous, earlier)
             amplitude = choice.amplitude
             if choice.limited_by.startswith("amplitude.min:"):
                 reason += f"; {choice.limited_by} ({choice.predicted_response:.3g})"
