@@ -4,6 +4,7 @@ and of the intervals of points measured from the switch on closed-loop data."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -118,5 +119,48 @@ def test_criteria_check_the_transient_options():
     with pytest.raises(CriteriaError, match="stop_confidence"):
         SettleCriteria(stop_confidence=1.0)
     assert SettleCriteria(stop_confidence=None).stop_confidence is None
+    with pytest.raises(CriteriaError, match="modelled_stop_confidence"):
+        SettleCriteria(modelled_stop_confidence=0.4)
     with pytest.raises(ValueError, match="transient_taus_s"):
         make_estimator("default", transient_taus_s=(0.0,))
+
+
+def _periods_and_cover(period_s: float, criteria: SettleCriteria, trials: int, seed: int,
+                       **noise) -> tuple[float, float, float]:
+    n = int(round(40 * period_s / TS))
+    data = simulate_closed_loop(LOOP, period_s, n, trials=trials, rng=np.random.default_rng(seed), **noise)
+    true_db, true_deg = _truth(period_s)
+    block = int(round(period_s / TS)) // 2
+    periods, cover_g, cover_p = [], 0, 0
+    for hw, ch in zip(data.hw, data.ch):
+        tracker = PointTracker(criteria)
+        for i in range(0, n, block):
+            tracker.feed(data.t_s[i:i + block], hw[i:i + block], ch[i:i + block], period_s)
+            if tracker.done:
+                break
+        point = tracker.point()
+        periods.append(point.first_period + point.periods_used)
+        cover_g += point.gain_db_ci.contains(true_db)
+        cover_p += abs(math.remainder(point.phase_deg - true_deg, 360.0)) <= point.phase_ci_half_width_deg
+    return float(np.mean(periods)), cover_g / trials, cover_p / trials
+
+
+def test_a_long_point_stops_sooner_at_the_modelled_stop_confidence_and_its_intervals_still_cover():
+    """A 3 s point (transient modelled) at 0.6 against 0.8 on the same 300 seeded segments:
+    fewer periods, intervals covering 92 % or more; both rules see the same data."""
+    base = SettleCriteria(min_periods=2, max_periods=60, ci_gain_db=0.25, ci_phase_deg=1.5)
+    noise = dict(process_noise_std=0.15, measurement_noise_std=0.05)
+    strict = _periods_and_cover(3.0, replace(base, modelled_stop_confidence=0.8), 300, 11, **noise)
+    loose = _periods_and_cover(3.0, base, 300, 11, **noise)
+    assert base.modelled_stop_confidence == 0.6
+    assert loose[0] < strict[0] - 0.2, (loose, strict)
+    assert min(loose[1:]) >= 0.92, loose
+
+
+def test_a_short_point_keeps_the_stop_confidence():
+    """0.5 s (nothing modelled): the modelled confidence changes nothing."""
+    base = SettleCriteria(min_periods=4, max_periods=60, ci_gain_db=0.5, ci_phase_deg=3.0)
+    noise = dict(measurement_noise_std=0.2)
+    a = _periods_and_cover(0.5, replace(base, modelled_stop_confidence=0.5), 60, 3, **noise)
+    b = _periods_and_cover(0.5, replace(base, modelled_stop_confidence=0.9), 60, 3, **noise)
+    assert a == b

@@ -20,6 +20,17 @@ STOP_CONFIDENCE = 0.8
 """A point stops when the CI targets hold for its half-widths' upper bound at this
 confidence (the variance estimate's chi-square law), not for the half-widths alone."""
 
+MODELLED_STOP_CONFIDENCE = 0.6
+""":data:`STOP_CONFIDENCE` for a point whose transient is modelled (2 s and longer): it
+stops after 2 periods, where the scatter has 2 dof and the bound at 0.8 asks the
+half-widths to be 2.1x under the targets (1.4x at 0.6). On the throttle loop's 0 dB pair
+(benchmarks/stop_confidence.py, 1000 seeded near ends per tuning at the critical targets)
+a point then costs 3.2-3.5 periods instead of 3.6-4.0, and its intervals cover better
+(the selection correction holds them): gain 0.935-0.955 against 0.925-0.944, phase
+0.922-0.963 against 0.906-0.953 (P = 2.0 and 2.1 are the low ends of both). Shorter
+points keep 0.8: at 0.6 the 0.25 s and 0.5 s cases of benchmarks/settling.py fell to
+0.92 (gain)."""
+
 DEFAULT_TRANSIENT_TAUS_S = (0.1, 0.3, 1.0)
 """Time constants (s) of the decaying exponentials fitted as the transient after a
 period switch (adaptive mode, default estimator)."""
@@ -95,6 +106,9 @@ class SettleCriteria:
         Adaptive: a point stops when the CI targets hold for the half-widths' upper
         bound at this confidence (default ``STOP_CONFIDENCE``, 0.8; see
         ``_width_bound_factor``); ``None`` stops on the half-widths themselves.
+    modelled_stop_confidence : float or None
+        The same where the transient is modelled (default
+        ``MODELLED_STOP_CONFIDENCE``, 0.6).
     ci_method : {"periods", "auto", "white"}
         Adaptive, default estimator: how the intervals are obtained (see
         :mod:`benchctl.estimation.sinefit`). ``"periods"`` (per-period scatter) by
@@ -123,6 +137,7 @@ class SettleCriteria:
     transient_taus_s: tuple[float, ...] = DEFAULT_TRANSIENT_TAUS_S
     ci_method: str = "periods"
     stop_confidence: float | None = STOP_CONFIDENCE
+    modelled_stop_confidence: float | None = MODELLED_STOP_CONFIDENCE
     min_settle_periods: int = 0
     serial_correction: bool = True
     skip_s: float = 0.0
@@ -163,11 +178,10 @@ class SettleCriteria:
         if self.ci_method not in ("auto", "white", "periods"):
             raise CriteriaError(f"ci_method must be 'auto', 'white' or 'periods', "
                                 f"not {self.ci_method!r}")
-        if self.stop_confidence is not None and not (
-                isinstance(self.stop_confidence, numbers.Real)
-                and 0.5 <= self.stop_confidence < 1.0):
-            raise CriteriaError(f"stop_confidence must lie in [0.5, 1) or be None, "
-                                f"not {self.stop_confidence!r}")
+        for name in ("stop_confidence", "modelled_stop_confidence"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, numbers.Real) and 0.5 <= value < 1.0):
+                raise CriteriaError(f"{name} must lie in [0.5, 1) or be None, not {value!r}")
         taus = self.transient_taus_s
         if (not isinstance(taus, tuple)
                 or any(not isinstance(tau, numbers.Real) or isinstance(tau, bool)

@@ -21,8 +21,9 @@ Adaptive mode
     deviation that small does not matter). When no period passes, integration starts at
     ``settle_periods``. Then the
     estimate runs from that period until the 95 % CI half-widths, times the factor
-    of their upper bound at ``STOP_CONFIDENCE`` (the per-period scatter's few degrees
-    of freedom; see ``_width_bound_factor``), are below ``ci_gain_db`` AND
+    of their upper bound at ``STOP_CONFIDENCE`` (``MODELLED_STOP_CONFIDENCE`` where the
+    transient is modelled; the per-period scatter's few degrees of freedom; see
+    ``_width_bound_factor``), are below ``ci_gain_db`` AND
     ``ci_phase_deg`` with at least ``min_periods`` periods (``settled=True``), or
     ``max_periods`` measured periods or ``max_time_s`` at this frequency are reached
     (``settled=False``, ``reason`` names the limit). A point stopped on its targets
@@ -180,6 +181,12 @@ class PointTracker:
     def _models_transient(self) -> bool:
         """Whether the estimator models the transient at this point's period."""
         return bool(getattr(self.estimator, "models_transient", False))
+
+    @property
+    def _stop_confidence(self) -> float | None:
+        """The stop rule's confidence at this point's period (see ``SettleCriteria``)."""
+        c = self.criteria
+        return c.modelled_stop_confidence if self._models_transient else c.stop_confidence
 
     @property
     def _min_half_periods(self) -> int:
@@ -359,7 +366,7 @@ class PointTracker:
             return
         scale = c.critical_ci_factor if is_critical(est, c) else 1.0
         enough = max(c.min_periods, 2 * self._min_half_periods)  # the split-half check
-        sure = _width_bound_factor(est, c.stop_confidence)
+        sure = _width_bound_factor(est, self._stop_confidence)
         if used >= enough:
             self._looks += 1
             if self._looks == 1:
@@ -398,7 +405,7 @@ class PointTracker:
         if self._looks > 1:  # a single look (a whole segment at once) selects nothing
             final = widen_for_selection(est, first_look=self._first_look_periods,
                                         last_look=self.criteria.max_periods,
-                                        confidence=self.criteria.stop_confidence)
+                                        confidence=self._stop_confidence)
         self._current = final
         self._finish(True, f"{why} ({_ci_text(final)})")
 
