@@ -246,3 +246,41 @@ def test_a_point_read_again_is_not_a_near_miss_but_a_dip_is():
     dip = [at(1.0, -3.0, -113.0), at(1.45, -0.5, -122.0), at(2.0, -3.0, -130.0)]
     misses = [m for m in read_response(dip).near_misses if m.kind == "gain"]
     assert len(misses) == 1 and misses[0].omega_rad_s == pytest.approx(1.45) and misses[0].distance == pytest.approx(0.5)
+
+
+def _point(omega, gain_db, phase_deg, ci_gain_db, ci_phase_deg):
+    from benchctl.estimation.types import Interval, PointEstimate
+
+    return PointEstimate(period_s=2 * math.pi / omega, omega_rad_s=omega, gain=10 ** (gain_db / 20),
+                         gain_db=gain_db, phase_deg=phase_deg,
+                         gain_db_ci=Interval(gain_db - ci_gain_db, gain_db + ci_gain_db),
+                         phase_deg_ci=Interval(phase_deg - ci_phase_deg, phase_deg + ci_phase_deg),
+                         periods_used=4, samples_used=400, settled=True, t_start_s=0.0, t_end_s=1.0)
+
+
+# a dry run's P = 0.2 around its shallow -180 deg crossing (0.4 dB per deg): 5.25 and 5.38 rad/s
+# lie 0.027 and 0.009 octave from the crossing, 0.036 octave from each other
+SHALLOW = [(3.27, -9.9, -154.2, 0.12, 0.8), (5.25, -18.02, -179.01, 0.129, 0.85),
+           (5.38, -18.59, -180.34, 0.134, 0.89), (5.92, -20.43, -185.07, 0.25, 1.65)]
+
+
+def test_a_crossing_between_two_close_points_is_re_measured_once():
+    """Two points either side of the crossing, each within min_spacing of it, are not a
+    re-measure: the margin's +/-0.54 dB from their CIs asks for one (that run reported GM
+    18.44 dB against 18.94 from the describing function); once it is there, none more, even
+    when the settle limits kept it wider than wanted."""
+    settings = PlacementSettings(refine=True, plan_periods_s=tuple(2 * math.pi / r[0] for r in SHALLOW),
+                                 plan_amplitudes=(1.0,) * len(SHALLOW), ci_gain_db=0.5, ci_phase_deg=3.0,
+                                 critical_ci_factor=0.5)
+    planner = AdaptivePlanner(settings)
+    planner.start_tuning(0, None)
+    measured = []
+    for row in SHALLOW:
+        assert planner.next_point(measured).role == "plan"
+        measured.append(_point(*row))
+    again = planner.next_point(measured)
+    assert again is not None and "closer" in again.reason and again.ci_phase_deg < 0.5
+    assert abs(math.log2(again.omega_rad_s / 5.35)) < 0.01
+    measured.append(_point(again.omega_rad_s, -18.5, -180.0, 0.1, 0.6))  # limited: wider than wanted
+    following = planner.next_point(measured)
+    assert following is None or "closer" not in following.reason

@@ -367,11 +367,16 @@ class AdaptivePlanner:
         value_ci = max(factor * b.value_half_width, 1e-3)
         ci_gain, ci_phase = (value_ci, level_ci) if b.kind == "phase" else (level_ci, value_ci)
         omega = b.predicted_omega_rad_s
-        near = [ci for w, ci in measured_ci
-                if octaves_between(w, omega) < self.settings.min_spacing_octaves]
+        spacing = self.settings.min_spacing_octaves
+        near = [(w, ci) for w, ci in measured_ci if octaves_between(w, omega) < spacing]
         # a point there as tight as wanted, or already re-measured once (the settle limits,
-        # max_periods and max_time_s, may not allow more): nothing more to gain
-        if len(near) >= 2 or any(ci <= 1.01 * ci_phase for ci in near):
+        # max_periods and max_time_s, may not allow more): nothing more to gain. A re-measure
+        # is the one point placed within min_spacing of another; two points either side of
+        # the crossing, each within it but not of each other, are a bracket (P = 0.2's
+        # 5.25 and 5.38 rad/s around 5.35: it read the gain margin 0.5 dB off the truth)
+        remeasured = any(octaves_between(w1, w2) < spacing for i, (w1, _) in enumerate(near)
+                         for w2, _ in near[i + 1:])
+        if remeasured or any(ci <= 1.01 * ci_phase for _, ci in near):
             return None
         return _Proposal(omega, "refine", f"read the {what_crossing(b)} closer: margin +/-{b.margin_half_width:.2f} "
                          f"from the points' CIs, {tolerance:g} wanted", ci_gain_db=ci_gain, ci_phase_deg=ci_phase)
