@@ -287,7 +287,7 @@ def sector_response_bound(loop: complex, gain_factor: float, half_angle_deg: flo
     if half_angle_deg >= 180.0:
         theta_deg = 180.0
     else:  # the sector's angle nearest 180 deg (where 1 + z is smallest for any |z|)
-        off = abs(((phi0 - 180.0) + 180.0) % 360.0 - 180.0)  # distance of arg loop from 180 deg
+        off = abs(phi0 % 360.0 - 180.0)  # how far arg loop lies from 180 deg
         theta_deg = 180.0 - max(0.0, off - half_angle_deg)
     c = math.cos(math.radians(theta_deg))  # cos of the angle from +1's direction: -1 at 180 deg
     r_lo, r_hi = r0 / gain_factor, r0 * gain_factor
