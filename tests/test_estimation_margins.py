@@ -146,33 +146,70 @@ def test_unwrapping_rules():
         assert unwrap_points([point(1.0, 0.0, given)])[0].phase_deg == pytest.approx(expected)
 
 
-def test_gain_margin_bounds_from_the_ci_band():
-    """phase = -90 - 90 log10(w) +/- 5 deg, gain = -10 log10(w) +/- 1 dB: the band holds
-    -180 deg for |log10 w - 1| <= 5/90, where -gain spans [8.44, 11.56] dB."""
+def test_gain_margin_interval_on_a_point():
+    """phase = -90 - 90 log10(w) +/- 5 deg, gain = -10 log10(w) +/- 1 dB: the crossing is
+    the point at 10 rad/s, and a phase error of 5 deg moves it by 5/90 decade, where the
+    gain differs by 10 * 5/90 dB; the two errors are independent."""
     omega = [1.0, 10.0, 100.0]
     pts = [point(w, -10 * math.log10(w), -90 - 90 * math.log10(w), 1.0, 5.0) for w in omega]
     margins = compute_margins(pts)
     assert margins.gm_db == pytest.approx(10.0)
     assert margins.omega_pc_rad_s == pytest.approx(10.0)
-    half = 5 / 90
-    assert margins.gm_db_ci.lo == pytest.approx(10 * (1 - half) - 1)
-    assert margins.gm_db_ci.hi == pytest.approx(10 * (1 + half) + 1)
+    half = math.hypot(1.0, 10 * 5 / 90)
+    assert margins.gm_db_ci.lo == pytest.approx(10 - half)
+    assert margins.gm_db_ci.hi == pytest.approx(10 + half)
+    assert half < 1 + 10 * 5 / 90  # narrower than the pointwise band's range
     wide = compute_margins([point(w, -10 * math.log10(w), -90 - 90 * math.log10(w), 1.0, 100.0)
                             for w in omega])
     assert wide.gm_db_ci is None  # the band reaches the end of the range: unbounded
 
 
-def test_phase_margin_bounds_from_the_ci_band():
+def test_phase_margin_interval_on_a_point():
     omega = [1.0, 10.0, 100.0]
     pts = [point(w, 20 - 20 * math.log10(w), -120 - 30 * math.log10(w), 2.0, 3.0)
            for w in omega]
     margins = compute_margins(pts)
     assert margins.omega_gc_rad_s == pytest.approx(10.0)
     assert margins.pm_deg == pytest.approx(30.0)
-    half = 2 / 20   # the gain band holds 0 dB for |log10 w - 1| <= 0.1
-    assert margins.pm_deg_ci.lo == pytest.approx(30 - 30 * half - 3)
-    assert margins.pm_deg_ci.hi == pytest.approx(30 + 30 * half + 3)
-    assert margins.pm_deg_ci.contains(margins.pm_deg)
+    half = math.hypot(3.0, 30 / 20 * 2.0)  # 2 dB of gain moves the crossing 0.1 decade: 3 deg
+    assert margins.pm_deg_ci.lo == pytest.approx(30 - half)
+    assert margins.pm_deg_ci.hi == pytest.approx(30 + half)
+
+
+def test_margin_interval_between_two_points_combines_their_errors():
+    """A crossing a quarter of the way along a segment: the near point weighs 3/4, the
+    far one 1/4, each with its gain error and its phase error times the slope ratio."""
+    omega = [1.0, 4.0, 5.0, 32.0]
+    phases = [-150.0, -170.0, -210.0, -250.0]  # -180 a quarter of the way from 4 to 5 rad/s
+    gains = [-2.0, -6.0, -14.0, -20.0]
+    cis = [(0.2, 1.0), (0.3, 2.0), (0.5, 1.0), (0.2, 1.0)]
+    pts = [point(w, g, p, cg, cp) for w, g, p, (cg, cp) in zip(omega, gains, phases, cis)]
+    margins = compute_margins(pts)
+    assert margins.omega_pc_rad_s == pytest.approx(4.0 * 1.25 ** 0.25)
+    assert margins.gm_db == pytest.approx(8.0)
+    ratio = 8.0 / 40.0  # dB per deg along the segment
+    var = (0.75 ** 2 * (0.3 ** 2 + (ratio * 2.0) ** 2)
+           + 0.25 ** 2 * (0.5 ** 2 + (ratio * 1.0) ** 2))
+    assert margins.gm_db_ci.hi - margins.gm_db == pytest.approx(math.sqrt(var))
+    assert margins.gm_db - margins.gm_db_ci.lo == pytest.approx(math.sqrt(var))
+
+
+def test_a_shallow_crossing_keeps_the_pointwise_interval():
+    """The phase band holds -180 deg over three segments: the margin's interval is the
+    gain band's range over them, not a first-order one."""
+    omega = [1.0, 2.0, 3.0, 4.0, 5.0, 8.0]
+    phases = [-150.0, -175.0, -179.0, -181.0, -185.0, -220.0]
+    gains = [-5.0, -6.0, -7.0, -8.0, -9.0, -12.0]
+    pts = [point(w, g, p, 0.5, 6.0) for w, g, p in zip(omega, gains, phases)]
+    margins = compute_margins(pts)
+    assert margins.gm_db == pytest.approx(7.5)
+    # the band (+/-6 deg) holds -180 from 1.94 to 5.07 rad/s (phase -174 to -186), over
+    # four segments
+    lo_u = (24 / 25) * math.log(2.0)  # where the phase is -174
+    hi_u = math.log(5.0) + (1 / 35) * math.log(8 / 5)  # where it is -186
+    gain_at = lambda u: float(np.interp(u, np.log(omega), gains))  # noqa: E731
+    assert margins.gm_db_ci.lo == pytest.approx(-gain_at(lo_u) - 0.5)
+    assert margins.gm_db_ci.hi == pytest.approx(-gain_at(hi_u) + 0.5)
 
 
 def test_no_bounds_without_cis():

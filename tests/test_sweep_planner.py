@@ -266,7 +266,7 @@ SHALLOW = [(3.27, -9.9, -154.2, 0.12, 0.8), (5.25, -18.02, -179.01, 0.129, 0.85)
 
 def test_a_crossing_between_two_close_points_is_re_measured_once():
     """Two points either side of the crossing, each within min_spacing of it, are not a
-    re-measure: the margin's +/-0.54 dB from their CIs asks for one (that run reported GM
+    re-measure: the margin's +/-0.34 dB from their CIs (0.54 added linearly) asks for one (that run reported GM
     18.44 dB against 18.94 from the describing function); once it is there, none more, even
     when the settle limits kept it wider than wanted."""
     settings = PlacementSettings(refine=True, plan_periods_s=tuple(2 * math.pi / r[0] for r in SHALLOW),
@@ -279,7 +279,11 @@ def test_a_crossing_between_two_close_points_is_re_measured_once():
         assert planner.next_point(measured).role == "plan"
         measured.append(_point(*row))
     again = planner.next_point(measured)
-    assert again is not None and "closer" in again.reason and again.ci_phase_deg < 0.5
+    assert again is not None and "closer" in again.reason
+    # CIs that bring the margin to 0.25 dB from the re-measured point alone: its gain error
+    # and its phase error times the segment's 0.43 dB per deg
+    ratio = (18.59 - 18.02) / (180.34 - 179.01)
+    assert math.hypot(again.ci_gain_db, ratio * again.ci_phase_deg) == pytest.approx(0.25, rel=0.02)
     assert abs(math.log2(again.omega_rad_s / 5.35)) < 0.01
     measured.append(_point(again.omega_rad_s, -18.5, -180.0, 0.1, 0.6))  # limited: wider than wanted
     following = planner.next_point(measured)

@@ -20,14 +20,22 @@ on the line is kept beside it (``gm_db_interpolated``), with a note, never as a 
 The reported crossing is still the one with the smallest margin, so a closely
 bracketed crossing with a larger margin does not stand in for a wide one.
 
-Margin bounds (``gm_db_ci``, ``pm_deg_ci``) come from the points' 95 % CI band, itself
-interpolated like the response. For the gain margin: the frequencies where the phase
-band contains the crossing's level form an interval around the nominal crossing; over
-it, the gain margin can be anything in ``[-max gain_hi, -min gain_lo]``. Likewise for
-the phase margin with the gain band around 0 dB. If that interval reaches the end of
-the measured range, the crossing might lie outside it and the bounds are ``None``. The
-bounds are pointwise (they do not combine the points' errors statistically), so they
-are conservative.
+Margin intervals (``gm_db_ci``, ``pm_deg_ci``) are 95 % intervals from the points' CIs.
+For the gain margin, the margin read on the line is ``-gain`` at the crossing, and an
+error in a point's phase moves the crossing: to first order the margin's error is
+``(1 - t) (dV_i - s dL_i) + t (dV_{i+1} - s dL_{i+1})`` for a crossing at the fraction
+``t`` of segment ``i``, with ``dV`` the points' gain errors, ``dL`` their phase errors and
+``s`` the segment's gain slope over its phase slope. The points are measured apart, and
+a point's gain (log magnitude) and phase errors are uncorrelated for the stationary noise
+of a loop (the error of ``L`` is circular), so the half-width is the root sum of squares
+of the four terms' half-widths (:func:`crossing_spread`). Likewise for the phase margin
+with gain and phase swapped. Where the band (the interpolated CIs) holds the crossing's
+level across a point, the crossing may move into the next segment: the larger of the two
+segments' half-widths is used. Where it holds it across more than two segments (a
+crossing so shallow that the first-order terms do not describe it), the interval is the
+pointwise one: the margin's range over every response inside the band there. If the band
+holds the level up to the end of the measured range, the crossing might lie outside it
+and the interval is ``None``.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 from scipy import optimize
@@ -45,6 +54,10 @@ from benchctl.estimation.types import Crossing, Interval, Margins, PointEstimate
 _SAME_OMEGA_REL = 1e-9
 _Z95 = 1.959963984540054
 _MM_SAMPLES_PER_SEGMENT = 64
+
+CrossingKind = Literal["phase", "gain"]
+"""``phase``: a -180 deg (mod 360) crossing, where the gain margin is read; ``gain``: a
+0 dB crossing, where the phase margin is read."""
 
 
 @dataclass(frozen=True)
@@ -307,8 +320,7 @@ def compute_margins(points: Sequence[PointEstimate]) -> Margins:
             gm_db = gm_interp
             gm = 10.0 ** (gm_db / 20.0)
             if fr.has_band:
-                bounds = _band_bounds(u, fr.phase_deg_lo, fr.phase_deg_hi, best.phase_deg,
-                                      math.log(omega_pc), fr.gain_db_lo, fr.gain_db_hi)
+                bounds = margin_interval(fr, "phase", best.phase_deg, math.log(omega_pc))
                 gm_ci = None if bounds is None else Interval(-bounds[1], -bounds[0])
         else:
             notes.append(_not_measured("gain margin", f"{gm_interp:.2f} dB", omega_pc,
@@ -326,8 +338,7 @@ def compute_margins(points: Sequence[PointEstimate]) -> Margins:
         if pm_octaves <= MAX_BRACKET_OCTAVES + 1e-9:
             pm = pm_interp
             if fr.has_band:
-                bounds = _band_bounds(u, fr.gain_db_lo, fr.gain_db_hi, 0.0, math.log(omega_gc),
-                                      fr.phase_deg_lo, fr.phase_deg_hi)
+                bounds = margin_interval(fr, "gain", 0.0, math.log(omega_gc))
                 offset = pm - best.phase_deg
                 pm_ci = None if bounds is None else Interval(bounds[0] + offset, bounds[1] + offset)
         else:
@@ -372,11 +383,101 @@ def _phase_levels(phase: np.ndarray) -> list[float]:
     return [-180.0 + 360.0 * k for k in range(k_lo, k_hi + 1)]
 
 
-def _band_bounds(u: np.ndarray, band_lo: np.ndarray, band_hi: np.ndarray, level: float,
-                 u0: float, value_lo: np.ndarray, value_hi: np.ndarray
-                 ) -> tuple[float, float] | None:
-    """``(min value_lo, max value_hi)`` over the interval around ``u0`` where the band
-    contains ``level``; ``None`` if that interval reaches an end of the range."""
+def crossing_spread(fr: FrequencyResponse, i: int, x: float, *, crossed: CrossingKind
+                    ) -> tuple[float, float, float, float]:
+    """95 % half-widths at a crossing on the line through points ``i`` and ``i + 1``.
+
+    Parameters
+    ----------
+    fr : FrequencyResponse
+        The measured response (with its CI band).
+    i : int
+        The segment: the crossing lies between points ``i`` and ``i + 1`` (a crossing
+        outside it is taken at the nearer end).
+    x : float
+        The crossing, in ``u = ln omega``.
+    crossed : {"phase", "gain"}
+        What crosses its level there: the phase (the gain margin is read, in dB) or the
+        gain (the phase margin is read, in deg).
+
+    Returns
+    -------
+    (margin, crossed, read, ratio) : tuple of float
+        The margin's half-width: the root sum of squares of both points' read CI
+        half-widths and their crossed CI half-widths times ``ratio``, each weighted by
+        the point's share of the line at the crossing (independent errors, see the
+        module's notes); infinite without CIs or when the crossed quantity is flat. Then
+        the crossed and the read quantity's half-widths interpolated at the crossing, and
+        ``ratio``, the segment's ``|d read / d crossed|`` (dB per deg, or deg per dB).
+    """
+    u = fr.log_omega
+    du = float(u[i + 1] - u[i])
+    t = min(max((x - float(u[i])) / du, 0.0), 1.0) if du > 0 else 0.0
+    gain_half = 0.5 * (fr.gain_db_hi - fr.gain_db_lo)
+    phase_half = 0.5 * (fr.phase_deg_hi - fr.phase_deg_lo)
+    if crossed == "phase":
+        level_half, value_half = phase_half, gain_half
+        level, value = fr.phase_deg, fr.gain_db
+    else:
+        level_half, value_half = gain_half, phase_half
+        level, value = fr.gain_db, fr.phase_deg
+    crossed_half = float((1 - t) * level_half[i] + t * level_half[i + 1])
+    read_half = float((1 - t) * value_half[i] + t * value_half[i + 1])
+    level_step = abs(float(level[i + 1] - level[i]))
+    if not (math.isfinite(crossed_half) and math.isfinite(read_half)) or level_step == 0.0:
+        return math.inf, crossed_half, read_half, math.inf
+    ratio = abs(float(value[i + 1] - value[i])) / level_step
+    margin_var = sum(w * w * (float(value_half[k]) ** 2 + (ratio * float(level_half[k])) ** 2)
+                     for w, k in ((1 - t, i), (t, i + 1)))
+    return math.sqrt(margin_var), crossed_half, read_half, ratio
+
+
+def margin_interval(fr: FrequencyResponse, crossed: CrossingKind, level: float, u0: float
+                    ) -> tuple[float, float] | None:
+    """95 % bounds of the value read at a crossing (see the module's notes).
+
+    Parameters
+    ----------
+    fr : FrequencyResponse
+        The measured response with its CI band (:attr:`FrequencyResponse.has_band`).
+    crossed : {"phase", "gain"}
+        What crosses ``level`` at ``u0``: the phase (the gain, in dB, is read) or the gain
+        (the phase, in deg, is read).
+    level : float
+        The level crossed (``-180 + 360 k`` deg, or 0 dB).
+    u0 : float
+        The crossing on the interpolated response, in ``u = ln omega``.
+
+    Returns
+    -------
+    (lo, hi) or None
+        Bounds of the gain (dB) or phase (deg) read there; ``None`` if the band holds
+        ``level`` up to an end of the measured range.
+    """
+    u = fr.log_omega
+    if crossed == "phase":
+        band_lo, band_hi, value_lo, value_hi = fr.phase_deg_lo, fr.phase_deg_hi, fr.gain_db_lo, fr.gain_db_hi
+        value = fr.gain_db
+    else:
+        band_lo, band_hi, value_lo, value_hi = fr.gain_db_lo, fr.gain_db_hi, fr.phase_deg_lo, fr.phase_deg_hi
+        value = fr.phase_deg
+    region = _band_region(u, band_lo, band_hi, level, u0)
+    if region is None:
+        return None
+    first = min(max(int(np.searchsorted(u, region[0], side="right")) - 1, 0), u.size - 2)
+    last = min(max(int(np.searchsorted(u, region[-1], side="left")) - 1, first), u.size - 2)
+    if last - first > 1:
+        return (float(np.min(np.interp(region, u, value_lo))),
+                float(np.max(np.interp(region, u, value_hi))))
+    half = max(crossing_spread(fr, i, u0, crossed=crossed)[0] for i in range(first, last + 1))
+    centre = float(np.interp(u0, u, value))
+    return centre - half, centre + half
+
+
+def _band_region(u: np.ndarray, band_lo: np.ndarray, band_hi: np.ndarray, level: float,
+                 u0: float) -> np.ndarray | None:
+    """The nodes (points and band crossings, sorted) of the interval around ``u0`` where
+    the band contains ``level``; ``None`` if that interval reaches an end of the range."""
     cand = np.unique(np.concatenate((u, crossings_of(u, band_lo, level),
                                      crossings_of(u, band_hi, level), [u0])))
     tol = 1e-9 * max(1.0, abs(level))
@@ -396,9 +497,7 @@ def _band_bounds(u: np.ndarray, band_lo: np.ndarray, band_hi: np.ndarray, level:
         right += 1
     if left == 0 or right == cand.size - 1:
         return None
-    region = cand[left:right + 1]
-    return (float(np.min(np.interp(region, u, value_lo))),
-            float(np.max(np.interp(region, u, value_hi))))
+    return cand[left:right + 1]
 
 
 def _modulus_margin(u: np.ndarray, gain_db: np.ndarray, phase_deg: np.ndarray

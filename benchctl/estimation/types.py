@@ -197,8 +197,9 @@ class Margins:
     omega_mm_rad_s : float or None
         Where that minimum is, in rad/s.
     gm_db_ci, pm_deg_ci : Interval or None
-        Bounds of the reported margin over every response inside the points' 95 %
-        confidence band (see :func:`~benchctl.estimation.margins.compute_margins`).
+        95 % interval of the reported margin from the points' confidence intervals,
+        their errors combined as independent (see :mod:`~benchctl.estimation.margins`);
+        ``None`` when the band allows the crossing outside the measured range.
     gm_bracketed, pm_bracketed : bool
         Whether a -180 deg / 0 dB crossing was found inside the measured frequency
         range. ``False`` means the margin is ``None``: it lies outside the range (or

@@ -20,14 +20,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-from benchctl.estimation.margins import FrequencyResponse, crossings_of, frequency_response
+from benchctl.estimation.margins import (
+    CrossingKind,
+    FrequencyResponse,
+    crossing_spread,
+    crossings_of,
+    frequency_response,
+    margin_interval,
+)
 from benchctl.estimation.types import PointEstimate, wrap_deg
 
-CrossingKind = Literal["phase", "gain"]
 _LN2 = math.log(2.0)
 
 
@@ -53,14 +58,17 @@ class Bracket:
         The same from the local quadratic fit; ``None`` with fewer than three points,
         or when the fit has no crossing inside the bracket.
     margin_half_width : float
-        How far the margin may be off from the points' 95 % CIs: the CI of the value read
-        (gain at a phase crossing) plus its slope times the shift of the crossing the CI
-        of the crossed quantity (the phase) allows, interpolated at the crossing; infinite
-        when a point has no CI.
+        The margin's 95 % half-width from the points' CIs, as the margins report it
+        (:func:`~benchctl.estimation.margins.margin_interval`: the points' errors in the
+        value read, and in the crossed quantity times the slope ratio, combined as
+        independent); infinite when a point has no CI.
     level_half_width, value_half_width : float
         The two CI half-widths that went into it, at the crossing: of the crossed
         quantity (phase in deg for a -180 deg crossing, gain in dB for 0 dB) and of the
         value read (the other one).
+    slope_ratio : float
+        ``|d value / d level|`` along the segment (dB per deg at a -180 deg crossing):
+        how far a shift of the crossed quantity moves the margin.
     """
 
     kind: CrossingKind
@@ -74,6 +82,7 @@ class Bracket:
     margin_half_width: float = math.inf
     level_half_width: float = math.inf
     value_half_width: float = math.inf
+    slope_ratio: float = math.inf
 
     @property
     def octaves(self) -> float:
@@ -246,8 +255,7 @@ def _phase_brackets(fr: FrequencyResponse) -> list[Bracket]:
                 if root is not None:
                     omega_fit = math.exp(float(u[i]) + root)
                     margin_fit = -float(np.polyval(gain_fit, root))
-            spread = _spread(fr, i, float(x), crossed="phase",
-                             slopes=_fit_slopes(phase_fit, gain_fit, float(x - u[i])))
+            spread = _spread(fr, i, float(x), "phase", level)
             out.append(Bracket("phase", level, float(fr.omega_rad_s[i]), float(fr.omega_rad_s[i + 1]),
                                math.exp(float(x)), margin, omega_fit, margin_fit, *spread))
     return out
@@ -268,48 +276,25 @@ def _gain_brackets(fr: FrequencyResponse) -> list[Bracket]:
             if root is not None:
                 omega_fit = math.exp(float(u[i]) + root)
                 margin_fit = wrap_deg(180.0 + float(np.polyval(phase_fit, root)))
-        spread = _spread(fr, i, float(x), crossed="gain",
-                         slopes=_fit_slopes(gain_fit, phase_fit, float(x - u[i])))
+        spread = _spread(fr, i, float(x), "gain", 0.0)
         out.append(Bracket("gain", 0.0, float(fr.omega_rad_s[i]), float(fr.omega_rad_s[i + 1]),
                            math.exp(float(x)), margin, omega_fit, margin_fit, *spread))
     return out
 
 
-def _fit_slopes(level_fit: np.ndarray | None, value_fit: np.ndarray | None, x: float
-                ) -> tuple[float, float] | None:
-    """Slopes (per unit ``u``) of the crossed and the read quantity from the local fits."""
-    if level_fit is None or value_fit is None:
-        return None
-    return (abs(float(2 * level_fit[0] * x + level_fit[1])),
-            abs(float(2 * value_fit[0] * x + value_fit[1])))
-
-
-def _spread(fr: FrequencyResponse, i: int, x: float, *, crossed: CrossingKind,
-            slopes: tuple[float, float] | None = None) -> tuple[float, float, float]:
-    """``(margin, crossed, read)`` 95 % half-widths at a crossing in segment ``i`` (see
-    :attr:`Bracket.margin_half_width`). The slopes come from the local fit when there is
-    one (a closely bracketed crossing's two points give a noisy slope), else from the
-    segment; the larger of the read quantity's two estimates is used."""
-    u = fr.log_omega
-    t = (x - u[i]) / (u[i + 1] - u[i]) if u[i + 1] > u[i] else 0.0
-    gain_half = 0.5 * (fr.gain_db_hi - fr.gain_db_lo)
-    phase_half = 0.5 * (fr.phase_deg_hi - fr.phase_deg_lo)
-    if crossed == "phase":
-        level_half, value_half = phase_half, gain_half
-        level, value = fr.phase_deg, fr.gain_db
-    else:
-        level_half, value_half = gain_half, phase_half
-        level, value = fr.gain_db, fr.phase_deg
-    crossed_half = float((1 - t) * level_half[i] + t * level_half[i + 1])
-    read_half = float((1 - t) * value_half[i] + t * value_half[i + 1])
-    du = u[i + 1] - u[i]
-    level_slope = abs(float(level[i + 1] - level[i]) / du) if du > 0 else 0.0
-    value_slope = abs(float(value[i + 1] - value[i]) / du) if du > 0 else 0.0
-    if slopes is not None and slopes[0] > 0:
-        level_slope, value_slope = slopes[0], max(slopes[1], value_slope)
-    if not (math.isfinite(crossed_half) and math.isfinite(read_half)) or level_slope == 0.0:
-        return math.inf, crossed_half, read_half
-    return read_half + value_slope * crossed_half / level_slope, crossed_half, read_half
+def _spread(fr: FrequencyResponse, i: int, x: float, crossed: CrossingKind, level: float
+            ) -> tuple[float, float, float, float]:
+    """:attr:`Bracket.margin_half_width` and the rest of the bracket's spread at a crossing
+    ``x`` of ``level`` in segment ``i``: the half-width of the interval the margins report
+    (:func:`~benchctl.estimation.margins.margin_interval`), or the segment's own
+    (:func:`~benchctl.estimation.margins.crossing_spread`) where the band reaches an end of
+    the range."""
+    margin, crossed_half, read_half, ratio = crossing_spread(fr, i, x, crossed=crossed)
+    if fr.has_band:
+        bounds = margin_interval(fr, crossed, level, x)
+        if bounds is not None:
+            margin = 0.5 * (bounds[1] - bounds[0])
+    return margin, crossed_half, read_half, ratio
 
 
 def _near_misses(fr: FrequencyResponse, kind: CrossingKind, near: float) -> list[NearMiss]:

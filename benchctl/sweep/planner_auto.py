@@ -362,7 +362,10 @@ class AdaptivePlanner:
         more uncertain than ``tolerance`` (steep gain over a shallow phase, say)."""
         if b.margin_half_width <= tolerance or not math.isfinite(b.margin_half_width):
             return None
-        factor = tolerance / b.margin_half_width
+        # the re-measured point alone must bring the margin to the tolerance: it carries
+        # the whole line at the crossing, its read error and its crossed error times the slope
+        single = math.hypot(b.value_half_width, b.slope_ratio * b.level_half_width)
+        factor = tolerance / max(b.margin_half_width, single if math.isfinite(single) else 0.0)
         level_ci = max(factor * b.level_half_width, 1e-3)
         value_ci = max(factor * b.value_half_width, 1e-3)
         ci_gain, ci_phase = (value_ci, level_ci) if b.kind == "phase" else (level_ci, value_ci)
