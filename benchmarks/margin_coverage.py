@@ -7,7 +7,8 @@ one octave either side (so the band cannot reach an end of the range), and in th
 ``remeasure`` layout a further point 0.01 octave from the crossing. Every point is a
 seeded closed-loop segment on the throttle loop's exact linear ``L``
 (``benchmarks/settling.py``'s :func:`throttle_loop`) with coloured process noise on the
-controller's output (first order, 0.3 s), switched on from rest and measured by
+controller's output (first order, 0.3 s), measured from 12 s after the oscillator's start
+(the rings died out: only the noise is judged here) by
 :class:`~benchctl.estimation.PointTracker` at the critical CI targets (+/-0.25 dB,
 +/-1.5 deg, least 2 periods, in half-period blocks), as the sweep measures a point at a
 crossing. The truth is the margin read on the line through the true ``L`` at the same
@@ -17,10 +18,12 @@ left out and only the noise is judged.
 Printed per tuning, crossing and layout: the coverage of ``compute_margins``'s interval
 (first-order), of the pointwise interval on the same points, of the planner's
 ``Bracket.margin_half_width`` (first-order, local-fit slopes), and the median
-half-widths. The coverage's Monte Carlo standard error is 1.0 % at 500 trials.
+half-widths. The coverage's Monte Carlo standard error is 1.1 % at 400 trials. Where the
+points' own intervals fall short (P = 1.0 and 2.1 at their -180 deg crossing, next to a
+lightly damped mode: 4 periods, +/-0.01-0.1 dB, covering 0.67-0.90), so do the margins'.
 
-Run: ``python benchmarks/margin_coverage.py [--trials 500] [--p 0.2 1.0 2.0]`` (about 4
-minutes on 2 cores at 500 trials).
+Run: ``python benchmarks/margin_coverage.py [--trials 400] [--p 0.2 1.0 2.1]`` (about 10
+minutes per tuning at 400 trials).
 """
 
 from __future__ import annotations
@@ -48,6 +51,10 @@ from benchctl.sweep.placement import read_response
 PROCESS_NOISE = 0.015
 PROCESS_TAU_S = 0.3
 OSC = 0.8
+PREROLL_S = 12.0
+"""Each point is measured from this long after the oscillator's start: the loop's rings
+(up to 1.1 s time constants near the -180 deg crossing at P = 2.1) have died out, as the
+sweep's ring-down discard makes them (benchmarks/settling.py judges the transients)."""
 CRITICAL = SettleCriteria(min_periods=2, max_periods=60, ci_gain_db=0.25, ci_phase_deg=1.5)
 LAYOUTS = {"middle": (0.5, False), "near end": (0.85, False), "remeasure": (0.5, True)}
 
@@ -78,7 +85,8 @@ def exact_point(loop: DiscreteLoop, omega: float) -> PointEstimate:
 def measure(loop: DiscreteLoop, omega: float, rng: np.random.Generator) -> PointEstimate:
     ts = loop.sample_interval_s
     period_s = 2 * math.pi / omega
-    n = int(round(62 * period_s / ts))
+    start = int(round(PREROLL_S / ts))
+    n = start + int(round(62 * period_s / ts))
     t = np.arange(n) * ts
     k = math.exp(-ts / PROCESS_TAU_S)
     v = signal.lfilter([1 - k], [1, -k], rng.standard_normal(n) * math.sqrt((1 + k) / (1 - k)))
@@ -88,7 +96,7 @@ def measure(loop: DiscreteLoop, omega: float, rng: np.random.Generator) -> Point
     ch = hw - osc
     block = max(int(round(period_s / ts)) // 2, 1)
     tracker = PointTracker(CRITICAL)
-    for j in range(0, n, block):
+    for j in range(start, n, block):
         tracker.feed(t[j:j + block], hw[j:j + block], ch[j:j + block], period_s)
         if tracker.done:
             break
@@ -156,8 +164,8 @@ def run(p_gain: float, kind: str, fraction: float, remeasure: bool, bracket_octa
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--trials", type=int, default=500)
-    parser.add_argument("--p", type=float, nargs="*", default=[0.2, 1.0, 2.0])
+    parser.add_argument("--trials", type=int, default=400)
+    parser.add_argument("--p", type=float, nargs="*", default=[0.2, 1.0, 2.1])
     parser.add_argument("--bracket", type=float, default=0.25, help="bracket width, octaves")
     args = parser.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cpus, "
