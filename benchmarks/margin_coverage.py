@@ -16,11 +16,12 @@ frequencies, so the interpolation error (which the planner bounds with its local
 left out and only the noise is judged.
 
 Printed per tuning, crossing and layout: the coverage of ``compute_margins``'s interval
-(first-order), of the pointwise interval on the same points, of the planner's
-``Bracket.margin_half_width`` (first-order, local-fit slopes), and the median
-half-widths. The coverage's Monte Carlo standard error is 1.1 % at 400 trials. Where the
-points' own intervals fall short (P = 1.0 and 2.1 at their -180 deg crossing, next to a
-lightly damped mode: 4 periods, +/-0.01-0.1 dB, covering 0.67-0.90), so do the margins'.
+(first-order) with the points' intervals as the sweep reports them (widened for the mode's
+correlation, ``SettleCriteria.noise_tau_s``, the time constant from the exact response at
+the layout's frequencies as the planner estimates it from the measured one), the same
+without the mode's factor, and the pointwise interval without it (the code before both),
+then their median half-widths. The coverage's Monte Carlo standard error is 1.1 % at 400
+trials.
 
 Run: ``python benchmarks/margin_coverage.py [--trials 400] [--p 0.2 1.0 2.1]`` (about 10
 minutes per tuning at 400 trials).
@@ -33,6 +34,7 @@ import math
 import os
 import platform
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +47,9 @@ from settling import throttle_loop
 
 from benchctl.estimation import Interval, PointEstimate, PointTracker, SettleCriteria, compute_margins
 from benchctl.estimation.margins import _band_region, frequency_response
+from benchctl.estimation.serialcorr import serial_factor
 from benchctl.estimation.synthetic import DiscreteLoop
-from benchctl.sweep.placement import read_response
+from benchctl.sweep.ringing import ring_time_constant_s
 
 PROCESS_NOISE = 0.015
 PROCESS_TAU_S = 0.3
@@ -82,7 +85,8 @@ def exact_point(loop: DiscreteLoop, omega: float) -> PointEstimate:
                          settled=True, t_start_s=0.0, t_end_s=1.0)
 
 
-def measure(loop: DiscreteLoop, omega: float, rng: np.random.Generator) -> PointEstimate:
+def measure(loop: DiscreteLoop, omega: float, rng: np.random.Generator,
+            noise_tau_s: float | None) -> PointEstimate:
     ts = loop.sample_interval_s
     period_s = 2 * math.pi / omega
     start = int(round(PREROLL_S / ts))
@@ -95,12 +99,24 @@ def measure(loop: DiscreteLoop, omega: float, rng: np.random.Generator) -> Point
     hw = signal.lfilter(num, den, osc + PROCESS_NOISE * v)
     ch = hw - osc
     block = max(int(round(period_s / ts)) // 2, 1)
-    tracker = PointTracker(CRITICAL)
+    tracker = PointTracker(replace(CRITICAL, noise_tau_s=noise_tau_s))
     for j in range(start, n, block):
         tracker.feed(t[j:j + block], hw[j:j + block], ch[j:j + block], period_s)
         if tracker.done:
             break
     return tracker.point()
+
+
+def without_mode(p: PointEstimate) -> PointEstimate:
+    """``p``'s intervals with only the lag-1 serial factor (as before ``noise_tau_s``)."""
+    def rescale(ci: Interval | None, applied: float, lag1: float | None) -> Interval | None:
+        if ci is None or applied == 1.0:
+            return ci
+        scale = serial_factor(lag1, p.periods_used) / applied
+        centre, half = 0.5 * (ci.lo + ci.hi), 0.5 * (ci.hi - ci.lo) * scale
+        return Interval(centre - half, centre + half)
+    return replace(p, gain_db_ci=rescale(p.gain_db_ci, p.ci_serial_factor_gain, p.ci_lag1_gain),
+                   phase_deg_ci=rescale(p.phase_deg_ci, p.ci_serial_factor_phase, p.ci_lag1_phase))
 
 
 def pointwise(points: list[PointEstimate], kind: str, u0: float, level: float) -> tuple[float, float] | None:
@@ -123,41 +139,40 @@ def margin_of(m, kind: str) -> tuple[float | None, Interval | None]:
 
 def run(p_gain: float, kind: str, fraction: float, remeasure: bool, bracket_octaves: float,
         trials: int, seed: int) -> np.ndarray:
-    """Rows ``(covered new, covered pointwise, covered planner, half new, half pointwise,
-    half planner)``; NaN where an interval is missing."""
+    """Rows ``(covered, covered without the mode factor, covered pointwise, and the three
+    half-widths)``; NaN where an interval is missing."""
     loop = throttle_loop(p_gain)
     w_x = crossing(loop, kind)
     lo = w_x * 2.0 ** (-fraction * bracket_octaves)
     omegas = [w_x / 2.0, lo, lo * 2.0 ** bracket_octaves, w_x * 2.0]
     if remeasure:
         omegas.append(w_x * 2.0 ** 0.01)
-    truth_margins = compute_margins([exact_point(loop, w) for w in omegas])
-    truth, _ = margin_of(truth_margins, kind)
+    exact = [exact_point(loop, w) for w in omegas]
+    truth, _ = margin_of(compute_margins(exact), kind)
+    # the mode's time constant as the planner estimates it from the response around
+    taus = [ring_time_constant_s(w, exact, prior_factor=1.0) for w in omegas]
     rng = np.random.default_rng(seed)
     rows = []
     for _ in range(trials):
-        points = [measure(loop, w, rng) for w in omegas]
-        m = compute_margins(points)
-        value, ci = margin_of(m, kind)
+        points = [measure(loop, w, rng, tau) for w, tau in zip(omegas, taus)]
         row = [math.nan] * 6
-        if value is not None and ci is not None and truth is not None:
-            row[0], row[3] = float(ci.contains(truth)), 0.5 * (ci.hi - ci.lo)
+        for j, pts in enumerate((points, [without_mode(p) for p in points])):
+            m = compute_margins(pts)
+            value, ci = margin_of(m, kind)
+            if value is None or ci is None or truth is None:
+                continue
+            row[j], row[3 + j] = float(ci.contains(truth)), 0.5 * (ci.hi - ci.lo)
+            if j == 0:
+                continue
             if kind == "phase":
-                u0, level = math.log(m.omega_pc_rad_s), m.phase_crossings[0].phase_deg
-                bounds = pointwise(points, kind, u0, level)
+                bounds = pointwise(pts, kind, math.log(m.omega_pc_rad_s), m.phase_crossings[0].phase_deg)
                 old = None if bounds is None else (-bounds[1], -bounds[0])
             else:
-                u0 = math.log(m.omega_gc_rad_s)
-                bounds = pointwise(points, kind, u0, 0.0)
+                bounds = pointwise(pts, kind, math.log(m.omega_gc_rad_s), 0.0)
                 offset = value - m.gain_crossings[0].phase_deg
                 old = None if bounds is None else (bounds[0] + offset, bounds[1] + offset)
             if old is not None:
-                row[1], row[4] = float(old[0] <= truth <= old[1]), 0.5 * (old[1] - old[0])
-            brackets = [b for b in read_response(points).brackets_of(kind)
-                        if b.contains(m.omega_pc_rad_s if kind == "phase" else m.omega_gc_rad_s)]
-            if brackets and math.isfinite(brackets[0].margin_half_width):
-                b = brackets[0]
-                row[2], row[5] = float(abs(b.margin - truth) <= b.margin_half_width), b.margin_half_width
+                row[2], row[5] = float(old[0] <= truth <= old[1]), 0.5 * (old[1] - old[0])
         rows.append(row)
     return np.array(rows, dtype=float)
 
@@ -172,8 +187,8 @@ def main() -> None:
           f"Python {platform.python_version()}, numpy {np.__version__}")
     print(f"bracket {args.bracket} octave, targets +/-{CRITICAL.ci_gain_db} dB +/-{CRITICAL.ci_phase_deg} deg, "
           f"{args.trials} trials; coverage's standard error {math.sqrt(0.95 * 0.05 / args.trials):.4f}")
-    print(f"{'P':>4} {'margin':>6} {'layout':>10} | {'cover':>6} {'pointw':>6} {'planner':>7} | "
-          f"{'half':>6} {'pointw':>6} {'planner':>7}")
+    print(f"{'P':>4} {'margin':>6} {'layout':>10} | {'cover':>6} {'no mode':>7} {'pointw':>6} | "
+          f"{'half':>6} {'no mode':>7} {'pointw':>6}")
     seed = 11
     for p_gain in args.p:
         for kind, name in (("phase", "GM dB"), ("gain", "PM deg")):
@@ -183,8 +198,8 @@ def main() -> None:
                 cover = [np.nanmean(a[:, j]) for j in range(3)]
                 half = [np.nanmedian(a[:, j]) for j in range(3, 6)]
                 missing = int(np.isnan(a[:, 0]).sum())
-                print(f"{p_gain:4g} {name:>6} {layout:>10} | {cover[0]:6.3f} {cover[1]:6.3f} {cover[2]:7.3f} | "
-                      f"{half[0]:6.3f} {half[1]:6.3f} {half[2]:7.3f}" + (f"  ({missing} without)" if missing else ""))
+                print(f"{p_gain:4g} {name:>6} {layout:>10} | {cover[0]:6.3f} {cover[1]:7.3f} {cover[2]:6.3f} | "
+                      f"{half[0]:6.3f} {half[1]:7.3f} {half[2]:6.3f}" + (f"  ({missing} without)" if missing else ""))
 
 
 if __name__ == "__main__":

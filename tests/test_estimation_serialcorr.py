@@ -11,8 +11,10 @@ from scipy import special
 
 from benchctl.estimation import PointTracker, SettleCriteria, make_estimator
 from benchctl.estimation.serialcorr import (
+    MAX_MODE_FACTOR,
     MIN_PERIODS_SERIAL,
     lag1_autocorr,
+    mode_factor,
     serial_factor,
     widen_for_serial_correlation,
 )
@@ -176,3 +178,78 @@ def test_serial_correction_is_validated():
     from benchctl.estimation.settling import CriteriaError
     with pytest.raises(CriteriaError, match="serial_correction"):
         SettleCriteria(serial_correction=1)
+
+
+def ar1(rng: np.random.Generator, draws: int, periods: int, rho: float) -> np.ndarray:
+    """``(draws, periods)`` stationary AR(1) sequences of unit variance."""
+    x = np.empty((draws, periods))
+    x[:, 0] = rng.standard_normal(draws)
+    for k in range(1, periods):
+        x[:, k] = rho * x[:, k - 1] + math.sqrt(1.0 - rho * rho) * rng.standard_normal(draws)
+    return x
+
+
+@pytest.mark.parametrize("periods, rho", [(4, 0.63), (4, 0.3), (8, 0.8), (2, 0.5)])
+def test_mode_factor_is_what_an_ar1_sequence_needs(periods, rho):
+    """The mean's variance over the scatter's estimate of it, by Monte Carlo."""
+    x = ar1(np.random.default_rng(4), 200_000, periods, rho)
+    ratio = np.mean(x.mean(axis=1) ** 2) / np.mean(x.var(axis=1, ddof=1) / periods)
+    tau = -1.0 / math.log(rho)  # period 1 s
+    assert mode_factor(1.0, tau, periods) ** 2 == pytest.approx(ratio, rel=0.03)
+
+
+def test_mode_factor_is_one_where_nothing_is_correlated():
+    assert mode_factor(0.3, None, 4) == 1.0
+    assert mode_factor(0.3, 0.5, 1) == 1.0
+    assert mode_factor(5.0, 0.5, 4) == 1.0  # rho = exp(-10)
+    assert mode_factor(0.3, 1.0, 4) < mode_factor(0.3, 2.0, 4) <= MAX_MODE_FACTOR
+    assert mode_factor(0.001, 100.0, 4) == MAX_MODE_FACTOR
+
+
+def lightly_damped_loop() -> DiscreteLoop:
+    """``30 / (s (1 + s/5) (1 + s/40))``: its -180 deg crossing at 12.8 rad/s with a gain
+    margin of 1.8 dB, the closed loop's mode there decaying with a 2.4 s time constant."""
+    return DiscreteLoop.from_continuous([30.0], [1 / 200, 1 / 5 + 1 / 40, 1.0, 0.0], TS_S)
+
+
+def test_points_next_to_a_lightly_damped_mode_cover_once_widened_for_it():
+    """4-period points at the -180 deg crossing, 20 s after the start (the ring has died):
+    the mode's narrow-band noise correlates the periods and the scatter's intervals cover
+    about 0.6; given the mode's time constant, the reported intervals cover, the estimate
+    and the stop unchanged."""
+    loop = lightly_damped_loop()
+    omega = 12.78
+    period_s, spp = 2 * math.pi / omega, 2 * math.pi / omega / TS_S
+    start, n = 2000, 2000 + int(30 * spp)
+    data = simulate_closed_loop(loop, period_s, n, trials=200, rng=np.random.default_rng(1),
+                                process_noise_std=0.05, process_noise_tau_s=0.3)
+    truth = loop.response(np.array([omega]))[0]
+    true_db, true_deg = 20 * math.log10(abs(truth)), math.degrees(float(np.angle(truth)))
+    criteria = SettleCriteria(min_periods=4, max_periods=60, ci_gain_db=0.25, ci_phase_deg=1.5)
+    block = int(spp) // 2
+    covered = np.zeros((2, 2))
+    for hw, ch in zip(data.hw, data.ch):
+        points = []
+        for crit in (criteria, replace(criteria, noise_tau_s=2.36)):
+            tracker = PointTracker(crit)
+            for i in range(start, n, block):
+                tracker.feed(data.t_s[i:i + block], hw[i:i + block], ch[i:i + block], period_s)
+                if tracker.done:
+                    break
+            points.append(tracker.point())
+        off, on = points
+        assert (on.periods_used, on.gain_db, on.phase_deg) == (off.periods_used, off.gain_db, off.phase_deg)
+        for row, p in enumerate(points):
+            covered[row] += (abs(p.gain_db - true_db) <= p.gain_ci_half_width_db,
+                             abs(math.remainder(p.phase_deg - true_deg, 360.0)) <= p.phase_ci_half_width_deg)
+    covered /= 200
+    assert np.all(covered[0] < 0.8)
+    assert np.all(covered[1] >= 0.93)
+    assert "time constant" in on.reason
+
+
+def test_noise_tau_is_validated():
+    from benchctl.estimation.settling import CriteriaError
+    with pytest.raises(CriteriaError, match="noise_tau_s"):
+        SettleCriteria(noise_tau_s=0.0)
+    assert SettleCriteria(noise_tau_s=1.5).noise_tau_s == 1.5

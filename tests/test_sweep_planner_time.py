@@ -15,13 +15,20 @@ import pytest
 from throttle_loops import THESIS_P, loop_of, throttle_truth
 
 from benchctl.estimation.margins import compute_margins
+from benchctl.estimation.serialcorr import mode_factor
 from benchctl.plan import load_plan
 from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
 from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
 from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
 from benchctl.sweep.point import point_criteria
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
-from benchctl.sweep.ringing import SWITCH_FAR_OCTAVES, SWITCH_SKIP_PERIODS, ring_prior_factor, switch_skip_s
+from benchctl.sweep.ringing import (
+    SWITCH_FAR_OCTAVES,
+    SWITCH_SKIP_PERIODS,
+    ring_prior_factor,
+    ring_time_constant_s,
+    switch_skip_s,
+)
 
 MODEL = MeasurementModel(SettleConfig(min_periods=4))
 BAND = (1.0, 35.0)
@@ -246,3 +253,25 @@ def test_the_forecast_gain_margin_lengthens_the_first_points_ring_down_near_the_
     assert first.settle_s == pytest.approx(plain.settle_s * ring_prior_factor(
         compute_margins(previous).gm_db, 0.55) / PRIOR_FACTOR, rel=1e-6)
     assert first.settle_s > 1.5 * plain.settle_s
+
+
+def test_points_carry_the_mode_s_best_estimated_time_constant_to_their_intervals():
+    """Each planned point carries the ring-down time constant without the prior factor
+    (``noise_tau_s``, for the reported intervals) and its criteria get it. At P = 2.1 the
+    -180 deg triple (20 rad/s, 0.3 s periods) sits next to the loop's least damped mode:
+    its periods are correlated (mode_factor > 1.5); the 0 dB pair's 3-5 s periods are
+    not (mode_factor under 1.01)."""
+    plan = load_plan("configs/static-waves-2-auto.yaml")
+    runs = rehearse(_auto(), LOOPS, MODEL, seed=0)
+    for k, run in enumerate(runs):
+        previous = list(runs[k - 1].points) if k else None
+        for i, planned in enumerate(run.planned):
+            expected = ring_time_constant_s(planned.omega_rad_s, list(run.points[:i]), previous,
+                                            prior_factor=1.0)
+            assert planned.noise_tau_s == expected
+            assert point_criteria(plan, planned).noise_tau_s == expected
+            if planned.ring_tau_s is not None and expected is not None:
+                assert expected <= planned.ring_tau_s + 1e-12
+    last = runs[-1]
+    assert all(mode_factor(p.period_s, p.noise_tau_s, 4) > 1.5 for p in last.planned[:3])
+    assert all(mode_factor(p.period_s, p.noise_tau_s, 2) < 1.01 for p in last.planned[3:5])

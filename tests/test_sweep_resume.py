@@ -68,10 +68,12 @@ def assert_margins_agree(doc, whole):
     for got, want in zip(doc["tunings"], whole["tunings"], strict=True):
         g, w = got["margins"], want["margins"]
         assert g["gm_db"] is not None and w["gm_db"] is not None
-        # two independent estimates agree within their combined 95 % interval (the difference's;
-        # asking each to lie inside the other's interval fails ~17 % of the time by chance)
+        # two independent estimates agree within 3 standard errors of their difference (from
+        # their 95 % intervals; asking each to lie inside the other's interval fails ~17 % of the
+        # time by chance, and the difference's own 95 % interval 5 %: the margins' intervals
+        # are 95 % ones, not bounds)
         half = [(m["gm_db_ci"][1] - m["gm_db_ci"][0]) / 2 for m in (g, w)]
-        assert abs(g["gm_db"] - w["gm_db"]) <= math.hypot(*half)
+        assert abs(g["gm_db"] - w["gm_db"]) <= 3.0 / 1.96 * math.hypot(*half)
 
 
 def test_new_sweep_records_its_plan(plan, tmp_path):

@@ -88,8 +88,45 @@ def serial_factor(lag1: float | None, periods: int,
     return math.sqrt(1.0 + 2.0 * rho * periods / (periods - 1.0))
 
 
-def widen_for_serial_correlation(est: PointEstimate, *,
-                                 min_periods: int = MIN_PERIODS_SERIAL) -> PointEstimate:
+def mode_factor(period_s: float, noise_tau_s: float | None, periods: int) -> float:
+    """Factor on a CI half-width from the per-period scatter when the noise is shaped by a
+    lightly damped mode of time constant ``noise_tau_s``.
+
+    Near such a mode the closed loop's noise is narrow-band around it, and its slowly
+    varying envelope makes the periods' contributions correlated as an AR(1) sequence,
+    ``rho_k = rho ** k`` with ``rho = exp(-period_s / noise_tau_s)``. Over ``K`` periods
+    the mean's variance is ``A sigma^2 / K`` with ``A = 1 + 2 sum_{k<K} (1 - k/K) rho^k``,
+    while the scatter estimates ``sigma^2 (K - A) / (K - 1)``: the interval is
+    ``sqrt(A (K - 1) / (K - A))`` too narrow. Unlike the lag-1 estimate of
+    :func:`serial_factor`, ``rho`` comes from the loop's response (the sweep's
+    :func:`~benchctl.sweep.ringing.ring_time_constant_s`), so it applies from 2 periods.
+    Throttle P = 2.1 at its -180 deg crossing (20.3 rad/s, tau 0.67 s, rho 0.63): 4-period
+    points covered 0.71 (gain) and 0.71 (phase), widened (2.2x) 0.955 and 0.96.
+
+    Returns
+    -------
+    float
+        1 without a time constant, with fewer than 2 periods or ``rho`` below 1e-3;
+        at most :data:`MAX_MODE_FACTOR`.
+    """
+    if noise_tau_s is None or not (math.isfinite(noise_tau_s) and noise_tau_s > 0.0) or periods < 2:
+        return 1.0
+    rho = math.exp(-period_s / noise_tau_s)
+    if rho < 1e-3:
+        return 1.0
+    k = np.arange(1, periods)
+    a = 1.0 + 2.0 * float(np.sum((1.0 - k / periods) * rho ** k))
+    if a >= periods:
+        return MAX_MODE_FACTOR
+    return min(math.sqrt(a * (periods - 1) / (periods - a)), MAX_MODE_FACTOR)
+
+
+MAX_MODE_FACTOR = 10.0
+"""Largest :func:`mode_factor` (a mode so slow that the periods are nearly one sample)."""
+
+
+def widen_for_serial_correlation(est: PointEstimate, *, min_periods: int = MIN_PERIODS_SERIAL,
+                                 noise_tau_s: float | None = None) -> PointEstimate:
     """``est`` with its intervals widened for the per-period contributions' correlation.
 
     Parameters
@@ -97,29 +134,36 @@ def widen_for_serial_correlation(est: PointEstimate, *,
     est : PointEstimate
         A final point (``ci_lag1_gain`` / ``ci_lag1_phase`` set by the estimator).
     min_periods : int
-        Fewest periods for a correction.
+        Fewest periods for the lag-1 correction.
+    noise_tau_s : float or None
+        The time constant of a lightly damped mode near the point
+        (:func:`mode_factor`); ``None``: none known.
 
     Returns
     -------
     PointEstimate
-        Each of the gain and phase intervals whose method is ``"periods"`` times
-        :func:`serial_factor` of its own lag-1 estimate (about its centre),
-        ``ci_serial_factor_gain`` / ``_phase`` set and a note in ``reason``; ``est``
-        itself when both factors are 1 (white-noise interval, too few periods,
-        estimates at or below 0) or a factor was already applied.
+        Each of the gain and phase intervals whose method is ``"periods"`` times the
+        larger of :func:`serial_factor` of its own lag-1 estimate and
+        :func:`mode_factor` (about its centre), ``ci_serial_factor_gain`` / ``_phase``
+        set and a note in ``reason``; ``est`` itself when both factors are 1
+        (white-noise interval, too few periods, estimates at or below 0, no mode) or a
+        factor was already applied.
     """
     if est.ci_serial_factor_gain != 1.0 or est.ci_serial_factor_phase != 1.0:
         return est
     methods = est.ci_method.split("/")
     gain_method, phase_method = methods[0], methods[-1]
     used = est.periods_used
-    f_gain = (serial_factor(est.ci_lag1_gain, used, min_periods)
+    f_mode = mode_factor(est.period_s, noise_tau_s, used)
+    f_gain = (max(serial_factor(est.ci_lag1_gain, used, min_periods), f_mode)
               if gain_method == "periods" else 1.0)
-    f_phase = (serial_factor(est.ci_lag1_phase, used, min_periods)
+    f_phase = (max(serial_factor(est.ci_lag1_phase, used, min_periods), f_mode)
                if phase_method == "periods" else 1.0)
     if f_gain == 1.0 and f_phase == 1.0:
         return est
     note = f"CI x{f_gain:.3f} (gain), x{f_phase:.3f} (phase) for serial correlation"
+    if f_mode > 1.0:
+        note += f" (a mode's {noise_tau_s:.2g} s time constant: x{f_mode:.3f})"
     return replace(est, gain_db_ci=_scaled(est.gain_db_ci, f_gain),
                    phase_deg_ci=_scaled(est.phase_deg_ci, f_phase),
                    ci_serial_factor_gain=f_gain, ci_serial_factor_phase=f_phase,

@@ -118,7 +118,14 @@ class SettleCriteria:
         Adaptive: widen the final point's reported intervals for the lag-1
         autocorrelation of its periods' contributions
         (:func:`~benchctl.estimation.serialcorr.widen_for_serial_correlation`; from
-        ``serialcorr.MIN_PERIODS_SERIAL`` periods on). The stop decision never uses it.
+        ``serialcorr.MIN_PERIODS_SERIAL`` periods on), and for a lightly damped mode's
+        correlation of them when ``noise_tau_s`` is given. The stop decision never uses
+        either.
+    noise_tau_s : float or None
+        Adaptive: the time constant of the closed loop's least damped mode near the
+        point, which makes the noise there narrow-band and its periods' contributions
+        correlated (:func:`~benchctl.estimation.serialcorr.mode_factor`); the sweep's
+        planner sets it from the response measured so far. ``None``: none.
     """
 
     mode: str = "adaptive"
@@ -142,6 +149,7 @@ class SettleCriteria:
     serial_correction: bool = True
     skip_s: float = 0.0
     stop_when_clear: bool = False
+    noise_tau_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -170,6 +178,10 @@ class SettleCriteria:
             value = getattr(self, name)
             if not isinstance(value, numbers.Real) or not value >= 0:
                 raise CriteriaError(f"{name} must be a number >= 0, not {value!r}")
+        tau = self.noise_tau_s
+        if tau is not None and (not isinstance(tau, numbers.Real) or isinstance(tau, bool)
+                                or not (math.isfinite(tau) and tau > 0.0)):
+            raise CriteriaError(f"noise_tau_s must be a positive number or None, not {tau!r}")
         if not isinstance(self.stop_when_clear, bool):
             raise CriteriaError(f"stop_when_clear must be true or false, not {self.stop_when_clear!r}")
         if not isinstance(self.serial_correction, bool):

@@ -462,7 +462,7 @@ class PointTracker:
         c = self.criteria
         if c.mode != "adaptive" or not c.serial_correction:
             return est
-        return widen_for_serial_correlation(est)
+        return widen_for_serial_correlation(est, noise_tau_s=c.noise_tau_s)
 
     def _time_up(self) -> bool:
         limit = self.criteria.max_time_s

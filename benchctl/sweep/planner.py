@@ -70,6 +70,11 @@ class PlannedPoint:
         The closed loop's ring-down time constant at this point as the planner estimated
         it (:func:`benchctl.sweep.ringing.ring_time_constant_s`), for the instability
         detector's allowance after the next switch; ``None``: unknown.
+    noise_tau_s : float or None
+        The time constant of the closed loop's least damped mode near this point, best
+        estimate (:func:`benchctl.sweep.ringing.ring_time_constant_s` without the prior
+        factor), for the reported intervals (``SettleCriteria.noise_tau_s``); ``None``:
+        unknown.
     settle_s : float or None
         ECU seconds to discard as transient after the switch at least (the closed
         loop's ringing near a lightly damped mode, :mod:`benchctl.sweep.ringing`);
@@ -99,6 +104,7 @@ class PlannedPoint:
     ring_tau_s: float | None = None
     skip_s: float | None = None
     stop_when_clear: bool = False
+    noise_tau_s: float | None = None
 
     @property
     def omega_rad_s(self) -> float:

@@ -81,7 +81,7 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
-from benchctl.sweep.ringing import ring_prior_factor, switch_waits
+from benchctl.sweep.ringing import ring_prior_factor, ring_time_constant_s, switch_waits
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -559,11 +559,14 @@ class AdaptivePlanner:
                              modelled_from_period_s=s.modelled_from_period_s)
         reason += waits.note
         settle_s, skip_s = waits.settle_s, waits.skip_s
+        # the mode's time constant as best estimated (no prior factor): it correlates the
+        # noise's periods there, and the reported intervals account for it
+        noise_tau_s = ring_time_constant_s(omega, measured, self._previous, prior_factor=1.0)
         return PlannedPoint(period_s=period_s, amplitude=amplitude, role=proposal.role,
                             added=proposal.plan_index is None, ci_gain_db=ci_gain,
                             ci_phase_deg=ci_phase, max_periods=max_periods, reason=reason,
                             min_periods=min_periods, settle_s=settle_s, ring_tau_s=waits.ring_tau_s,
-                            skip_s=skip_s, stop_when_clear=clear)
+                            skip_s=skip_s, stop_when_clear=clear, noise_tau_s=noise_tau_s)
 
 
 def _gain_margin_db(points: Sequence[PointEstimate]) -> float | None:

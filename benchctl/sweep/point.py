@@ -33,8 +33,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
     A planner's CI targets replace the plan's, and ``critical_ci_factor`` is not applied
     on top of them (the planner already chose them for the point's role); its
     ``max_periods`` and ``min_periods`` replace the plan's; its ``settle_s`` becomes the
-    fewest periods discarded (``min_settle_periods``), its ``skip_s`` and
-    ``stop_when_clear`` the criteria's.
+    fewest periods discarded (``min_settle_periods``), its ``skip_s``,
+    ``stop_when_clear`` and ``noise_tau_s`` the criteria's.
     """
     criteria = settle_criteria(plan.settle)
     changes: dict[str, object] = {}
@@ -54,6 +54,8 @@ def point_criteria(plan: Plan, planned: PlannedPoint) -> SettleCriteria:
         changes["skip_s"] = planned.skip_s
     if planned.stop_when_clear:
         changes["stop_when_clear"] = True
+    if planned.noise_tau_s is not None and planned.noise_tau_s > 0:
+        changes["noise_tau_s"] = planned.noise_tau_s
     return dataclasses.replace(criteria, **changes) if changes else criteria  # type: ignore[arg-type]
 
 
