@@ -136,7 +136,7 @@ def test_points_that_read_nothing_take_the_loose_min_periods_and_read_points_the
     for run in runs:
         for planned, point in zip(run.planned, run.points):
             nothing_read = (planned.role in ("coarse", "gap") or "cannot be the reported one" in planned.reason
-                            or "the far end" in planned.reason)
+                            or "reads a smaller margin" in planned.reason or "the far end" in planned.reason)
             criteria = point_criteria(plan, planned)
             if nothing_read:
                 loose += 1
@@ -196,7 +196,7 @@ def test_points_that_only_look_for_crossings_may_stop_once_clear_of_both_levels(
     roles = set()
     for run in runs:
         for planned in run.planned:
-            looks = planned.role in ("coarse", "gap") or "cannot be the reported one" in planned.reason
+            looks = planned.role in ("coarse", "gap") or "loose targets" in planned.reason
             assert planned.stop_when_clear == looks, planned
             assert point_criteria(plan, planned).stop_when_clear == looks
             roles.add((planned.role, looks))
@@ -275,3 +275,22 @@ def test_points_carry_the_mode_s_best_estimated_time_constant_to_their_intervals
     last = runs[-1]
     assert all(mode_factor(p.period_s, p.noise_tau_s, 4) > 1.5 for p in last.planned[:3])
     assert all(mode_factor(p.period_s, p.noise_tau_s, 2) < 1.01 for p in last.planned[3:5])
+
+
+def test_a_wide_bracket_beside_a_closely_bracketed_smaller_margin_is_narrowed_at_the_loose_targets():
+    """P = 0.2's phase rises back through -180 deg past 5.9 rad/s (0.85 octave between its
+    coarse points), 2-3 dB above the reported crossing on the line: once the reported one
+    is closely bracketed, the other is only located, at the loose targets; the gain margin
+    still comes out right."""
+    settings = PlacementSettings(band_rad_s=BAND)
+    run = rehearse(_auto(), LOOPS[:1], MODEL, seed=0)[0]
+    narrowing = [p for p in run.planned if "reads a smaller margin" in p.reason]
+    assert len(narrowing) == 1
+    point = narrowing[0]
+    assert point.role == "bracket" and point.stop_when_clear
+    assert (point.ci_gain_db, point.ci_phase_deg) == (settings.loose_ci_factor * settings.ci_gain_db,
+                                                      settings.loose_ci_factor * settings.ci_phase_deg)
+    # it comes after the reported crossing's own refinement, above it
+    first = run.planned.index(point)
+    assert any(p.role == "refine" and p.omega_rad_s < point.omega_rad_s for p in run.planned[:first])
+    assert abs(run.margins.gm_db - throttle_truth(0.2).gm_db) <= 0.25

@@ -392,6 +392,9 @@ class AdaptivePlanner:
         phase = sorted(reading.brackets_of("phase"), key=lambda b: b.margin)
         gain = sorted(reading.brackets_of("gain"), key=lambda b: abs(b.margin))
         candidates = set(relevant_brackets(reading.brackets, s.refine_window_db, s.refine_window_deg))
+        # the smallest margin each kind reads across a bracket narrow enough for a margin
+        read = {kind: min((abs(b.margin) for b in brackets if b.octaves <= s.max_bracket_octaves), default=None)
+                for kind, brackets in (("phase", phase), ("gain", gain))}
         for b in phase + gain:
             if near_rad_s is not None and near_rad_s not in (b.omega_lo_rad_s, b.omega_hi_rad_s):
                 continue
@@ -420,6 +423,15 @@ class AdaptivePlanner:
             if not math.isfinite(tolerance):  # only narrowed: nothing is read there
                 return _Proposal(omega, "bracket", f"narrow the bracket of the {what_crossing(b)} ({why}; its "
                                  "margin cannot be the reported one: loose targets)", loose=True, narrowing=wide)
+            smaller = read[b.kind]
+            if wide and smaller is not None and abs(b.margin) > smaller:
+                # a closely bracketed crossing reads a smaller margin: this one is only
+                # located (P = 0.2's rise through -180 deg past 5.9 rad/s, 2-3 dB above
+                # its reported one on the line, took 6-14 periods at the critical targets);
+                # should the narrowed bracket come within the window, it is refined then
+                return _Proposal(omega, "bracket", f"narrow the bracket of the {what_crossing(b)} ({why}; a "
+                                 f"closely bracketed crossing reads a smaller margin: loose targets)",
+                                 loose=True, narrowing=True)
             role: PointRole = "refine"
             return _Proposal(omega, role, f"refine the {what_crossing(b)} ({why})", narrowing=wide)
         return None
