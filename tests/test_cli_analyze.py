@@ -34,7 +34,7 @@ def test_analyze_prints_points_and_margins(capsys):
     out = capsys.readouterr().out
     assert "16 points, estimator default" in out
     assert "gain margin" in out and "phase margin" in out and "modulus margin" in out
-    assert "95% bounds" in out
+    assert "95% interval" in out
 
 
 def test_analyze_json_document(example_json):
@@ -185,3 +185,40 @@ def test_skip_short_leaves_out_a_cut_segment(tmp_path, capsys):
     assert main(["analyze", str(path), "--skip-short", "--json", str(tmp_path / "a.json")]) == 0
     doc = json.loads((tmp_path / "a.json").read_text())
     assert [p["period_s"] for p in doc["points"]] == [0.5]
+
+
+def test_analyze_widens_the_intervals_next_to_a_lightly_damped_mode(tmp_path):
+    """A recording of a loop with a 1.8 dB gain margin (its mode at 12.8 rad/s decays with
+    a 2.4 s time constant) swept at 3, 11.5, 12.8 and 14.2 rad/s: the points next to the
+    mode report intervals widened for its correlation of their periods, the time constant
+    from the recording's own response; the one at 3 rad/s keeps its own."""
+    from scipy import signal
+
+    from benchctl.estimation.synthetic import DiscreteLoop
+
+    ts = 0.01
+    loop = DiscreteLoop.from_continuous([30.0], [1 / 200, 1 / 5 + 1 / 40, 1.0, 0.0], ts)
+    omegas, seconds = [3.0, 11.5, 12.78, 14.2], [25.0, 25.0, 25.0, 25.0]
+    omega = np.concatenate([np.full(int(s / ts), w) for w, s in zip(omegas, seconds)])
+    n = omega.size
+    t = np.arange(n) * ts
+    osc = 0.8 * np.sin(np.concatenate(([0.0], np.cumsum(omega[:-1] * ts))))
+    rng = np.random.default_rng(2)
+    k = math.exp(-ts / 0.3)
+    v = signal.lfilter([1 - k], [1, -k], rng.standard_normal(n) * math.sqrt((1 + k) / (1 - k)))
+    num, den = loop.sensitivity_filter()
+    hw = signal.lfilter(num, den, osc + 0.05 * v)
+    ch = hw - osc
+    path = tmp_path / "mode.csv"
+    with path.open("w") as f:
+        f.write("time,hw,ch,period,osc\n")
+        for row in zip(t, hw, ch, 2 * np.pi / omega, osc):
+            f.write(",".join(f"{x:.6f}" for x in row) + "\n")
+    out = tmp_path / "mode.json"
+    assert main(["analyze", str(path), "--json", str(out)]) == 0
+    points = {round(p["omega_rad_s"], 1): p for p in json.loads(out.read_text())["points"]}
+    assert set(points) == {3.0, 11.5, 12.8, 14.2}
+    assert "time constant" not in points[3.0]["reason"]
+    for w in (11.5, 12.8, 14.2):
+        assert "time constant" in points[w]["reason"], points[w]["reason"]
+        assert points[w]["ci_serial_factor_gain"] >= 1.5

@@ -16,6 +16,7 @@ from benchctl.estimation.serialcorr import (
     lag1_autocorr,
     mode_factor,
     serial_factor,
+    widen_for_mode,
     widen_for_serial_correlation,
 )
 from benchctl.estimation.synthetic import DiscreteLoop, simulate_closed_loop
@@ -239,6 +240,11 @@ def test_points_next_to_a_lightly_damped_mode_cover_once_widened_for_it():
             points.append(tracker.point())
         off, on = points
         assert (on.periods_used, on.gain_db, on.phase_deg) == (off.periods_used, off.gain_db, off.phase_deg)
+        late = widen_for_mode(off, 2.36)  # offline: the same widening, learnt afterwards
+        assert late.gain_db_ci.lo == pytest.approx(on.gain_db_ci.lo) and late.phase_deg_ci.hi == pytest.approx(
+            on.phase_deg_ci.hi)
+        assert late.ci_serial_factor_gain == pytest.approx(on.ci_serial_factor_gain)
+        assert widen_for_mode(late, 2.36) is late
         for row, p in enumerate(points):
             covered[row] += (abs(p.gain_db - true_db) <= p.gain_ci_half_width_db,
                              abs(math.remainder(p.phase_deg - true_deg, 360.0)) <= p.phase_ci_half_width_deg)

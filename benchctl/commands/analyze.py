@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -29,10 +30,12 @@ from benchctl.estimation import (
     estimate_segments,
     unwrap_points,
 )
+from benchctl.estimation.serialcorr import widen_for_mode
 from benchctl.estimation.types import Margins, PointEstimate
 from benchctl.recording.readers import THESIS_SIGNALS, Recording, parse_signal_map, read_recording
 from benchctl.recording.sweep_dir import recording_paths
 from benchctl.report.serialize import analysis_to_dict
+from benchctl.sweep.ringing import ring_time_constant_s
 
 NAME = "analyze"
 HELP = "estimate Bode points and stability margins from a CSV or MDF4 recording"
@@ -144,7 +147,11 @@ def _estimate(recording: Recording, estimator: str, *, skip_short: bool = False
                              file=recording.source) from exc
     except EstimationError as exc:
         raise RecordingError(str(exc), file=recording.source) from exc
-    return [r.point for r in results]
+    points = [r.point for r in results]
+    # as online: the intervals widened for a lightly damped mode's correlation of the
+    # periods, its time constant from the whole tuning's response
+    return [widen_for_mode(p, ring_time_constant_s(p.omega_rad_s, points, prior_factor=1.0))
+            if math.isfinite(p.omega_rad_s) else p for p in points]
 
 
 def write_json_atomic(path: Path, document: dict) -> None:
@@ -205,7 +212,7 @@ def _margin_lines(m: Margins) -> str:
     lines = []
     if m.gm_db is not None:
         bounds = "" if m.gm_db_ci is None else (
-            f", 95% bounds [{m.gm_db_ci.lo:.2f}, {m.gm_db_ci.hi:.2f}] dB")
+            f", 95% interval [{m.gm_db_ci.lo:.2f}, {m.gm_db_ci.hi:.2f}] dB")
         lines.append(f"gain margin   {m.gm_db:.2f} dB (x{m.gm:.3g}) at "
                      f"{m.omega_pc_rad_s:.4g} rad/s{bounds}")
     elif m.gm_db_interpolated is not None:
@@ -215,7 +222,7 @@ def _margin_lines(m: Margins) -> str:
         lines.append("gain margin   not bracketed by the measured frequencies")
     if m.pm_deg is not None:
         bounds = "" if m.pm_deg_ci is None else (
-            f", 95% bounds [{m.pm_deg_ci.lo:.1f}, {m.pm_deg_ci.hi:.1f}] deg")
+            f", 95% interval [{m.pm_deg_ci.lo:.1f}, {m.pm_deg_ci.hi:.1f}] deg")
         lines.append(f"phase margin  {m.pm_deg:.1f} deg at {m.omega_gc_rad_s:.4g} rad/s{bounds}")
     elif m.pm_deg_interpolated is not None:
         lines.append(f"phase margin  not measured: interpolated {m.pm_deg_interpolated:.1f} deg across "

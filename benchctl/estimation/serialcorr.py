@@ -170,6 +170,29 @@ def widen_for_serial_correlation(est: PointEstimate, *, min_periods: int = MIN_P
                    reason=note if not est.reason else f"{est.reason}; {note}")
 
 
+def widen_for_mode(est: PointEstimate, noise_tau_s: float | None) -> PointEstimate:
+    """``est``, already final, with its ``"periods"`` intervals widened for a mode's
+    correlation learnt afterwards (offline, from the whole tuning's response).
+
+    Each component ends widened by the larger of the factor it carries
+    (``ci_serial_factor_gain`` / ``_phase``) and :func:`mode_factor`, as
+    :func:`widen_for_serial_correlation` with ``noise_tau_s`` would have widened it;
+    ``est`` itself when the mode's factor adds nothing.
+    """
+    f_mode = mode_factor(est.period_s, noise_tau_s, est.periods_used)
+    methods = est.ci_method.split("/")
+    f_gain = max(est.ci_serial_factor_gain, f_mode) if methods[0] == "periods" else est.ci_serial_factor_gain
+    f_phase = max(est.ci_serial_factor_phase, f_mode) if methods[-1] == "periods" else est.ci_serial_factor_phase
+    if f_gain == est.ci_serial_factor_gain and f_phase == est.ci_serial_factor_phase:
+        return est
+    note = (f"CI x{f_gain:.3f} (gain), x{f_phase:.3f} (phase) for serial correlation "
+            f"(a mode's {noise_tau_s:.2g} s time constant: x{f_mode:.3f})")
+    return replace(est, gain_db_ci=_scaled(est.gain_db_ci, f_gain / est.ci_serial_factor_gain),
+                   phase_deg_ci=_scaled(est.phase_deg_ci, f_phase / est.ci_serial_factor_phase),
+                   ci_serial_factor_gain=f_gain, ci_serial_factor_phase=f_phase,
+                   reason=note if not est.reason else f"{est.reason}; {note}")
+
+
 def _scaled(interval: Interval | None, factor: float) -> Interval | None:
     """``interval`` widened ``factor`` times about its centre."""
     if interval is None or factor == 1.0:
