@@ -413,14 +413,8 @@ def crossing_spread(fr: FrequencyResponse, i: int, x: float, *, crossed: Crossin
     u = fr.log_omega
     du = float(u[i + 1] - u[i])
     t = min(max((x - float(u[i])) / du, 0.0), 1.0) if du > 0 else 0.0
-    gain_half = 0.5 * (fr.gain_db_hi - fr.gain_db_lo)
-    phase_half = 0.5 * (fr.phase_deg_hi - fr.phase_deg_lo)
-    if crossed == "phase":
-        level_half, value_half = phase_half, gain_half
-        level, value = fr.phase_deg, fr.gain_db
-    else:
-        level_half, value_half = gain_half, phase_half
-        level, value = fr.gain_db, fr.phase_deg
+    (level, level_lo, level_hi), (value, value_lo, value_hi) = _sides(fr, crossed)
+    level_half, value_half = 0.5 * (level_hi - level_lo), 0.5 * (value_hi - value_lo)
     crossed_half = float((1 - t) * level_half[i] + t * level_half[i + 1])
     read_half = float((1 - t) * value_half[i] + t * value_half[i + 1])
     level_step = abs(float(level[i + 1] - level[i]))
@@ -455,12 +449,7 @@ def margin_interval(fr: FrequencyResponse, crossed: CrossingKind, level: float, 
         ``level`` up to an end of the measured range.
     """
     u = fr.log_omega
-    if crossed == "phase":
-        band_lo, band_hi, value_lo, value_hi = fr.phase_deg_lo, fr.phase_deg_hi, fr.gain_db_lo, fr.gain_db_hi
-        value = fr.gain_db
-    else:
-        band_lo, band_hi, value_lo, value_hi = fr.gain_db_lo, fr.gain_db_hi, fr.phase_deg_lo, fr.phase_deg_hi
-        value = fr.phase_deg
+    (_, band_lo, band_hi), (value, value_lo, value_hi) = _sides(fr, crossed)
     region = _band_region(u, band_lo, band_hi, level, u0)
     if region is None:
         return None
@@ -472,6 +461,14 @@ def margin_interval(fr: FrequencyResponse, crossed: CrossingKind, level: float, 
     half = max(crossing_spread(fr, i, u0, crossed=crossed)[0] for i in range(first, last + 1))
     centre = float(np.interp(u0, u, value))
     return centre - half, centre + half
+
+
+def _sides(fr: FrequencyResponse, crossed: CrossingKind
+           ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``(value, lo, hi)`` of the crossed quantity, then of the one read."""
+    phase = (fr.phase_deg, fr.phase_deg_lo, fr.phase_deg_hi)
+    gain = (fr.gain_db, fr.gain_db_lo, fr.gain_db_hi)
+    return (phase, gain) if crossed == "phase" else (gain, phase)
 
 
 def _band_region(u: np.ndarray, band_lo: np.ndarray, band_hi: np.ndarray, level: float,

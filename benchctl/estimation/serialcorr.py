@@ -159,15 +159,7 @@ def widen_for_serial_correlation(est: PointEstimate, *, min_periods: int = MIN_P
               if gain_method == "periods" else 1.0)
     f_phase = (max(serial_factor(est.ci_lag1_phase, used, min_periods), f_mode)
                if phase_method == "periods" else 1.0)
-    if f_gain == 1.0 and f_phase == 1.0:
-        return est
-    note = f"CI x{f_gain:.3f} (gain), x{f_phase:.3f} (phase) for serial correlation"
-    if f_mode > 1.0:
-        note += f" (a mode's {noise_tau_s:.2g} s time constant: x{f_mode:.3f})"
-    return replace(est, gain_db_ci=_scaled(est.gain_db_ci, f_gain),
-                   phase_deg_ci=_scaled(est.phase_deg_ci, f_phase),
-                   ci_serial_factor_gain=f_gain, ci_serial_factor_phase=f_phase,
-                   reason=note if not est.reason else f"{est.reason}; {note}")
+    return _widened(est, f_gain, f_phase, f_mode, noise_tau_s)
 
 
 def widen_for_mode(est: PointEstimate, noise_tau_s: float | None) -> PointEstimate:
@@ -183,10 +175,18 @@ def widen_for_mode(est: PointEstimate, noise_tau_s: float | None) -> PointEstima
     methods = est.ci_method.split("/")
     f_gain = max(est.ci_serial_factor_gain, f_mode) if methods[0] == "periods" else est.ci_serial_factor_gain
     f_phase = max(est.ci_serial_factor_phase, f_mode) if methods[-1] == "periods" else est.ci_serial_factor_phase
+    return _widened(est, f_gain, f_phase, f_mode, noise_tau_s)
+
+
+def _widened(est: PointEstimate, f_gain: float, f_phase: float, f_mode: float,
+             noise_tau_s: float | None) -> PointEstimate:
+    """``est`` with its intervals carrying the serial factors ``f_gain`` / ``f_phase``
+    (rescaled from the ones it carries) and a note; ``est`` itself when they are its own."""
     if f_gain == est.ci_serial_factor_gain and f_phase == est.ci_serial_factor_phase:
         return est
-    note = (f"CI x{f_gain:.3f} (gain), x{f_phase:.3f} (phase) for serial correlation "
-            f"(a mode's {noise_tau_s:.2g} s time constant: x{f_mode:.3f})")
+    note = f"CI x{f_gain:.3f} (gain), x{f_phase:.3f} (phase) for serial correlation"
+    if f_mode > 1.0:
+        note += f" (a mode's {noise_tau_s:.2g} s time constant: x{f_mode:.3f})"
     return replace(est, gain_db_ci=_scaled(est.gain_db_ci, f_gain / est.ci_serial_factor_gain),
                    phase_deg_ci=_scaled(est.phase_deg_ci, f_phase / est.ci_serial_factor_phase),
                    ci_serial_factor_gain=f_gain, ci_serial_factor_phase=f_phase,
