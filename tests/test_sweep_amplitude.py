@@ -183,8 +183,11 @@ def test_the_drift_bound_needs_both_earlier_tunings_measured_near():
 def test_later_throttle_tunings_run_their_0_db_pair_nearer_the_target_and_never_over_it(monkeypatch):
     """P = 1.2, 1.4, 2.0, 2.1 after P = 0.2 and 0.4: the planner hands the tuning before the
     previous one to the controller. The points it raises run at a true Hw under the target
-    (1.5 % of the 3 % limit); the 0 dB pair (1.3-2.1 rad/s) 1.3x or more higher than without
-    (0.65-0.78 % of the 1.5 % aimed at); the -180 deg points are left alone."""
+    (1.5 % of the 3 % limit); the 0 dB pair (1.3-2.1 rad/s, 0.65-0.78 % of the 1.5 % aimed
+    at without) higher by as much as the last step allows: 1.4x and more at P = 1.2 and 2.0,
+    1.2x at P = 2.1 (after 1.4 -> 2.0, the pair's L moved more), not at P = 1.4, whose last
+    step (0.4 -> 1.2, P tripled) leaves a sector that holds the pair's response; the -180 deg
+    points are left alone."""
     loops = [loop_of(p) for p in (0.2, 0.4, 1.2, 1.4, 2.0, 2.1)]
 
     def run():
@@ -196,8 +199,9 @@ def test_later_throttle_tunings_run_their_0_db_pair_nearer_the_target_and_never_
     without = run()
     assert [p.amplitude for r in with_drift[:2] for p in r.planned] == [
         p.amplitude for r in without[:2] for p in r.planned]  # no tuning before the previous one
-    pair_with, pair_without = [], []
+    ratios = []
     for a, b in zip(with_drift[2:], without[2:]):
+        pair_with, pair_without = [], []
         for pa, ha, pb, hb in zip(a.planned, a.hw_amplitudes, b.planned, b.hw_amplitudes):
             if abs(pa.omega_rad_s / pb.omega_rad_s - 1) > 0.01:
                 break  # the plans part
@@ -208,4 +212,7 @@ def test_later_throttle_tunings_run_their_0_db_pair_nearer_the_target_and_never_
             if pa.omega_rad_s < 2.2:
                 pair_with.append(ha)
                 pair_without.append(hb)
-    assert len(pair_with) >= 3 and sum(pair_with) >= 1.3 * sum(pair_without), (pair_with, pair_without)
+        assert len(pair_with) == 2, (pair_with, pair_without)
+        ratios.append(sum(pair_with) / sum(pair_without))
+    p12, p14, p20, p21 = ratios
+    assert min(p12, p20) >= 1.4 and p21 >= 1.2 and p14 == pytest.approx(1.0, abs=0.05), ratios

@@ -111,14 +111,64 @@ def test_auto_costs_less_bench_time_than_the_fixed_protocol_and_later_tunings_sk
         assert len(run.planned) <= 8 and run.bench_time_s < auto[0].bench_time_s
 
 
-def test_a_crossing_lost_between_tunings_is_searched_for():
-    """The -180 deg crossing of P = 0.2 at 5.5 rad/s does not exist at P = 0.4: after its
-    bracket pair shows nothing, the planner extends the pair, then searches coarsely."""
-    runs = rehearse(_auto(), LOOPS[:2], MODEL, seed=0)
-    roles = [(p.role, p.reason) for p in runs[1].planned]
-    assert any("moved: extend the pair" in reason for _, reason in roles)
-    assert any(role == "coarse" for role, _ in roles)
-    assert abs(runs[1].margins.gm_db - throttle_truth(0.4).gm_db) <= 0.5
+@pytest.mark.parametrize("seed", SEEDS)
+def test_a_carried_crossing_that_is_gone_is_not_searched_for_beyond_its_pair(seed):
+    """P = 0.2's phase dips through -180 deg at 5.5 rad/s; at P = 0.4 the dip stops near
+    -155 deg. The pair around 5.5 rad/s reads 22-36 deg higher than P = 0.2 there, and the
+    line through it would reach -180 deg near 3.3 rad/s, where P = 0.2 read -154 deg: the
+    crossing is gone, not moved, so neither an extension point nor the coarse pass looks
+    for it, and P = 0.6 does not fill 1.9-6 rad/s for it either (P = 0.4's pair found it
+    gone). The gap rules still leave no 1.5 octaves unmeasured where P = 0.2 came near a
+    crossing, and every margin is right."""
+    runs = rehearse(_auto(), LOOPS[:3], MODEL, seed=seed)
+    p04 = runs[1]
+    reasons = [p.reason for p in p04.planned]
+    assert not any("moved: extend the pair" in r or "is not bracketed" in r for r in reasons), reasons
+    assert any(r.startswith("bracket the previous tuning's -180 deg crossing near 5.") for r in reasons)
+    omegas = sorted(p.omega_rad_s for p in p04.points)
+    between = [w for w in omegas if 5.0 <= w <= 21.0]
+    assert all(math.log2(b / a) <= 1.5 for a, b in zip(between[:-1], between[1:])), between
+    assert not any(2.0 < p.omega_rad_s < 4.8 for p in runs[2].planned), [(p.omega_rad_s, p.reason)
+                                                                         for p in runs[2].planned]
+    for p_gain, run in zip(THESIS_P[:3], runs):
+        truth = throttle_truth(p_gain)
+        assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
+
+
+def _delay_loop(delay_s: float, gain: float = 2.3, pole_rad_s: float = 10.0):
+    """``K e^(-s T) / (s (1 + s / a)^2)``: its -180 deg crossing moves up as ``T`` shrinks."""
+    return lambda omega: gain * np.exp(-1j * omega * delay_s) / (1j * omega * (1 + 1j * omega / pole_rad_s) ** 2)
+
+
+def _exact_margins(loop) -> tuple[float, float, float]:
+    """Gain margin (dB), phase margin (deg) and the -180 deg crossing (rad/s) in the band."""
+    omega = np.geomspace(BAND[0], BAND[1], 200_000)
+    response = np.array([loop(w) for w in omega])
+    phase = np.unwrap(np.angle(response))
+    gain_db = 20 * np.log10(np.abs(response))
+    i_pc = int(np.argmax(phase <= -np.pi))
+    i_gc = int(np.argmax(gain_db <= 0.0))
+    return float(-gain_db[i_pc]), float(180.0 + np.degrees(phase[i_gc])), float(omega[i_pc])
+
+
+def test_a_carried_crossing_that_moved_out_of_its_pair_is_followed():
+    """Delay 0.1 s -> 0.01 s: the -180 deg crossing moves from 5.6 to 9.1 rad/s (0.7
+    octave), and the pair around 5.6 rad/s lies 25-30 deg above -180 deg. The line through
+    it points at 9.8 rad/s, where the previous tuning read -235 deg (the other side): the
+    crossing moved, it is searched for (here by the coarse pass: the 0 dB pair's far end
+    lies within an octave, which counts as the one extension) and bracketed and read."""
+    loops = [_delay_loop(0.1), _delay_loop(0.01)]
+    for seed in SEEDS:
+        runs = rehearse(_auto(), loops, MODEL, seed=seed)
+        assert any("moved: extend the pair" in p.reason or "is not bracketed" in p.reason
+                   for p in runs[1].planned), [(p.omega_rad_s, p.reason) for p in runs[1].planned]
+        margins = runs[1].margins
+        assert margins.gm_bracketed and margins.gm_bracket_octaves <= 0.5
+        assert abs(math.log2(margins.omega_pc_rad_s / _exact_margins(loops[1])[2])) <= 0.05
+        for loop, run in zip(loops, runs):
+            gm_db, pm_deg, _ = _exact_margins(loop)
+            assert run.margins.gm_db is not None and abs(run.margins.gm_db - gm_db) <= 0.5, (run.margins, gm_db)
+            assert abs(run.margins.pm_deg - pm_deg) <= 2.0
 
 
 def test_static_thesis_plan_misses_the_p_0_2_crossing_and_refine_finds_it():

@@ -44,8 +44,9 @@ def previous_came_near(lo_rad_s: float, hi_rad_s: float, reading: ResponseReadin
     settings : PlacementSettings
     """
     margin = settings.near_resolution_octaves  # the gap's ends are this tuning's points: not its inside
-    for points in reversed(history):
+    for k in range(len(history) - 1, -1, -1):
         # the latest tuning that measured inside the gap (a tuning that skipped it did not)
+        points = history[k]
         earlier = read_response(points)
         inside = [i for i, w in enumerate(earlier.omega_rad_s)
                   if octaves_between(lo_rad_s, w) > margin and octaves_between(w, hi_rad_s) > margin
@@ -58,7 +59,9 @@ def previous_came_near(lo_rad_s: float, hi_rad_s: float, reading: ResponseReadin
     if points is not previous and not both_ends:
         return True  # the change from an older tuning must be measured there, not assumed
     change = response_change(earlier, reading, lo_rad_s, hi_rad_s)
+    later = [read_response(p) for p in history[k + 1:]]
     if any(lo_rad_s < b.omega_rad_s < hi_rad_s and (points is not previous or b not in carried)
+           and not any(superseded(b, r, margin) for r in later)
            for b in earlier.brackets):
         return True
     for i in inside:
@@ -70,4 +73,28 @@ def previous_came_near(lo_rad_s: float, hi_rad_s: float, reading: ResponseReadin
     return False
 
 
-__all__ = ["previous_came_near"]
+def superseded(bracket: Bracket, later: ResponseReading, radius_octaves: float) -> bool:
+    """Whether a later tuning measured either side of an older tuning's crossing, each
+    within ``radius_octaves`` of it, and read no crossing of its kind between them: the
+    older crossing is outdated there (P = 0.2's -180 deg crossing near 5.5 rad/s, which P =
+    0.4's pair at 5.1 and 5.9 rad/s found gone, no longer makes P = 0.6 fill 1.9-6 rad/s).
+
+    Parameters
+    ----------
+    bracket : Bracket
+        The older tuning's crossing.
+    later : ResponseReading
+        A later tuning's points.
+    radius_octaves : float
+        How far from the crossing the later points may lie.
+    """
+    centre = bracket.omega_rad_s
+    below = [w for w in later.omega_rad_s if w < centre and octaves_between(w, centre) <= radius_octaves]
+    above = [w for w in later.omega_rad_s if w > centre and octaves_between(w, centre) <= radius_octaves]
+    if not below or not above:
+        return False
+    lo, hi = min(below), max(above)
+    return not any(b.kind == bracket.kind and lo <= b.omega_rad_s <= hi for b in later.brackets)
+
+
+__all__ = ["previous_came_near", "superseded"]

@@ -386,6 +386,85 @@ def crossing_left_pair(carried: Bracket, measured: Sequence[PointEstimate], radi
     return all(abs(d) > near_phase_deg + p.phase_ci_half_width_deg for d, p in zip(offsets, pair))
 
 
+def phase_offset_at(points: Sequence[PointEstimate], omega_rad_s: float) -> tuple[float, float] | None:
+    """The phase's offset from the nearest ``-180 + 360 k`` deg at ``omega_rad_s``, on the
+    straight line (in ``ln omega``) between the two points around it, with the larger of
+    their phase CI half-widths (inf where one has none); None outside the points' range.
+
+    Parameters
+    ----------
+    points : sequence of PointEstimate
+        One tuning's points, any order.
+    omega_rad_s : float
+        Where to read it.
+    """
+    usable = [p for p in points if math.isfinite(p.omega_rad_s) and p.omega_rad_s > 0
+              and math.isfinite(p.gain_db) and math.isfinite(p.phase_deg)]
+    if not usable:
+        return None
+    fr = frequency_response(usable)
+    omega = fr.omega_rad_s
+    if omega.size < 2 or not omega[0] <= omega_rad_s <= omega[-1]:
+        return None
+    i = min(max(int(np.searchsorted(omega, omega_rad_s)), 1), omega.size - 1)
+    u = np.log(omega[i - 1:i + 1])
+    t = 0.0 if u[1] == u[0] else (math.log(omega_rad_s) - u[0]) / (u[1] - u[0])
+    phase_deg = (1.0 - t) * fr.phase_deg[i - 1] + t * fr.phase_deg[i]
+    halves = 0.5 * (fr.phase_deg_hi[i - 1:i + 1] - fr.phase_deg_lo[i - 1:i + 1])
+    half = float(np.max(halves)) if np.all(np.isfinite(halves)) else math.inf
+    return math.remainder(phase_deg + 180.0, 360.0), half
+
+
+def crossing_gone(carried: Bracket, measured: Sequence[PointEstimate], previous: Sequence[PointEstimate],
+                  beyond_rad_s: float, radius_octaves: float, near_phase_deg: float) -> bool:
+    """Whether a carried -180 deg crossing is gone rather than moved out of its pair.
+
+    It is gone when all three hold:
+
+    - the pair lies on one side of -180 deg, clear of it (:func:`crossing_left_pair`);
+    - at both ends of the pair the phase has moved to that side since the previous
+      tuning (the crossing did not slide past the pair: the response rose, or fell, away
+      from the level there);
+    - where the straight line through the pair would reach -180 deg beyond it
+      (``beyond_rad_s``, the extension point's frequency), the previous tuning measured
+      the phase on that same side, more than ``near_phase_deg`` beyond its CI.
+
+    The line through the pair then points at a crossing neither tuning shows. P = 0.2's
+    phase dips to -190 deg between 5.5 and 9 rad/s; at P = 0.4 the dip stops at -155 deg
+    (-155 and -147 deg at the pair, 22-36 deg higher than P = 0.2's there), and the line
+    reached -180 deg at 3.3 rad/s, where P = 0.2 read -154 deg: the extension point there
+    (1.9 s periods after 0.3 s ones) took 14 s and read -146 deg. A crossing that moved
+    leaves the pair on the other side of the level at the extension point, or the phase
+    moving towards the level at the pair, and is looked for as before.
+
+    Parameters
+    ----------
+    carried : Bracket
+        The previous tuning's crossing.
+    measured, previous : sequence of PointEstimate
+        This tuning's points so far, and the previous tuning's.
+    beyond_rad_s : float
+        Where the line through the pair reaches -180 deg, outside the pair.
+    radius_octaves, near_phase_deg : float
+        As for :func:`crossing_left_pair`.
+    """
+    if carried.kind != "phase" or not crossing_left_pair(carried, measured, radius_octaves, near_phase_deg):
+        return False
+    centre = carried.predicted_omega_rad_s
+    pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
+            and octaves_between(p.omega_rad_s, centre) <= radius_octaves]
+    side = math.copysign(1.0, math.remainder(pair[0].phase_deg + 180.0, 360.0))
+    for p in pair:
+        then = phase_offset_at(previous, p.omega_rad_s)
+        if then is None:
+            return False
+        now = math.remainder(p.phase_deg + 180.0, 360.0)
+        if side * math.remainder(now - then[0], 360.0) <= 0.0:
+            return False
+    there = phase_offset_at(previous, beyond_rad_s)
+    return there is not None and side * there[0] > near_phase_deg + there[1]
+
+
 def clip_inside(omega_rad_s: float, lo_rad_s: float, hi_rad_s: float, fraction: float) -> float:
     """``omega`` moved at least ``fraction`` of the (log) width away from both ends."""
     u_lo, u_hi = math.log(lo_rad_s), math.log(hi_rad_s)

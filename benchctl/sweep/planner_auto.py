@@ -15,7 +15,10 @@ matters):
    each of the previous tuning's crossings (``bracket``; a -180 deg crossing whose margin
    may be the reported one also a third, for its local fit, unless the two show it
    gone), plus one extension point per crossing that moved out of its pair. If a
-   previous crossing is still not bracketed after that, the coarse pass is run after all.
+   previous crossing is still not bracketed after that, the coarse pass is run after all,
+   unless the crossing is gone rather than moved (the pair clear of the level on the side
+   the response moved to, and the previous tuning there too where the line through the
+   pair points: :func:`~benchctl.sweep.placement.crossing_gone`).
 2. **Gaps** wider than ``max_gap_octaves`` (for auto, also to the band's ends; in later
    auto tunings only where the previous tuning came near a crossing or measured
    nothing), and adjacent points whose phases differ by more than
@@ -68,6 +71,7 @@ from benchctl.sweep.placement import (
     Bracket,
     ResponseReading,
     clip_inside,
+    crossing_gone,
     crossing_left_pair,
     gaps,
     geometric_mean,
@@ -120,6 +124,7 @@ class AdaptivePlanner:
         self._previous: tuple[PointEstimate, ...] = ()
         self._seeds: tuple[_Proposal, ...] = ()
         self._carried: tuple[Bracket, ...] = ()
+        self._measured: tuple[PointEstimate, ...] = ()  # this tuning's points, as last read
         self._measured_phase_ci: list[tuple[float, float]] = []
         self._planned_log: dict[int, PlannedPoint] = {}
         self._narrowing_omegas: list[float] = []  # this tuning's points placed to narrow a bracket
@@ -271,6 +276,7 @@ class AdaptivePlanner:
     def _next_proposal(self, measured: Sequence[PointEstimate]) -> _Proposal | None:
         s = self.settings
         taken = [p.omega_rad_s for p in measured if math.isfinite(p.omega_rad_s)]
+        self._measured = tuple(measured)
         self._measured_phase_ci = [(p.omega_rad_s, p.phase_ci_half_width_deg) for p in measured
                                    if math.isfinite(p.omega_rad_s)]
         reading = read_response(measured, near_phase_deg=s.near_phase_deg, near_gain_db=s.near_gain_db)
@@ -292,7 +298,7 @@ class AdaptivePlanner:
         if not self.auto or not self._carried:
             return None
         s = self.settings
-        lost = [b for b in self._carried if not self._rebracketed(b, reading)]
+        lost = [b for b in self._carried if not self._rebracketed(b, reading) and not self._gone(b, reading)]
         if not lost:
             return None
         for b in lost:
@@ -323,13 +329,31 @@ class AdaptivePlanner:
         """One point beyond the pair, where the line through the pair crosses the level."""
         s = self.settings
         centre = carried.predicted_omega_rad_s
-        pair = [w for w in reading.omega_rad_s if octaves_between(w, centre) <= self._pair_radius_octaves]
-        if len(pair) < 2:
+        pair = self._pair(carried, reading)
+        if pair is None:
             return None
-        lo, hi = min(pair), max(pair)
+        lo, hi = pair
         beyond = [w for w in taken if (w < lo or w > hi) and octaves_between(w, centre) <= 1.0 + s.bracket_half_octaves]
         if beyond:
             return None  # one extension per crossing; then the coarse pass
+        omega = self._extension_omega(carried, reading)
+        if omega is None or too_close(omega, taken, s.min_spacing_octaves):
+            return None
+        return _Proposal(omega, "bracket", f"the previous tuning's {what_crossing(carried)} moved: extend the pair")
+
+    def _pair(self, carried: Bracket, reading: ResponseReading) -> tuple[float, float] | None:
+        """The lowest and highest frequency measured around a carried crossing (None: under two)."""
+        centre = carried.predicted_omega_rad_s
+        pair = [w for w in reading.omega_rad_s if octaves_between(w, centre) <= self._pair_radius_octaves]
+        return (min(pair), max(pair)) if len(pair) >= 2 else None
+
+    def _extension_omega(self, carried: Bracket, reading: ResponseReading) -> float | None:
+        """Where the straight line through the pair reaches the level, at most an octave
+        beyond it and inside the band (None: inside the pair, or no pair)."""
+        pair = self._pair(carried, reading)
+        if pair is None:
+            return None
+        lo, hi = pair
         d_lo, d_hi = self._level_distance(carried, reading, lo, hi)
         if d_lo == d_hi:
             return None
@@ -341,10 +365,15 @@ class AdaptivePlanner:
         u = min(max(u, u_lo - limit), u_hi + limit)
         if u_lo <= u <= u_hi:
             return None
-        omega = self._into_band(math.exp(u))
-        if too_close(omega, taken, s.min_spacing_octaves):
-            return None
-        return _Proposal(omega, "bracket", f"the previous tuning's {what_crossing(carried)} moved: extend the pair")
+        return self._into_band(math.exp(u))
+
+    def _gone(self, carried: Bracket, reading: ResponseReading) -> bool:
+        """Whether a carried crossing is gone, not moved (:func:`~benchctl.sweep.placement.crossing_gone`):
+        neither its extension point nor the coarse pass looks for it; the gap rules still
+        cover the band around it."""
+        beyond = self._extension_omega(carried, reading)
+        return beyond is not None and crossing_gone(carried, self._measured, self._previous, beyond,
+                                                    self._pair_radius_octaves, self.settings.near_phase_deg)
 
     @staticmethod
     def _level_distance(carried: Bracket, reading: ResponseReading, lo: float, hi: float
