@@ -212,7 +212,7 @@ def test_later_throttle_tunings_run_their_0_db_pair_nearer_the_target_and_never_
             if pa.omega_rad_s < 2.2:
                 pair_with.append(ha)
                 pair_without.append(hb)
-        assert len(pair_with) == 2, (pair_with, pair_without)
+        assert len(pair_with) >= 2, (pair_with, pair_without)
         ratios.append(sum(pair_with) / sum(pair_without))
     p12, p14, p20, p21 = ratios
     assert min(p12, p20) >= 1.4 and p21 >= 1.2 and p14 == pytest.approx(1.0, abs=0.05), ratios

@@ -135,6 +135,21 @@ def test_a_carried_crossing_that_is_gone_is_not_searched_for_beyond_its_pair(see
         assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_a_crossing_that_moved_just_past_its_pairs_end_is_bracketed_by_the_extension(seed):
+    """P = 0.4 -> 1.2 (P tripled): the 0 dB crossing moves from 1.45 to 1.35 rad/s, and the
+    pair's near end reads about 0 dB, on the wrong side by a hair. The line through the
+    pair reaches 0 dB right at that end; the extension goes the pair's own offset beyond
+    it (it was placed next to the end, too close to measure, and the phase margin of P =
+    1.2 and of every later tuning was lost in 7 of 12 seeded runs)."""
+    gains = (0.2, 0.4, 1.2, 1.4)
+    runs = rehearse(_auto(), [loop_of(p) for p in gains], MODEL, seed=seed)
+    for p_gain, run in zip(gains, runs):
+        truth = throttle_truth(p_gain)
+        assert run.margins.pm_bracketed and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0, (p_gain, run.margins)
+        assert abs(run.margins.gm_db - truth.gm_db) <= 0.5
+
+
 def _delay_loop(delay_s: float, gain: float = 2.3, pole_rad_s: float = 10.0):
     """``K e^(-s T) / (s (1 + s / a)^2)``: its -180 deg crossing moves up as ``T`` shrinks."""
     return lambda omega: gain * np.exp(-1j * omega * delay_s) / (1j * omega * (1 + 1j * omega / pole_rad_s) ** 2)

@@ -19,6 +19,7 @@ from benchctl.estimation.serialcorr import mode_factor
 from benchctl.plan import load_plan
 from benchctl.plan.model import AmplitudeRange, ResponseLimit, SettleConfig
 from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
+from benchctl.sweep.placement import Bracket, clip_inside
 from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
 from benchctl.sweep.point import point_criteria
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
@@ -58,7 +59,8 @@ def test_points_around_a_crossing_whose_margin_cannot_be_reported_take_the_loose
     """P = 0.2's -180 deg crossings at 9.1 and 20.4 rad/s lie 10 dB and more above its
     19.2 dB gain margin: they are bracketed, loosely; the one at 5.5 rad/s is read."""
     runs = rehearse(_auto(), LOOPS[:2], MODEL, seed=0)
-    loose = [p for run in runs for p in run.planned if "cannot be the reported one" in p.reason]
+    loose = [p for run in runs for p in run.planned
+             if "cannot be the reported one" in p.reason or "reads a smaller margin" in p.reason]
     assert {p.role for p in loose} == {"bracket"}
     assert len(loose) >= 3 and all(p.ci_gain_db == 1.0 and p.ci_phase_deg == 6.0 and p.max_periods == 12
                                    for p in loose)
@@ -222,21 +224,42 @@ def test_the_fit_point_of_a_carried_phase_crossing_is_skipped_when_its_pair_show
         assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
 
 
-def test_after_a_narrowing_point_lands_on_the_wrong_side_the_next_one_halves_the_bracket():
+def test_a_bracket_only_located_is_brought_within_the_limit_by_one_point():
     """P = 0.2's phase dips to -197 deg past 5.9 rad/s and rises through -180 deg near 9
-    rad/s: the line through the coarse points puts the crossing next to 5.9 rad/s, and
-    the first point placed there (6.7 rad/s) misses it. The next one goes far enough
-    in that the bracket left is within max_bracket_octaves: two points, not three."""
+    rad/s: the line through the coarse points puts the crossing next to 5.9 rad/s. Its
+    margin is not the reported one, so the point inside goes where both halves are within
+    max_bracket_octaves, not to the prediction (6.7 rad/s, which missed it and needed a
+    second point): one point, and the crossing is bracketed within the limit."""
     settings = PlacementSettings(band_rad_s=BAND)
     for seed in (0, 1, 2):
         run = rehearse(_auto(), LOOPS[:1], MODEL, seed=seed)[0]
         inside = sorted(p.omega_rad_s for p in run.planned if 6.2 < p.omega_rad_s < 10.0)
-        assert len(inside) == 2, inside
-        above = [p for p in run.points if p.omega_rad_s > inside[-1]]
-        beyond = min(p.omega_rad_s for p in above)
-        assert math.log2(beyond / inside[-1]) <= settings.max_bracket_octaves
+        assert len(inside) == 1, inside
+        omegas = sorted(p.omega_rad_s for p in run.points)
+        below, above = max(w for w in omegas if w < 9.08), min(w for w in omegas if w > 9.08)
+        assert math.log2(above / below) <= settings.max_bracket_octaves
         truth = throttle_truth(0.2)
         assert abs(run.margins.gm_db - truth.gm_db) <= 0.5 and abs(run.margins.pm_deg - truth.pm_deg) <= 2.0
+
+
+def test_after_a_narrowing_point_lands_on_the_wrong_side_the_next_one_halves_the_bracket():
+    """A wide bracket whose margin is read goes to the predicted crossing (a fifth of its
+    width from the ends at least); once a point placed to narrow it is one of its ends
+    (the prediction missed), the next goes far enough in that both halves are within
+    0.9 max_bracket_octaves, as a located-only bracket's first point does."""
+    planner = _auto()
+    s = planner.settings
+    bracket = Bracket("phase", -180.0, 5.9, 10.7, 6.1, 22.0)  # 0.86 octave
+    assert planner._keep_off_ends(bracket) == 0.2
+    located = planner._keep_off_ends(bracket, located_only=True)
+    assert located == pytest.approx((bracket.octaves - 0.9 * s.max_bracket_octaves) / bracket.octaves)
+    planner._narrowing_omegas.append(5.9)  # the low end was a narrowing point
+    assert planner._keep_off_ends(bracket) == located
+    omega = clip_inside(bracket.predicted_omega_rad_s, 5.9, 10.7, located)
+    halves = (math.log2(omega / 5.9), math.log2(10.7 / omega))
+    assert max(halves) <= 0.9 * s.max_bracket_octaves + 1e-9
+    narrow = Bracket("phase", -180.0, 5.9, 7.5, 6.1, 22.0)  # within the limit: a fifth
+    assert planner._keep_off_ends(narrow, located_only=True) == 0.2
 
 
 def test_the_forecast_gain_margin_lengthens_the_first_points_ring_down_near_the_edge():

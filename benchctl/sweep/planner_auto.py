@@ -90,6 +90,7 @@ from benchctl.sweep.ringing import ring_prior_factor, ring_time_constant_s, swit
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
 _TWO_PI = 2.0 * math.pi
+_LN2 = math.log(2.0)
 
 
 @dataclass(frozen=True)
@@ -361,10 +362,15 @@ class AdaptivePlanner:
         x = d_lo / (d_lo - d_hi)
         u_lo, u_hi = math.log(lo), math.log(hi)
         u = u_lo + x * (u_hi - u_lo)
-        limit = math.log(2.0)
-        u = min(max(u, u_lo - limit), u_hi + limit)
         if u_lo <= u <= u_hi:
             return None
+        # at least as far beyond as the pair's points lie from the crossing: where the
+        # line reaches the level right at an end (P = 0.4 -> 1.2: the 0 dB pair's near end
+        # at -0.00 dB) a point next to that end would be too close to place, and the
+        # crossing was left unbracketed
+        least, most = self.settings.bracket_half_octaves * _LN2, math.log(2.0)
+        u = min(u, u_lo - least) if u < u_lo else max(u, u_hi + least)
+        u = min(max(u, u_lo - most), u_hi + most)
         return self._into_band(math.exp(u))
 
     def _gone(self, carried: Bracket, reading: ResponseReading) -> bool:
@@ -438,22 +444,24 @@ class AdaptivePlanner:
                 continue
             if b.kind == "gain" and b.margin_fit is None and b.octaves <= s.unfitted_gain_octaves:
                 continue
+            wide = b.octaves > s.max_bracket_octaves
+            smaller = read[b.kind]
+            outside = not math.isfinite(tolerance)  # only narrowed: nothing is read there
+            beside = wide and smaller is not None and abs(b.margin) > smaller
             omega = clip_inside(b.predicted_omega_rad_s, b.omega_lo_rad_s, b.omega_hi_rad_s,
-                                self._keep_off_ends(b))
+                                self._keep_off_ends(b, located_only=outside or beside))
             if too_close(omega, taken, s.min_spacing_octaves):
                 continue
-            if b.octaves > s.max_bracket_octaves:
+            if wide:
                 why = f"{b.octaves:.2f} octave wide"
             elif b.margin_fit is None:
                 why = "no local fit yet"
             else:
                 why = f"margin {b.margin:.2f} on the line, {b.margin_fit:.2f} on the local fit"
-            wide = b.octaves > s.max_bracket_octaves
-            if not math.isfinite(tolerance):  # only narrowed: nothing is read there
+            if outside:
                 return _Proposal(omega, "bracket", f"narrow the bracket of the {what_crossing(b)} ({why}; its "
                                  "margin cannot be the reported one: loose targets)", loose=True, narrowing=wide)
-            smaller = read[b.kind]
-            if wide and smaller is not None and abs(b.margin) > smaller:
+            if beside:
                 # a closely bracketed crossing reads a smaller margin: this one is only
                 # located (P = 0.2's rise through -180 deg past 5.9 rad/s, 2-3 dB above
                 # its reported one on the line, took 6-14 periods at the critical targets);
@@ -465,7 +473,7 @@ class AdaptivePlanner:
             return _Proposal(omega, role, f"refine the {what_crossing(b)} ({why})", narrowing=wide)
         return None
 
-    def _keep_off_ends(self, b: Bracket) -> float:
+    def _keep_off_ends(self, b: Bracket, located_only: bool = False) -> float:
         """How far (share of its log width) a point inside ``b`` stays from its ends.
 
         A fifth: the point goes where the local fit or the line predicts the crossing.
@@ -477,11 +485,18 @@ class AdaptivePlanner:
         and the line put three points in turn next to the low end (6.7, 7.3, 7.9 rad/s,
         18-25 s). The narrowing points are this run's: a resumed tuning's earlier ones
         count as predicted (a fifth), which costs at most a point.
+
+        A bracket that is only located (``located_only``: its margin is not read, so
+        nothing is gained by a point near the crossing) gets that from its first point:
+        one point brings a bracket of up to 1.8 ``max_bracket_octaves`` within the limit
+        whichever side the crossing lies on. P = 0.2's rise through -180 deg near 9 rad/s,
+        bracketed by 5.9 and 10.7 rad/s (0.85 octave), took two points (6.7 and 7.8 rad/s,
+        the line's prediction next to 5.9 rad/s and then the bisection); now one, at 7.9.
         """
         s = self.settings
         ends = (b.omega_lo_rad_s, b.omega_hi_rad_s)
-        missed = any(octaves_between(w, end) < 0.5 * s.min_spacing_octaves
-                     for w in self._narrowing_omegas for end in ends)
+        missed = located_only or any(octaves_between(w, end) < 0.5 * s.min_spacing_octaves
+                                     for w in self._narrowing_omegas for end in ends)
         if not missed or b.octaves <= s.max_bracket_octaves:
             return 0.2
         # 0.9: the realised period moves a point a little, and a half of exactly the
