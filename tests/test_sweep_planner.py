@@ -150,6 +150,21 @@ def test_a_crossing_that_moved_just_past_its_pairs_end_is_bracketed_by_the_exten
         assert abs(run.margins.gm_db - truth.gm_db) <= 0.5
 
 
+def test_a_crossing_one_tuning_did_not_find_is_looked_for_where_an_earlier_tuning_had_it():
+    """P = 0.4, then the same loop at half the gain (|L| under 1 across the band: no 0 dB
+    crossing, its phase margin not measured), then P = 0.4 again: the third tuning
+    brackets the 0 dB crossing at 1.45 rad/s where the first had it (it never looked
+    there: the gap rules accept 1-4.4 rad/s unmeasured, and it reported no phase margin)."""
+    base = loop_of(0.4)
+    loops = [base, lambda omega: 0.5 * base(omega), base]
+    for seed in SEEDS:
+        runs = rehearse(_auto(), loops, MODEL, seed=seed)
+        assert not runs[1].margins.pm_bracketed
+        third = runs[2]
+        assert any(p.reason.startswith("bracket an earlier tuning's 0 dB crossing") for p in third.planned)
+        assert third.margins.pm_bracketed and abs(third.margins.pm_deg - throttle_truth(0.4).pm_deg) <= 2.0
+
+
 def _delay_loop(delay_s: float, gain: float = 2.3, pole_rad_s: float = 10.0):
     """``K e^(-s T) / (s (1 + s / a)^2)``: its -180 deg crossing moves up as ``T`` shrinks."""
     return lambda omega: gain * np.exp(-1j * omega * delay_s) / (1j * omega * (1 + 1j * omega / pole_rad_s) ** 2)

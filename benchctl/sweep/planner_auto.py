@@ -12,9 +12,10 @@ matters):
    stops a sweep, is known early; its last point, the band's low end and its longest
    period, replaced by one just beyond the 0 dB crossing its lowest points approach,
    :mod:`~benchctl.sweep.coarse_end`), or, from the second tuning on, two points around
-   each of the previous tuning's crossings (``bracket``; a -180 deg crossing whose margin
-   may be the reported one also a third, for its local fit, unless the two show it
-   gone), plus one extension point per crossing that moved out of its pair. If a
+   each of the previous tuning's crossings (``bracket``; of a kind it found none of, the
+   latest earlier tuning's; a -180 deg crossing whose margin may be the reported one
+   also a third, for its local fit, unless the two show it gone), plus one extension
+   point per crossing that moved out of its pair (at least the pair's offset beyond it). If a
    previous crossing is still not bracketed after that, the coarse pass is run after all,
    unless the crossing is gone rather than moved (the pair clear of the level on the side
    the response moved to, and the previous tuning there too where the line through the
@@ -132,6 +133,7 @@ class AdaptivePlanner:
         self._ring_prior_factor = PRIOR_FACTOR  # the previous tuning's ring-down times this
         self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
         self._coarse_pass = False  # this tuning's seeds are the coarse pass
+        self._from_earlier: list[Bracket] = []  # carried crossings the previous tuning did not find
 
     @classmethod
     def from_plan(cls, plan: Plan) -> AdaptivePlanner:
@@ -165,18 +167,40 @@ class AdaptivePlanner:
             self._carried = ()
             self._coarse_pass = False
             return
-        reading = read_response(self._previous) if self._previous else None
-        carried = tuple(b for b in relevant_brackets(reading.brackets if reading else (),
-                                             s.carry_window_db, s.carry_window_deg)
+        brackets = self._brackets_to_carry()
+        carried = tuple(b for b in relevant_brackets(brackets, s.carry_window_db, s.carry_window_deg)
                         if self._in_band(b.predicted_omega_rad_s))
         self._carried = carried
         self._coarse_pass = not carried
         if not carried:
             self._seeds = self._coarse_seeds()
             return
-        self._seeds = tuple(self._carried_seeds(carried, reading))
+        self._seeds = tuple(self._carried_seeds(carried, brackets))
 
-    def _carried_seeds(self, carried: Sequence[Bracket], reading: ResponseReading | None) -> list[_Proposal]:
+    def _brackets_to_carry(self) -> list[Bracket]:
+        """The previous tuning's crossings, and of a kind it found none of (its margin not
+        measured: a crossing lost on the way), the latest earlier tuning's: without them a
+        lost 0 dB crossing stayed lost for every later tuning (the gap rules look only
+        where a tuning came near a crossing, and a crossing at the band's low end is
+        within a gap they accept)."""
+        brackets = list(read_response(self._previous).brackets) if self._previous else []
+        self._from_earlier = []
+        for kind in ("phase", "gain"):
+            if any(b.kind == kind for b in brackets):
+                continue
+            for points in reversed(self._history[:-1]):
+                older = [b for b in read_response(points).brackets if b.kind == kind]
+                if older:
+                    self._from_earlier += older
+                    break
+        return brackets + self._from_earlier
+
+    def _whose(self, carried: Bracket) -> str:
+        """``"the previous tuning's"``, or ``"an earlier tuning's"`` for a crossing the
+        previous tuning did not find (:meth:`_brackets_to_carry`)."""
+        return "an earlier tuning's" if carried in self._from_earlier else "the previous tuning's"
+
+    def _carried_seeds(self, carried: Sequence[Bracket], brackets: Sequence[Bracket]) -> list[_Proposal]:
         """Points around the previous tuning's crossings, -180 deg crossings first (the
         shortest periods, highest first), then 0 dB crossings: an amplitude change ramps
         over the old point's period, so the long periods come last. A -180 deg crossing
@@ -186,7 +210,7 @@ class AdaptivePlanner:
         whose margin cannot be (outside ``refine_window_db`` / ``refine_window_deg``)
         gets the loose targets: nothing is read there."""
         s = self.settings
-        candidates = set(relevant_brackets(reading.brackets if reading else (), s.refine_window_db, s.refine_window_deg))
+        candidates = set(relevant_brackets(brackets, s.refine_window_db, s.refine_window_deg))
         seeds: list[_Proposal] = []
         for b in sorted(carried, key=lambda b: (b.kind != "phase", -b.omega_rad_s)):
             what = what_crossing(b)
@@ -205,8 +229,7 @@ class AdaptivePlanner:
                 omega = self._into_band(shifted_octaves(b.predicted_omega_rad_s, shift))
                 if too_close(omega, [p.omega_rad_s for p in seeds], s.min_spacing_octaves):
                     continue
-                why = (f"at the previous tuning's {what}" if shift == 0.0
-                       else f"bracket the previous tuning's {what}")
+                why = (f"at {self._whose(b)} {what}" if shift == 0.0 else f"bracket {self._whose(b)} {what}")
                 if not relevant:
                     why += " (its margin cannot be the reported one: loose targets)"
                 elif far_end:
@@ -312,7 +335,7 @@ class AdaptivePlanner:
                     continue
                 if not too_close(seed.omega_rad_s, taken, 0.5 * s.coarse_octaves):
                     return _Proposal(seed.omega_rad_s, "coarse",
-                                     f"coarse pass: the previous tuning's {what_crossing(b)} is not bracketed")
+                                     f"coarse pass: {self._whose(b)} {what_crossing(b)} is not bracketed")
         return None
 
     def _rebracketed(self, carried: Bracket, reading: ResponseReading) -> bool:
@@ -340,7 +363,7 @@ class AdaptivePlanner:
         omega = self._extension_omega(carried, reading)
         if omega is None or too_close(omega, taken, s.min_spacing_octaves):
             return None
-        return _Proposal(omega, "bracket", f"the previous tuning's {what_crossing(carried)} moved: extend the pair")
+        return _Proposal(omega, "bracket", f"{self._whose(carried)} {what_crossing(carried)} moved: extend the pair")
 
     def _pair(self, carried: Bracket, reading: ResponseReading) -> tuple[float, float] | None:
         """The lowest and highest frequency measured around a carried crossing (None: under two)."""
