@@ -338,6 +338,19 @@ def _point(omega, gain_db, phase_deg, ci_gain_db, ci_phase_deg):
                          periods_used=4, samples_used=400, settled=True, t_start_s=0.0, t_end_s=1.0)
 
 
+def _refined_from(rows):
+    settings = PlacementSettings(refine=True, plan_periods_s=tuple(2 * math.pi / r[0] for r in rows),
+                                 plan_amplitudes=(1.0,) * len(rows), ci_gain_db=0.5, ci_phase_deg=3.0,
+                                 critical_ci_factor=0.5)
+    planner = AdaptivePlanner(settings)
+    planner.start_tuning(0, None)
+    measured = []
+    for row in rows:
+        assert planner.next_point(measured).role == "plan"
+        measured.append(_point(*row))
+    return planner, measured
+
+
 # a dry run's P = 0.2 around its shallow -180 deg crossing (0.4 dB per deg): 5.25 and 5.38 rad/s
 # lie 0.027 and 0.009 octave from the crossing, 0.036 octave from each other
 SHALLOW = [(3.27, -9.9, -154.2, 0.12, 0.8), (5.25, -18.02, -179.01, 0.129, 0.85),
@@ -349,15 +362,7 @@ def test_a_crossing_between_two_close_points_is_re_measured_once():
     re-measure: the margin's +/-0.34 dB from their CIs (0.54 added linearly) asks for one (that run reported GM
     18.44 dB against 18.94 from the describing function); once it is there, none more, even
     when the settle limits kept it wider than wanted."""
-    settings = PlacementSettings(refine=True, plan_periods_s=tuple(2 * math.pi / r[0] for r in SHALLOW),
-                                 plan_amplitudes=(1.0,) * len(SHALLOW), ci_gain_db=0.5, ci_phase_deg=3.0,
-                                 critical_ci_factor=0.5)
-    planner = AdaptivePlanner(settings)
-    planner.start_tuning(0, None)
-    measured = []
-    for row in SHALLOW:
-        assert planner.next_point(measured).role == "plan"
-        measured.append(_point(*row))
+    planner, measured = _refined_from(SHALLOW)
     again = planner.next_point(measured)
     assert again is not None and "closer" in again.reason
     # CIs that bring the margin to 0.25 dB from the re-measured point alone: its gain error
@@ -368,3 +373,44 @@ def test_a_crossing_between_two_close_points_is_re_measured_once():
     measured.append(_point(again.omega_rad_s, -18.5, -180.0, 0.1, 0.6))  # limited: wider than wanted
     following = planner.next_point(measured)
     assert following is None or "closer" not in following.reason
+
+
+# a dry run's P = 0.2 after its first refine point: 3.27 rad/s below, 10.7 rad/s beyond
+# the phase's dip to -192 deg (which no quadratic through the four follows)
+DIPPED = [(3.27, -9.9, -154.2, 0.12, 0.8), (5.25, -18.1, -177.5, 0.11, 0.7),
+          (5.92, -20.6, -183.5, 0.16, 1.0), (10.7, -36.0, -115.0, 0.3, 2.0)]
+
+
+def test_four_points_no_quadratic_describes_give_no_local_fit():
+    """The four-point phase fit misses 5.25 and 5.92 rad/s by several deg (CIs 0.7-1.0 deg):
+    its crossing (5.83 rad/s, 1.2 dB off the line) says nothing, so the bracket counts as
+    not fitted and the next point goes where the line crosses (5.5 rad/s), not to 5.83.
+    Without the point beyond the dip, the three left fit, and the fit is kept."""
+    from benchctl.sweep.placement import read_response
+
+    points = [_point(*row) for row in DIPPED]
+    bracket = next(b for b in read_response(points).brackets if b.kind == "phase" and b.omega_rad_s < 6.0)
+    assert bracket.margin_fit is None and bracket.omega_fit_rad_s is None
+    three = next(b for b in read_response(points[:3]).brackets if b.kind == "phase")
+    assert three.margin_fit is not None and abs(three.margin_fit - three.margin) < 0.25
+    planner, measured = _refined_from(DIPPED)
+    following = planner.next_point(measured)
+    assert following is not None and "no local fit yet" in following.reason
+    assert abs(math.log2(following.omega_rad_s / bracket.omega_rad_s)) < 0.01
+
+
+def test_a_bracket_too_narrow_for_another_point_still_gets_the_margin_it_needs():
+    """5.25 and 5.45 rad/s around a shallow -180 deg crossing, 0.05 octave apart, and no
+    local fit (the points beyond do not lie on one quadratic with them): there is no room
+    for a point inside, but the margin's +/-0.35 dB from their CIs asks for a re-measure
+    at the crossing (it was left at that)."""
+    rows = [(4.0, -14.5, -160.0, 0.05, 0.3), (5.25, -18.1, -177.4, 0.11, 0.7),
+            (5.45, -18.9, -180.8, 0.23, 1.5), (6.5, -23.0, -182.0, 0.05, 0.3)]
+    planner, measured = _refined_from(rows)
+    from benchctl.sweep.placement import read_response
+
+    bracket = next(b for b in read_response(measured).brackets if b.kind == "phase")
+    assert bracket.margin_fit is None and bracket.octaves < 0.06 and bracket.margin_half_width > 0.3
+    again = planner.next_point(measured)
+    assert again is not None and "closer" in again.reason
+    assert math.hypot(again.ci_gain_db, bracket.slope_ratio * again.ci_phase_deg) <= 0.25 + 1e-9

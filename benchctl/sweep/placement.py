@@ -9,7 +9,8 @@ margins do (:mod:`benchctl.estimation.margins`): the response between two points
 straight line in ``u``.
 
 A bracket also carries a local fit: a quadratic in ``u`` through the (up to four)
-points nearest the crossing, for the gain and for the phase. The difference between
+points nearest the crossing, for the gain and for the phase (none where four points
+miss one quadratic by more than their CIs allow: :data:`FIT_RESIDUAL_CI`). The difference between
 the margin read on the straight line and on the fit estimates the interpolation error
 of the margin; a planner refines a bracket until that estimate, and the bracket's
 width, are small enough.
@@ -216,9 +217,13 @@ FIT_REACH_OCTAVES = 1.0
 """The local fit uses only points within this many octaves of the bracket's ends."""
 
 
-def _local_fit(u: np.ndarray, values: np.ndarray, i: int) -> np.ndarray | None:
-    """Quadratic coefficients through the points nearest segment ``i`` (3 or 4 of them,
-    within :data:`FIT_REACH_OCTAVES` of it); ``None`` if there are fewer than 3."""
+FIT_RESIDUAL_CI = 2.0
+"""A four-point local fit whose residual at a point exceeds this many times that point's
+95 % CI half-width (about 4 standard errors) does not describe the points: no fit."""
+
+
+def _fit_indices(u: np.ndarray, i: int) -> list[int]:
+    """The points nearest segment ``i`` (3 or 4 of them, within :data:`FIT_REACH_OCTAVES`)."""
     reach = FIT_REACH_OCTAVES * _LN2
     near = [k for k in range(max(i - 1, 0), min(i + 3, u.size))
             if u[i] - reach <= u[k] <= u[i + 1] + reach]
@@ -226,10 +231,43 @@ def _local_fit(u: np.ndarray, values: np.ndarray, i: int) -> np.ndarray | None:
         near = [k for k in range(max(i - 2, 0), min(i + 4, u.size))
                 if u[i] - reach <= u[k] <= u[i + 1] + reach]
         if len(near) < 3:
-            return None
+            return []
         near = sorted(near, key=lambda k: min(abs(u[k] - u[i]), abs(u[k] - u[i + 1])))[:3]
         near.sort()
-    return np.polyfit(u[near] - u[i], values[near], 2)
+    return near
+
+
+def _local_fits(fr: FrequencyResponse, i: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """Quadratic coefficients (phase, gain) through the points nearest segment ``i``
+    (:func:`_fit_indices`); ``None`` with fewer than 3, or when four points are not
+    described by one quadratic.
+
+    Four points with a residual over :data:`FIT_RESIDUAL_CI` times a point's CI
+    half-width (phase or gain) straddle a feature the fit cannot follow, and its crossing
+    says nothing: the bracket then counts as not fitted, and the next point goes where
+    the line crosses. P = 0.2's shallow -180 deg crossing at 5.5 rad/s, between 5.25 and
+    5.9 rad/s, with 3.3 rad/s below and 10.7 rad/s beyond the phase's dip to -192 deg:
+    the four-point phase fit missed 5.25 and 5.9 rad/s by 3.4 deg (CIs 0.7-1.5 deg), put
+    the crossing at 5.85 rad/s, and the point measured there (7-8 periods at the
+    critical targets) read the phase at -182 deg; the crossing was at 5.5 rad/s, where
+    the line had it.
+    """
+    u = fr.log_omega
+    near = _fit_indices(u, i)
+    if not near:
+        return None
+    offsets = u[near] - u[i]
+    fits = []
+    for values, lo, hi in ((fr.phase_deg, fr.phase_deg_lo, fr.phase_deg_hi),
+                           (fr.gain_db, fr.gain_db_lo, fr.gain_db_hi)):
+        fit = np.polyfit(offsets, values[near], 2)
+        if len(near) == 4:
+            halves = 0.5 * (hi[near] - lo[near])
+            residuals = np.abs(values[near] - np.polyval(fit, offsets))
+            if np.all(np.isfinite(halves)) and np.any(residuals > FIT_RESIDUAL_CI * halves):
+                return None
+        fits.append(fit)
+    return fits[0], fits[1]
 
 
 def _fit_root(coeffs: np.ndarray, level: float, width: float) -> float | None:
@@ -249,8 +287,9 @@ def _phase_brackets(fr: FrequencyResponse) -> list[Bracket]:
             i = _segment(u, float(x))
             margin = -float(np.interp(x, u, gain))
             omega_fit = margin_fit = None
-            phase_fit, gain_fit = _local_fit(u, phase, i), _local_fit(u, gain, i)
-            if phase_fit is not None and gain_fit is not None:
+            fits = _local_fits(fr, i)
+            if fits is not None:
+                phase_fit, gain_fit = fits
                 root = _fit_root(phase_fit, level, float(u[i + 1] - u[i]))
                 if root is not None:
                     omega_fit = math.exp(float(u[i]) + root)
@@ -270,8 +309,9 @@ def _gain_brackets(fr: FrequencyResponse) -> list[Bracket]:
         i = _segment(u, float(x))
         margin = wrap_deg(180.0 + float(np.interp(x, u, phase)))
         omega_fit = margin_fit = None
-        phase_fit, gain_fit = _local_fit(u, phase, i), _local_fit(u, gain, i)
-        if phase_fit is not None and gain_fit is not None:
+        fits = _local_fits(fr, i)
+        if fits is not None:
+            phase_fit, gain_fit = fits
             root = _fit_root(gain_fit, 0.0, float(u[i + 1] - u[i]))
             if root is not None:
                 omega_fit = math.exp(float(u[i]) + root)

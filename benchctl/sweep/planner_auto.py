@@ -474,6 +474,13 @@ class AdaptivePlanner:
             omega = clip_inside(b.predicted_omega_rad_s, b.omega_lo_rad_s, b.omega_hi_rad_s,
                                 self._keep_off_ends(b, located_only=outside or beside))
             if too_close(omega, taken, s.min_spacing_octaves):
+                if not wide and not outside:
+                    # no room left to check the line inside: its points' CIs must still
+                    # give the margin (P = 0.2's 5.25 and 5.46 rad/s, 0.05 octave apart,
+                    # no fit crossing between them: the margin was left at +/-0.36 dB)
+                    tighter = self._tighter(b, tolerance, reading, measured_ci)
+                    if tighter is not None:
+                        return tighter
                 continue
             if wide:
                 why = f"{b.octaves:.2f} octave wide"
