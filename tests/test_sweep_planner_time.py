@@ -24,8 +24,10 @@ from benchctl.sweep.planner_auto import AdaptivePlanner, PlacementSettings
 from benchctl.sweep.point import point_criteria
 from benchctl.sweep.rehearsal import MeasurementModel, rehearse
 from benchctl.sweep.ringing import (
+    MAX_PRIOR_FACTOR,
     SWITCH_FAR_OCTAVES,
     SWITCH_SKIP_PERIODS,
+    discard_prior_factor,
     ring_prior_factor,
     ring_time_constant_s,
     switch_skip_s,
@@ -276,6 +278,32 @@ def test_the_forecast_gain_margin_lengthens_the_first_points_ring_down_near_the_
     assert first.settle_s == pytest.approx(plain.settle_s * ring_prior_factor(
         compute_margins(previous).gm_db, 0.55) / PRIOR_FACTOR, rel=1e-6)
     assert first.settle_s > 1.5 * plain.settle_s
+
+
+def test_the_forecast_s_lower_bound_scales_the_first_points_discard_but_not_the_watchdog_s_time_constant():
+    """P = 2.0 -> 2.1: the forecast's lower bound (1.75 dB against P = 2.0's 2.75 dB) says the
+    mode rings 1.25x longer, not twice: the first point of the -180 deg triple discards
+    3 time constants of that; the time constant it hands the growth watchdog and the
+    detector keeps the factor of 2 (at least), and without the bound nothing changes."""
+    previous = rehearse(_auto(), [loop_of(2.0)], MODEL, seed=0)[0].points
+    gm_db = compute_margins(previous).gm_db
+    bounded, plain = _auto(), _auto()
+    bounded.start_tuning(1, previous, predicted_gm_db=2.44, predicted_gm_lo_db=1.75)
+    plain.start_tuning(1, previous, predicted_gm_db=2.44)
+    first, usual = bounded.next_point([]), plain.next_point([])
+    assert first is not None and usual is not None and first.period_s == usual.period_s
+    assert first.ring_tau_s == usual.ring_tau_s
+    factor = discard_prior_factor(gm_db, 1.75)
+    assert 1.0 < factor < PRIOR_FACTOR
+    assert first.settle_s == pytest.approx(usual.settle_s * factor / ring_prior_factor(gm_db, 2.44), rel=1e-6)
+
+
+def test_the_discard_factor_follows_the_forecast_s_lower_bound():
+    assert discard_prior_factor(None, 1.0) == PRIOR_FACTOR == discard_prior_factor(3.0, None)
+    assert discard_prior_factor(2.75, 1.75) == pytest.approx((1 - 10 ** (-2.75 / 20)) / (1 - 10 ** (-1.75 / 20)))
+    assert discard_prior_factor(5.0, 8.0) == 1.0           # predicted safer: the previous tuning's own
+    assert discard_prior_factor(5.91, 1.96) > PRIOR_FACTOR  # a big step: longer than the floor's
+    assert discard_prior_factor(2.0, -0.5) == MAX_PRIOR_FACTOR
 
 
 def test_points_carry_the_mode_s_best_estimated_time_constant_to_their_intervals():

@@ -299,7 +299,8 @@ class Sweep:
                 self.sinks.tuning_field(ti, "truth", self._truth())
             if plan.stop.quiet_s > 0:
                 self._quiet_check(ti, t_tuning)
-            self._planner.start_tuning(ti, previous, forecast.gain_margin_db if forecast is not None else None)
+            self._planner.start_tuning(ti, previous, forecast.gain_margin_db if forecast is not None else None,
+                                       forecast.gain_margin_lo_db if forecast is not None else None)
             while (fp := self._planner.next_point(state.measured)) is not None:
                 pi = len(state.measured)
                 point = self._measure_on_operating_point(ti, pi, fp, first=(pi == first_new))

@@ -44,6 +44,11 @@ class Forecast:
         """The predicted gain margin, dB (None without a prediction)."""
         return self.gain.margin if self.gain is not None else None
 
+    @property
+    def gain_margin_lo_db(self) -> float | None:
+        """The predicted gain margin's lower 95 % bound, dB (None without a prediction)."""
+        return self.gain.lo if self.gain is not None and math.isfinite(self.gain.lo) else None
+
     def to_dict(self) -> dict[str, Any]:
         return {"gain_margin_db": self.gain.to_dict() if self.gain else None,
                 "phase_margin_deg": self.phase.to_dict() if self.phase else None,

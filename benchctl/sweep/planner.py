@@ -147,11 +147,12 @@ class Planner(Protocol):
     """
 
     def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None,
-                     predicted_gm_db: float | None = None) -> None:
+                     predicted_gm_db: float | None = None, predicted_gm_lo_db: float | None = None) -> None:
         """Begin tuning ``index`` (from 0); ``previous``: the previous tuning's measured
         points, ``None`` for the first tuning (or after a tuning measured nothing);
         ``predicted_gm_db``: this tuning's gain margin as the forecast predicts it
-        (:mod:`benchctl.sweep.forecast`), ``None`` without one."""
+        (:mod:`benchctl.sweep.forecast`), and ``predicted_gm_lo_db`` its lower 95 % bound,
+        ``None`` without one."""
         ...
 
     def next_point(self, measured: Sequence[PointEstimate]) -> PlannedPoint | None:
@@ -180,7 +181,7 @@ class StaticPlanner:
             for p in frequencies.points)
 
     def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None,
-                     predicted_gm_db: float | None = None) -> None:
+                     predicted_gm_db: float | None = None, predicted_gm_lo_db: float | None = None) -> None:
         """Nothing to prepare: every tuning measures the same points."""
 
     def next_point(self, measured: Sequence[PointEstimate]) -> PlannedPoint | None:

@@ -86,7 +86,7 @@ from benchctl.sweep.placement import (
 )
 from benchctl.sweep.planner import PlannedPoint, PointRole, ResponseObservation
 from benchctl.sweep.planner_settings import PlacementSettings
-from benchctl.sweep.ringing import ring_prior_factor, ring_time_constant_s, switch_waits
+from benchctl.sweep.ringing import discard_prior_factor, ring_prior_factor, ring_time_constant_s, switch_waits
 
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
@@ -131,6 +131,7 @@ class AdaptivePlanner:
         self._planned_log: dict[int, PlannedPoint] = {}
         self._narrowing_omegas: list[float] = []  # this tuning's points placed to narrow a bracket
         self._ring_prior_factor = PRIOR_FACTOR  # the previous tuning's ring-down times this
+        self._discard_prior_factor = PRIOR_FACTOR  # ... for the discard (the forecast's lower bound)
         self._history: list[tuple[PointEstimate, ...]] = []  # earlier tunings' points, oldest first
         self._coarse_pass = False  # this tuning's seeds are the coarse pass
         self._from_earlier: list[Bracket] = []  # carried crossings the previous tuning did not find
@@ -150,10 +151,15 @@ class AdaptivePlanner:
         return self.settings.band_rad_s is not None
 
     def start_tuning(self, index: int, previous: Sequence[PointEstimate] | None,
-                     predicted_gm_db: float | None = None) -> None:
-        """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings."""
+                     predicted_gm_db: float | None = None, predicted_gm_lo_db: float | None = None) -> None:
+        """Seed the tuning: the plan's frequencies, the coarse pass, or the previous crossings
+        (``predicted_gm_db`` and its lower 95 % bound ``predicted_gm_lo_db``: the forecast's
+        gain margin for this tuning, which scales the previous tuning's ring-down)."""
         self._previous = tuple(previous or ())
-        self._ring_prior_factor = ring_prior_factor(_gain_margin_db(self._previous), predicted_gm_db)
+        previous_gm_db = _gain_margin_db(self._previous)
+        self._ring_prior_factor = ring_prior_factor(previous_gm_db, predicted_gm_db)
+        self._discard_prior_factor = (discard_prior_factor(previous_gm_db, predicted_gm_lo_db)
+                                      if predicted_gm_lo_db is not None else self._ring_prior_factor)
         self._planned_log = {}
         self._narrowing_omegas = []
         if index == 0 or not self._previous:
@@ -641,6 +647,7 @@ class AdaptivePlanner:
         # placed to bracket a crossing that has moved away is not measured as a bracket end
         period_s = _TWO_PI / omega
         waits = switch_waits(omega, measured, self._previous, prior_factor=self._ring_prior_factor,
+                             discard_factor=self._discard_prior_factor,
                              settle_periods=s.settle_periods, max_settle_s=s.max_settle_s,
                              modelled_from_period_s=s.modelled_from_period_s)
         reason += waits.note

@@ -119,14 +119,33 @@ def ring_prior_factor(previous_gm_db: float | None, predicted_gm_db: float | Non
     growth watchdog judging the build-up after 4 s of a 9 s ring-down, and it tripped in
     about a third of the dry runs.
     """
+    ratio = _time_constant_ratio(previous_gm_db, predicted_gm_db)
+    return PRIOR_FACTOR if ratio is None else min(max(PRIOR_FACTOR, ratio), MAX_PRIOR_FACTOR)
+
+
+def _time_constant_ratio(previous_gm_db: float | None, predicted_gm_db: float | None) -> float | None:
+    """``|1 + L|`` at the -180 deg crossing, previous over predicted: how much longer the
+    least damped mode rings (None without both margins; inf at a predicted 0 dB)."""
     if previous_gm_db is None or predicted_gm_db is None:
-        return PRIOR_FACTOR
+        return None
     if not (math.isfinite(previous_gm_db) and math.isfinite(predicted_gm_db) and previous_gm_db > 0.0):
-        return PRIOR_FACTOR
+        return None
     new = 1.0 - 10.0 ** (-max(predicted_gm_db, 0.0) / 20.0)
     old = 1.0 - 10.0 ** (-previous_gm_db / 20.0)
-    ratio = old / new if new > 0.0 else math.inf
-    return min(max(PRIOR_FACTOR, ratio), MAX_PRIOR_FACTOR)
+    return old / new if new > 0.0 else math.inf
+
+
+def discard_prior_factor(previous_gm_db: float | None, predicted_gm_lo_db: float | None) -> float:
+    """:func:`ring_prior_factor` for the ring-down *discarded* before a point's estimate,
+    from the forecast's lower 95 % bound on this tuning's gain margin and without the floor
+    of :data:`~benchctl.sweep.amplitude.PRIOR_FACTOR` (at least 1): the forecast already
+    says how much more aggressive this tuning is. The growth watchdog and the instability
+    detector keep :func:`ring_prior_factor`'s. Throttle P = 2.0 -> 2.1 (2.75 dB, lower
+    bound 1.75 dB): 1.25 instead of 2; P = 1.4 -> 2.0 (5.9 dB, 1.96 dB): 2.4. Without a
+    forecast, :data:`~benchctl.sweep.amplitude.PRIOR_FACTOR`.
+    """
+    ratio = _time_constant_ratio(previous_gm_db, predicted_gm_lo_db)
+    return PRIOR_FACTOR if ratio is None else min(max(1.0, ratio), MAX_PRIOR_FACTOR)
 
 
 def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
@@ -310,22 +329,27 @@ class SwitchWaits:
 
 def switch_waits(omega_rad_s: float, measured: Sequence[PointEstimate], previous: Sequence[PointEstimate] | None, *,
                  prior_factor: float, settle_periods: int, max_settle_s: float | None,
-                 modelled_from_period_s: float | None) -> SwitchWaits:
+                 modelled_from_period_s: float | None, discard_factor: float | None = None) -> SwitchWaits:
     """The ring-down and the skip of a switch from this tuning's last point to ``omega``.
 
     The new forced response builds up with the modes near ``omega``, and the old one rings
     on with the modes near the last point's frequency (after a long period a slow mode's
     drift biased the next short point 0.2 dB for 3 s): :func:`ring_down`, discarded first
     where it is longer than ``settle_periods`` of the point's periods. Otherwise a point
-    whose transient is modelled gets :func:`switch_skip_s`.
+    whose transient is modelled gets :func:`switch_skip_s`. The discard takes the previous
+    tuning's estimates times ``discard_factor`` (:func:`discard_prior_factor`; default
+    ``prior_factor``), the time constant passed on (:attr:`SwitchWaits.ring_tau_s`, for the
+    watchdog and the detector) times ``prior_factor``.
     """
     period_s = 2.0 * math.pi / omega_rad_s
     last_omega = measured[-1].omega_rad_s if measured else None
     ring = ring_down(omega_rad_s, last_omega, measured, previous, prior_factor=prior_factor)
-    settle_s = ring.settle_s(max_settle_s)
+    waited = ring if discard_factor is None or discard_factor == prior_factor else ring_down(
+        omega_rad_s, last_omega, measured, previous, prior_factor=discard_factor)
+    settle_s = waited.settle_s(max_settle_s)
     if settle_s is not None and settle_s > settle_periods * period_s:
-        where = "here" if ring.tau_s == ring.new_tau_s else "at the last point"
-        note = f"; {settle_s:.3g} s discarded first (the loop rings with a {ring.tau_s:.3g} s time constant {where})"
+        where = "here" if waited.tau_s == waited.new_tau_s else "at the last point"
+        note = f"; {settle_s:.3g} s discarded first (the loop rings with a {waited.tau_s:.3g} s time constant {where})"
         return SwitchWaits(settle_s, None, ring.new_tau_s, note)
     skip_s = switch_skip_s(period_s, last_omega, modelled_from_period_s)
     note = ""
@@ -335,6 +359,7 @@ def switch_waits(omega_rad_s: float, measured: Sequence[PointEstimate], previous
     return SwitchWaits(None, skip_s, ring.new_tau_s, note)
 
 
-__all__ = ["MAX_PRIOR_FACTOR", "NEAR_OCTAVES", "NEIGHBOURHOOD_OCTAVES", "SETTLE_TIME_CONSTANTS", "SWITCH_FAR_OCTAVES",
-           "SWITCH_SKIP_PERIODS", "RingDown", "SwitchWaits", "ring_down", "ring_prior_factor",
-           "ring_time_constant_s", "switch_skip_s", "switch_waits"]
+__all__ = ["MAX_PRIOR_FACTOR", "NEAR_OCTAVES", "NEIGHBOURHOOD_OCTAVES", "SETTLE_TIME_CONSTANTS",
+           "SWITCH_FAR_OCTAVES", "SWITCH_SKIP_PERIODS", "discard_prior_factor", "ring_down",
+           "ring_prior_factor", "ring_time_constant_s", "RingDown", "switch_skip_s", "switch_waits",
+           "SwitchWaits"]
