@@ -298,12 +298,15 @@ def test_the_forecast_s_lower_bound_scales_the_first_points_discard_but_not_the_
     assert first.settle_s == pytest.approx(usual.settle_s * factor / ring_prior_factor(gm_db, 2.44), rel=1e-6)
 
 
-def test_the_discard_factor_follows_the_forecast_s_lower_bound():
+def test_the_discard_factor_follows_the_forecast_s_lower_bound_up_to_the_watchdog_s():
     assert discard_prior_factor(None, 1.0) == PRIOR_FACTOR == discard_prior_factor(3.0, None)
-    assert discard_prior_factor(2.75, 1.75) == pytest.approx((1 - 10 ** (-2.75 / 20)) / (1 - 10 ** (-1.75 / 20)))
-    assert discard_prior_factor(5.0, 8.0) == 1.0           # predicted safer: the previous tuning's own
-    assert discard_prior_factor(5.91, 1.96) > PRIOR_FACTOR  # a big step: longer than the floor's
-    assert discard_prior_factor(2.0, -0.5) == MAX_PRIOR_FACTOR
+    assert discard_prior_factor(2.75, 1.75, 2.44) == pytest.approx(
+        (1 - 10 ** (-2.75 / 20)) / (1 - 10 ** (-1.75 / 20)))
+    assert discard_prior_factor(5.0, 8.0, 9.0) == 1.0      # predicted safer: the previous tuning's own
+    assert discard_prior_factor(5.91, 1.96, 3.0) == PRIOR_FACTOR  # a big step: the watchdog's, no more
+    # near the edge the bound says nothing: the watchdog's factor (throttle P = 2.1 -> 2.6)
+    assert discard_prior_factor(2.36, 0.04, 0.47) == ring_prior_factor(2.36, 0.47) > PRIOR_FACTOR
+    assert discard_prior_factor(2.36, -0.5, 0.47) == ring_prior_factor(2.36, 0.47) < MAX_PRIOR_FACTOR
 
 
 def test_points_carry_the_mode_s_best_estimated_time_constant_to_their_intervals():

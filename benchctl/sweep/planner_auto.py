@@ -158,8 +158,7 @@ class AdaptivePlanner:
         self._previous = tuple(previous or ())
         previous_gm_db = _gain_margin_db(self._previous)
         self._ring_prior_factor = ring_prior_factor(previous_gm_db, predicted_gm_db)
-        self._discard_prior_factor = (discard_prior_factor(previous_gm_db, predicted_gm_lo_db)
-                                      if predicted_gm_lo_db is not None else self._ring_prior_factor)
+        self._discard_prior_factor = discard_prior_factor(previous_gm_db, predicted_gm_lo_db, predicted_gm_db)
         self._planned_log = {}
         self._narrowing_omegas = []
         if index == 0 or not self._previous:

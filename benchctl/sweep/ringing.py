@@ -135,17 +135,27 @@ def _time_constant_ratio(previous_gm_db: float | None, predicted_gm_db: float | 
     return old / new if new > 0.0 else math.inf
 
 
-def discard_prior_factor(previous_gm_db: float | None, predicted_gm_lo_db: float | None) -> float:
-    """:func:`ring_prior_factor` for the ring-down *discarded* before a point's estimate,
-    from the forecast's lower 95 % bound on this tuning's gain margin and without the floor
-    of :data:`~benchctl.sweep.amplitude.PRIOR_FACTOR` (at least 1): the forecast already
-    says how much more aggressive this tuning is. The growth watchdog and the instability
-    detector keep :func:`ring_prior_factor`'s. Throttle P = 2.0 -> 2.1 (2.75 dB, lower
-    bound 1.75 dB): 1.25 instead of 2; P = 1.4 -> 2.0 (5.9 dB, 1.96 dB): 2.4. Without a
-    forecast, :data:`~benchctl.sweep.amplitude.PRIOR_FACTOR`.
+def discard_prior_factor(previous_gm_db: float | None, predicted_gm_lo_db: float | None,
+                         predicted_gm_db: float | None = None) -> float:
+    """:func:`ring_prior_factor` for the ring-down *discarded* before a point's estimate: at
+    most that, and less where even the forecast's lower 95 % bound on this tuning's gain
+    margin says the mode rings little longer than the previous tuning's (the ratio from
+    that bound, at least 1). The growth watchdog and the instability detector keep
+    :func:`ring_prior_factor`'s. Throttle P = 2.0 -> 2.1 (2.75 dB, lower bound 1.75 dB):
+    1.25 instead of 2. Near the edge the bound reaches 0 dB and says nothing: P = 2.1 ->
+    2.6 keeps :func:`ring_prior_factor`'s (from the bound alone, 20, the first points
+    discarded 28-41 s each). Without a bound, :func:`ring_prior_factor`'s.
+
+    Parameters
+    ----------
+    previous_gm_db : float or None
+        The previous tuning's gain margin.
+    predicted_gm_lo_db, predicted_gm_db : float or None
+        The forecast's lower bound and prediction for this tuning.
     """
+    usual = ring_prior_factor(previous_gm_db, predicted_gm_db)
     ratio = _time_constant_ratio(previous_gm_db, predicted_gm_lo_db)
-    return PRIOR_FACTOR if ratio is None else min(max(1.0, ratio), MAX_PRIOR_FACTOR)
+    return usual if ratio is None else min(max(1.0, ratio), usual)
 
 
 def ring_time_constant_s(omega_rad_s: float, measured: Sequence[PointEstimate],
