@@ -396,113 +396,46 @@ def gaps(omega_rad_s: Sequence[float], max_octaves: float) -> list[tuple[float, 
     return [(a, b) for a, b in zip(ordered[:-1], ordered[1:]) if octaves_between(a, b) > max_octaves]
 
 
-def crossing_left_pair(carried: Bracket, measured: Sequence[PointEstimate], radius_octaves: float,
-                       near_phase_deg: float) -> bool:
-    """Whether the points around a carried -180 deg crossing all lie on one side of -180
-    deg, each more than ``near_phase_deg`` (plus its CI) away: the crossing left the pair,
-    and a local fit inside it reads nothing (P = 0.4's crossing near 5.5 rad/s, where P =
-    0.2's phase dipped to -192 deg, is gone: -148 and -155 deg at the pair, and the fit
-    point took 7-9 periods, 8-10 s).
+def keep_off_ends(b: Bracket, narrowing_omegas: Sequence[float], *, max_bracket_octaves: float,
+                  min_spacing_octaves: float, located_only: bool = False) -> float:
+    """How far (share of its log width) a point inside ``b`` stays from its ends.
+
+    A fifth: the point goes where the local fit or the line predicts the crossing.
+    But when an end of a bracket still too wide is a point placed to narrow it (the
+    crossing was not on the side predicted), the prediction has failed once and the
+    point goes far enough in that both halves are within 0.9 ``max_bracket_octaves``
+    (a bisection when the bracket is wider than about twice that): P = 0.2's phase
+    dips to -197 deg past 5.9 rad/s before it rises through -180 deg near 9 rad/s,
+    and the line put three points in turn next to the low end (6.7, 7.3, 7.9 rad/s,
+    18-25 s). The narrowing points are this run's: a resumed tuning's earlier ones
+    count as predicted (a fifth), which costs at most a point.
+
+    A bracket that is only located (``located_only``: its margin is not read, so
+    nothing is gained by a point near the crossing) gets that from its first point:
+    one point brings a bracket of up to 1.8 ``max_bracket_octaves`` within the limit
+    whichever side the crossing lies on. P = 0.2's rise through -180 deg near 9 rad/s,
+    bracketed by 5.9 and 10.7 rad/s (0.85 octave), took two points (6.7 and 7.8 rad/s,
+    the line's prediction next to 5.9 rad/s and then the bisection); now one, at 7.9.
 
     Parameters
     ----------
-    carried : Bracket
-        The previous tuning's crossing.
-    measured : sequence of PointEstimate
-        This tuning's points so far.
-    radius_octaves : float
-        The pair's points lie at most this far from the predicted crossing.
-    near_phase_deg : float
-        How far from -180 deg (beyond its CI) each must lie.
+    b : Bracket
+        The bracket a point goes into.
+    narrowing_omegas : sequence of float
+        This tuning's points placed to narrow a bracket.
+    max_bracket_octaves, min_spacing_octaves : float
+        The planner's settings.
+    located_only : bool
+        The bracket's margin is not read.
     """
-    centre = carried.predicted_omega_rad_s
-    pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
-            and octaves_between(p.omega_rad_s, centre) <= radius_octaves]
-    if len(pair) < 2 or not (min(p.omega_rad_s for p in pair) < centre < max(p.omega_rad_s for p in pair)):
-        return False
-    offsets = [math.remainder(p.phase_deg + 180.0, 360.0) for p in pair]
-    if not (all(d > 0.0 for d in offsets) or all(d < 0.0 for d in offsets)):
-        return False
-    return all(abs(d) > near_phase_deg + p.phase_ci_half_width_deg for d, p in zip(offsets, pair))
-
-
-def phase_offset_at(points: Sequence[PointEstimate], omega_rad_s: float) -> tuple[float, float] | None:
-    """The phase's offset from the nearest ``-180 + 360 k`` deg at ``omega_rad_s``, on the
-    straight line (in ``ln omega``) between the two points around it, with the larger of
-    their phase CI half-widths (inf where one has none); None outside the points' range.
-
-    Parameters
-    ----------
-    points : sequence of PointEstimate
-        One tuning's points, any order.
-    omega_rad_s : float
-        Where to read it.
-    """
-    usable = [p for p in points if math.isfinite(p.omega_rad_s) and p.omega_rad_s > 0
-              and math.isfinite(p.gain_db) and math.isfinite(p.phase_deg)]
-    if not usable:
-        return None
-    fr = frequency_response(usable)
-    omega = fr.omega_rad_s
-    if omega.size < 2 or not omega[0] <= omega_rad_s <= omega[-1]:
-        return None
-    i = min(max(int(np.searchsorted(omega, omega_rad_s)), 1), omega.size - 1)
-    u = np.log(omega[i - 1:i + 1])
-    t = 0.0 if u[1] == u[0] else (math.log(omega_rad_s) - u[0]) / (u[1] - u[0])
-    phase_deg = (1.0 - t) * fr.phase_deg[i - 1] + t * fr.phase_deg[i]
-    halves = 0.5 * (fr.phase_deg_hi[i - 1:i + 1] - fr.phase_deg_lo[i - 1:i + 1])
-    half = float(np.max(halves)) if np.all(np.isfinite(halves)) else math.inf
-    return math.remainder(phase_deg + 180.0, 360.0), half
-
-
-def crossing_gone(carried: Bracket, measured: Sequence[PointEstimate], previous: Sequence[PointEstimate],
-                  beyond_rad_s: float, radius_octaves: float, near_phase_deg: float) -> bool:
-    """Whether a carried -180 deg crossing is gone rather than moved out of its pair.
-
-    It is gone when all three hold:
-
-    - the pair lies on one side of -180 deg, clear of it (:func:`crossing_left_pair`);
-    - at both ends of the pair the phase has moved to that side since the previous
-      tuning (the crossing did not slide past the pair: the response rose, or fell, away
-      from the level there);
-    - where the straight line through the pair would reach -180 deg beyond it
-      (``beyond_rad_s``, the extension point's frequency), the previous tuning measured
-      the phase on that same side, more than ``near_phase_deg`` beyond its CI.
-
-    The line through the pair then points at a crossing neither tuning shows. P = 0.2's
-    phase dips to -190 deg between 5.5 and 9 rad/s; at P = 0.4 the dip stops at -155 deg
-    (-155 and -147 deg at the pair, 22-36 deg higher than P = 0.2's there), and the line
-    reached -180 deg at 3.3 rad/s, where P = 0.2 read -154 deg: the extension point there
-    (1.9 s periods after 0.3 s ones) took 14 s and read -146 deg. A crossing that moved
-    leaves the pair on the other side of the level at the extension point, or the phase
-    moving towards the level at the pair, and is looked for as before.
-
-    Parameters
-    ----------
-    carried : Bracket
-        The previous tuning's crossing.
-    measured, previous : sequence of PointEstimate
-        This tuning's points so far, and the previous tuning's.
-    beyond_rad_s : float
-        Where the line through the pair reaches -180 deg, outside the pair.
-    radius_octaves, near_phase_deg : float
-        As for :func:`crossing_left_pair`.
-    """
-    if carried.kind != "phase" or not crossing_left_pair(carried, measured, radius_octaves, near_phase_deg):
-        return False
-    centre = carried.predicted_omega_rad_s
-    pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
-            and octaves_between(p.omega_rad_s, centre) <= radius_octaves]
-    side = math.copysign(1.0, math.remainder(pair[0].phase_deg + 180.0, 360.0))
-    for p in pair:
-        then = phase_offset_at(previous, p.omega_rad_s)
-        if then is None:
-            return False
-        now = math.remainder(p.phase_deg + 180.0, 360.0)
-        if side * math.remainder(now - then[0], 360.0) <= 0.0:
-            return False
-    there = phase_offset_at(previous, beyond_rad_s)
-    return there is not None and side * there[0] > near_phase_deg + there[1]
+    ends = (b.omega_lo_rad_s, b.omega_hi_rad_s)
+    missed = located_only or any(octaves_between(w, end) < 0.5 * min_spacing_octaves
+                                 for w in narrowing_omegas for end in ends)
+    if not missed or b.octaves <= max_bracket_octaves:
+        return 0.2
+    # 0.9: the realised period moves a point a little, and a half of exactly the
+    # limit would be narrowed again
+    return min(max(0.2, (b.octaves - 0.9 * max_bracket_octaves) / b.octaves), 0.5)
 
 
 def clip_inside(omega_rad_s: float, lo_rad_s: float, hi_rad_s: float, fraction: float) -> float:

@@ -19,7 +19,7 @@ matters):
    previous crossing is still not bracketed after that, the coarse pass is run after all,
    unless the crossing is gone rather than moved (the pair clear of the level on the side
    the response moved to, and the previous tuning there too where the line through the
-   pair points: :func:`~benchctl.sweep.placement.crossing_gone`).
+   pair points: :func:`~benchctl.sweep.carry.crossing_gone`).
 2. **Gaps** wider than ``max_gap_octaves`` (for auto, also to the band's ends; in later
    auto tunings only where the previous tuning came near a crossing or measured
    nothing), and adjacent points whose phases differ by more than
@@ -66,16 +66,24 @@ from benchctl.estimation.margins import compute_margins
 from benchctl.estimation.types import PointEstimate
 from benchctl.plan.model import Plan
 from benchctl.sweep.amplitude import PRIOR_FACTOR, AmplitudeController
+from benchctl.sweep.carry import (
+    brackets_to_carry,
+    crossing_gone,
+    crossing_left_pair,
+    extension_omega,
+    pair_ends,
+    pair_radius_octaves,
+    rebracketed,
+)
 from benchctl.sweep.coarse_end import band_end_replacement, crossed_zero_db
 from benchctl.sweep.gap_watch import previous_came_near
 from benchctl.sweep.placement import (
     Bracket,
     ResponseReading,
     clip_inside,
-    crossing_gone,
-    crossing_left_pair,
     gaps,
     geometric_mean,
+    keep_off_ends,
     log_grid,
     octaves_between,
     read_response,
@@ -91,7 +99,6 @@ from benchctl.sweep.ringing import discard_prior_factor, ring_prior_factor, ring
 __all__ = ["AdaptivePlanner", "PlacementSettings"]
 
 _TWO_PI = 2.0 * math.pi
-_LN2 = math.log(2.0)
 
 
 @dataclass(frozen=True)
@@ -183,22 +190,9 @@ class AdaptivePlanner:
         self._seeds = tuple(self._carried_seeds(carried, brackets))
 
     def _brackets_to_carry(self) -> list[Bracket]:
-        """The previous tuning's crossings, and of a kind it found none of (its margin not
-        measured: a crossing lost on the way), the latest earlier tuning's: without them a
-        lost 0 dB crossing stayed lost for every later tuning (the gap rules look only
-        where a tuning came near a crossing, and a crossing at the band's low end is
-        within a gap they accept)."""
-        brackets = list(read_response(self._previous).brackets) if self._previous else []
-        self._from_earlier = []
-        for kind in ("phase", "gain"):
-            if any(b.kind == kind for b in brackets):
-                continue
-            for points in reversed(self._history[:-1]):
-                older = [b for b in read_response(points).brackets if b.kind == kind]
-                if older:
-                    self._from_earlier += older
-                    break
-        return brackets + self._from_earlier
+        """:func:`~benchctl.sweep.carry.brackets_to_carry` of this tuning."""
+        brackets, self._from_earlier = brackets_to_carry(self._previous, self._history[:-1])
+        return brackets
 
     def _whose(self, carried: Bracket) -> str:
         """``"the previous tuning's"``, or ``"an earlier tuning's"`` for a crossing the
@@ -211,7 +205,7 @@ class AdaptivePlanner:
         over the old point's period, so the long periods come last. A -180 deg crossing
         whose margin may be the reported one gets a third point at its predicted
         frequency (the local fit it needs, measured while the periods are short), unless
-        the pair shows the crossing gone (:func:`~benchctl.sweep.placement.crossing_left_pair`); one
+        the pair shows the crossing gone (:func:`~benchctl.sweep.carry.crossing_left_pair`); one
         whose margin cannot be (outside ``refine_window_db`` / ``refine_window_deg``)
         gets the loose targets: nothing is read there."""
         s = self.settings
@@ -276,7 +270,7 @@ class AdaptivePlanner:
         s = self.settings
         k = 0
         for i, seed in enumerate(self._seeds):
-            if seed.fit_of is not None and crossing_left_pair(seed.fit_of, measured[:k], self._pair_radius_octaves,
+            if seed.fit_of is not None and crossing_left_pair(seed.fit_of, measured[:k], pair_radius_octaves(s),
                                                               s.near_phase_deg):
                 continue
             if self._coarse_pass and i == len(self._seeds) - 1:
@@ -327,7 +321,7 @@ class AdaptivePlanner:
         if not self.auto or not self._carried:
             return None
         s = self.settings
-        lost = [b for b in self._carried if not self._rebracketed(b, reading) and not self._gone(b, reading)]
+        lost = [b for b in self._carried if not rebracketed(b, reading, s) and not self._gone(b, reading)]
         if not lost:
             return None
         for b in lost:
@@ -343,81 +337,34 @@ class AdaptivePlanner:
                                      f"coarse pass: {self._whose(b)} {what_crossing(b)} is not bracketed")
         return None
 
-    def _rebracketed(self, carried: Bracket, reading: ResponseReading) -> bool:
-        return any(b.kind == carried.kind
-                   and octaves_between(b.omega_rad_s, carried.predicted_omega_rad_s) <= self.settings.coarse_octaves
-                   for b in reading.brackets)
-
-    @property
-    def _pair_radius_octaves(self) -> float:
-        """How far from a carried crossing its pair's points lie at most (with slack)."""
-        s = self.settings
-        return 1.5 * max(s.bracket_half_octaves, s.far_end_octaves if s.read_offset_octaves > 0 else 0.0)
-
     def _extension(self, carried: Bracket, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
         """One point beyond the pair, where the line through the pair crosses the level."""
         s = self.settings
         centre = carried.predicted_omega_rad_s
-        pair = self._pair(carried, reading)
+        pair = pair_ends(carried, reading, s)
         if pair is None:
             return None
         lo, hi = pair
         beyond = [w for w in taken if (w < lo or w > hi) and octaves_between(w, centre) <= 1.0 + s.bracket_half_octaves]
         if beyond:
             return None  # one extension per crossing; then the coarse pass
-        omega = self._extension_omega(carried, reading)
-        if omega is None or too_close(omega, taken, s.min_spacing_octaves):
+        omega = extension_omega(carried, reading, s)
+        if omega is None:
+            return None
+        omega = self._into_band(omega)
+        if too_close(omega, taken, s.min_spacing_octaves):
             return None
         return _Proposal(omega, "bracket", f"{self._whose(carried)} {what_crossing(carried)} moved: extend the pair")
 
-    def _pair(self, carried: Bracket, reading: ResponseReading) -> tuple[float, float] | None:
-        """The lowest and highest frequency measured around a carried crossing (None: under two)."""
-        centre = carried.predicted_omega_rad_s
-        pair = [w for w in reading.omega_rad_s if octaves_between(w, centre) <= self._pair_radius_octaves]
-        return (min(pair), max(pair)) if len(pair) >= 2 else None
-
-    def _extension_omega(self, carried: Bracket, reading: ResponseReading) -> float | None:
-        """Where the straight line through the pair reaches the level, at most an octave
-        beyond it and inside the band (None: inside the pair, or no pair)."""
-        pair = self._pair(carried, reading)
-        if pair is None:
-            return None
-        lo, hi = pair
-        d_lo, d_hi = self._level_distance(carried, reading, lo, hi)
-        if d_lo == d_hi:
-            return None
-        # the straight line through the pair reaches the level at x (in units of the pair)
-        x = d_lo / (d_lo - d_hi)
-        u_lo, u_hi = math.log(lo), math.log(hi)
-        u = u_lo + x * (u_hi - u_lo)
-        if u_lo <= u <= u_hi:
-            return None
-        # at least as far beyond as the pair's points lie from the crossing: where the
-        # line reaches the level right at an end (P = 0.4 -> 1.2: the 0 dB pair's near end
-        # at -0.00 dB) a point next to that end would be too close to place, and the
-        # crossing was left unbracketed
-        least, most = self.settings.bracket_half_octaves * _LN2, math.log(2.0)
-        u = min(u, u_lo - least) if u < u_lo else max(u, u_hi + least)
-        u = min(max(u, u_lo - most), u_hi + most)
-        return self._into_band(math.exp(u))
-
     def _gone(self, carried: Bracket, reading: ResponseReading) -> bool:
-        """Whether a carried crossing is gone, not moved (:func:`~benchctl.sweep.placement.crossing_gone`):
+        """Whether a carried crossing is gone, not moved (:func:`~benchctl.sweep.carry.crossing_gone`):
         neither its extension point nor the coarse pass looks for it; the gap rules still
         cover the band around it."""
-        beyond = self._extension_omega(carried, reading)
-        return beyond is not None and crossing_gone(carried, self._measured, self._previous, beyond,
-                                                    self._pair_radius_octaves, self.settings.near_phase_deg)
-
-    @staticmethod
-    def _level_distance(carried: Bracket, reading: ResponseReading, lo: float, hi: float
-                        ) -> tuple[float, float]:
-        """Value minus level at the pair's two ends (phase in deg or gain in dB)."""
-        v_lo, v_hi = reading.value_at(carried.kind, lo), reading.value_at(carried.kind, hi)
-        level = 0.0
-        if carried.kind == "phase":  # the -180 + 360 k nearest the pair (unwrapping may differ)
-            level = -180.0 + 360.0 * round((0.5 * (v_lo + v_hi) + 180.0) / 360.0)
-        return v_lo - level, v_hi - level
+        beyond = extension_omega(carried, reading, self.settings)
+        if beyond is None:
+            return False
+        return crossing_gone(carried, self._measured, self._previous, self._into_band(beyond),
+                             pair_radius_octaves(self.settings), self.settings.near_phase_deg)
 
     def _tighter(self, b: Bracket, tolerance: float, reading: ResponseReading,
                  measured_ci: list[tuple[float, float]]) -> _Proposal | None:
@@ -509,34 +456,10 @@ class AdaptivePlanner:
         return None
 
     def _keep_off_ends(self, b: Bracket, located_only: bool = False) -> float:
-        """How far (share of its log width) a point inside ``b`` stays from its ends.
-
-        A fifth: the point goes where the local fit or the line predicts the crossing.
-        But when an end of a bracket still too wide is a point placed to narrow it (the
-        crossing was not on the side predicted), the prediction has failed once and the
-        point goes far enough in that both halves are within 0.9 ``max_bracket_octaves``
-        (a bisection when the bracket is wider than about twice that): P = 0.2's phase
-        dips to -197 deg past 5.9 rad/s before it rises through -180 deg near 9 rad/s,
-        and the line put three points in turn next to the low end (6.7, 7.3, 7.9 rad/s,
-        18-25 s). The narrowing points are this run's: a resumed tuning's earlier ones
-        count as predicted (a fifth), which costs at most a point.
-
-        A bracket that is only located (``located_only``: its margin is not read, so
-        nothing is gained by a point near the crossing) gets that from its first point:
-        one point brings a bracket of up to 1.8 ``max_bracket_octaves`` within the limit
-        whichever side the crossing lies on. P = 0.2's rise through -180 deg near 9 rad/s,
-        bracketed by 5.9 and 10.7 rad/s (0.85 octave), took two points (6.7 and 7.8 rad/s,
-        the line's prediction next to 5.9 rad/s and then the bisection); now one, at 7.9.
-        """
+        """:func:`~benchctl.sweep.placement.keep_off_ends` with this tuning's narrowing points."""
         s = self.settings
-        ends = (b.omega_lo_rad_s, b.omega_hi_rad_s)
-        missed = located_only or any(octaves_between(w, end) < 0.5 * s.min_spacing_octaves
-                                     for w in self._narrowing_omegas for end in ends)
-        if not missed or b.octaves <= s.max_bracket_octaves:
-            return 0.2
-        # 0.9: the realised period moves a point a little, and a half of exactly the
-        # limit would be narrowed again
-        return min(max(0.2, (b.octaves - 0.9 * s.max_bracket_octaves) / b.octaves), 0.5)
+        return keep_off_ends(b, self._narrowing_omegas, max_bracket_octaves=s.max_bracket_octaves,
+                             min_spacing_octaves=s.min_spacing_octaves, located_only=located_only)
 
     def _near_miss(self, reading: ResponseReading, taken: list[float]) -> _Proposal | None:
         s = self.settings
