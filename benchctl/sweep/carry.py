@@ -115,6 +115,14 @@ def extension_omega(carried: Bracket, reading: ResponseReading, settings: Placem
     return math.exp(u)
 
 
+def _pair_points(carried: Bracket, measured: Sequence[PointEstimate], radius_octaves: float
+                 ) -> list[PointEstimate]:
+    """This tuning's points with a phase within ``radius_octaves`` of a carried crossing."""
+    centre = carried.predicted_omega_rad_s
+    return [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
+            and octaves_between(p.omega_rad_s, centre) <= radius_octaves]
+
+
 def crossing_left_pair(carried: Bracket, measured: Sequence[PointEstimate], radius_octaves: float,
                        near_phase_deg: float) -> bool:
     """Whether the points around a carried -180 deg crossing all lie on one side of -180
@@ -135,8 +143,7 @@ def crossing_left_pair(carried: Bracket, measured: Sequence[PointEstimate], radi
         How far from -180 deg (beyond its CI) each must lie.
     """
     centre = carried.predicted_omega_rad_s
-    pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
-            and octaves_between(p.omega_rad_s, centre) <= radius_octaves]
+    pair = _pair_points(carried, measured, radius_octaves)
     if len(pair) < 2 or not (min(p.omega_rad_s for p in pair) < centre < max(p.omega_rad_s for p in pair)):
         return False
     offsets = [math.remainder(p.phase_deg + 180.0, 360.0) for p in pair]
@@ -209,9 +216,7 @@ def crossing_gone(carried: Bracket, measured: Sequence[PointEstimate], previous:
     """
     if carried.kind != "phase" or not crossing_left_pair(carried, measured, radius_octaves, near_phase_deg):
         return False
-    centre = carried.predicted_omega_rad_s
-    pair = [p for p in measured if math.isfinite(p.omega_rad_s) and math.isfinite(p.phase_deg)
-            and octaves_between(p.omega_rad_s, centre) <= radius_octaves]
+    pair = _pair_points(carried, measured, radius_octaves)
     side = math.copysign(1.0, math.remainder(pair[0].phase_deg + 180.0, 360.0))
     for p in pair:
         then = phase_offset_at(previous, p.omega_rad_s)

@@ -134,7 +134,6 @@ class AdaptivePlanner:
         self._seeds: tuple[_Proposal, ...] = ()
         self._carried: tuple[Bracket, ...] = ()
         self._measured: tuple[PointEstimate, ...] = ()  # this tuning's points, as last read
-        self._measured_phase_ci: list[tuple[float, float]] = []
         self._planned_log: dict[int, PlannedPoint] = {}
         self._narrowing_omegas: list[float] = []  # this tuning's points placed to narrow a bracket
         self._ring_prior_factor = PRIOR_FACTOR  # the previous tuning's ring-down times this
@@ -300,8 +299,6 @@ class AdaptivePlanner:
         s = self.settings
         taken = [p.omega_rad_s for p in measured if math.isfinite(p.omega_rad_s)]
         self._measured = tuple(measured)
-        self._measured_phase_ci = [(p.omega_rad_s, p.phase_ci_half_width_deg) for p in measured
-                                   if math.isfinite(p.omega_rad_s)]
         reading = read_response(measured, near_phase_deg=s.near_phase_deg, near_gain_db=s.near_gain_db)
         last = measured[-1] if measured else None
         if last is not None and last.period_s >= s.hold_ramp_period_s and math.isfinite(last.omega_rad_s):
@@ -366,8 +363,7 @@ class AdaptivePlanner:
         return crossing_gone(carried, self._measured, self._previous, self._into_band(beyond),
                              pair_radius_octaves(self.settings), self.settings.near_phase_deg)
 
-    def _tighter(self, b: Bracket, tolerance: float, reading: ResponseReading,
-                 measured_ci: list[tuple[float, float]]) -> _Proposal | None:
+    def _tighter(self, b: Bracket, tolerance: float) -> _Proposal | None:
         """Re-measure at the crossing with tighter CIs when the points' CIs leave the margin
         more uncertain than ``tolerance`` (steep gain over a shallow phase, say)."""
         if b.margin_half_width <= tolerance or not math.isfinite(b.margin_half_width):
@@ -381,7 +377,8 @@ class AdaptivePlanner:
         ci_gain, ci_phase = (value_ci, level_ci) if b.kind == "phase" else (level_ci, value_ci)
         omega = b.predicted_omega_rad_s
         spacing = self.settings.min_spacing_octaves
-        near = [(w, ci) for w, ci in measured_ci if octaves_between(w, omega) < spacing]
+        near = [(p.omega_rad_s, p.phase_ci_half_width_deg) for p in self._measured
+                if math.isfinite(p.omega_rad_s) and octaves_between(p.omega_rad_s, omega) < spacing]
         # a point there as tight as wanted, or already re-measured once (the settle limits,
         # max_periods and max_time_s, may not allow more): nothing more to gain. A re-measure
         # is the one point placed within min_spacing of another; two points either side of
@@ -398,7 +395,6 @@ class AdaptivePlanner:
                     ) -> _Proposal | None:
         """The next point inside a bracket (``near_rad_s``: only a bracket with an end there)."""
         s = self.settings
-        measured_ci = self._measured_phase_ci
         phase = sorted(reading.brackets_of("phase"), key=lambda b: b.margin)
         gain = sorted(reading.brackets_of("gain"), key=lambda b: abs(b.margin))
         candidates = set(relevant_brackets(reading.brackets, s.refine_window_db, s.refine_window_deg))
@@ -413,7 +409,7 @@ class AdaptivePlanner:
                 tolerance = math.inf  # cannot be the reported margin: bracketing is enough
             if b.octaves <= s.max_bracket_octaves and b.interpolation_error <= tolerance:
                 if math.isfinite(tolerance):
-                    tighter = self._tighter(b, tolerance, reading, measured_ci)
+                    tighter = self._tighter(b, tolerance)
                     if tighter is not None:
                         return tighter
                 continue
@@ -430,7 +426,7 @@ class AdaptivePlanner:
                     # no room left to check the line inside: its points' CIs must still
                     # give the margin (P = 0.2's 5.25 and 5.46 rad/s, 0.05 octave apart,
                     # no fit crossing between them: the margin was left at +/-0.36 dB)
-                    tighter = self._tighter(b, tolerance, reading, measured_ci)
+                    tighter = self._tighter(b, tolerance)
                     if tighter is not None:
                         return tighter
                 continue
